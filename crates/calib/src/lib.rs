@@ -1,0 +1,2 @@
+//! Tracker workflows.
+pub mod tracker;
