@@ -178,10 +178,10 @@ pub fn fit_line(points: &[Point3]) -> Result<LineFit, GeomError> {
         });
     }
     let mut direction = pa.axes[0];
-    if let (Some(first), Some(last)) = (points.first(), points.last()) {
-        if (last - first).dot(&direction) < 0.0 {
-            direction = -direction;
-        }
+    if let (Some(first), Some(last)) = (points.first(), points.last())
+        && (last - first).dot(&direction) < 0.0
+    {
+        direction = -direction;
     }
     let line = Line {
         point: pa.centroid,

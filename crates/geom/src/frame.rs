@@ -81,7 +81,11 @@ pub fn abc_from_rotation(r: &Rotation3<f64>) -> [f64; 3] {
     // n = Ry(B) * Rx(C) = [[cB, sB sC, sB cC], [0, cC, -sC], [-sB, cB sC, cB cC]]
     let c = (-n[(1, 2)]).atan2(n[(1, 1)]);
     let b = (-n[(2, 0)]).atan2(n[(0, 0)]);
-    [wrap_deg(a.to_degrees()), b.to_degrees(), wrap_deg(c.to_degrees())]
+    [
+        wrap_deg(a.to_degrees()),
+        b.to_degrees(),
+        wrap_deg(c.to_degrees()),
+    ]
 }
 
 /// Wraps an angle in degrees into `(-180, 180]`.
@@ -113,7 +117,11 @@ pub fn to_row_major(iso: &Isometry3<f64>) -> [f64; 16] {
 pub fn from_row_major(m: &[f64; 16], tolerance: f64) -> Result<Isometry3<f64>, GeomError> {
     if let Some(i) = m.iter().position(|v| !v.is_finite()) {
         return Err(GeomError::NotRigid {
-            reason: format!("element {i} (row {}, column {}) is not finite", i / 4 + 1, i % 4 + 1),
+            reason: format!(
+                "element {i} (row {}, column {}) is not finite",
+                i / 4 + 1,
+                i % 4 + 1
+            ),
         });
     }
     let h = Matrix4::from_row_slice(m);
@@ -185,7 +193,10 @@ mod tests {
     fn row_major_rejects_bad_matrices() {
         let mut m = to_row_major(&Isometry3::identity());
         m[15] = 2.0;
-        assert!(matches!(from_row_major(&m, 1e-6), Err(GeomError::NotRigid { .. })));
+        assert!(matches!(
+            from_row_major(&m, 1e-6),
+            Err(GeomError::NotRigid { .. })
+        ));
         let mut m = to_row_major(&Isometry3::identity());
         m[0] = -1.0; // reflection
         assert!(from_row_major(&m, 1e-6).is_err());

@@ -40,7 +40,10 @@ pub type Vector3 = nalgebra::Vector3<f64>;
 
 /// Checks that every coordinate is finite; names the first bad point.
 pub(crate) fn check_finite(points: &[Point3]) -> Result<(), GeomError> {
-    match points.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
+    match points
+        .iter()
+        .position(|p| !p.coords.iter().all(|c| c.is_finite()))
+    {
         Some(index) => Err(GeomError::NotFinite { index }),
         None => Ok(()),
     }

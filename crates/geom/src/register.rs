@@ -20,7 +20,10 @@
 //! is harmless only because its rotation is close to 180 degrees, where a
 //! rotation and its inverse nearly coincide.
 
-use nalgebra::{Isometry3, Matrix3, Matrix4, Quaternion, Rotation3, SymmetricEigen, Translation3, UnitQuaternion};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Quaternion, Rotation3, SymmetricEigen, Translation3,
+    UnitQuaternion,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -63,7 +66,10 @@ fn check_weights(weights: &[f64], n: usize) -> Result<f64, GeomError> {
     }
     let total: f64 = weights.iter().sum();
     if total <= 0.0 {
-        return Err(GeomError::BadWeight { index: 0, value: 0.0 });
+        return Err(GeomError::BadWeight {
+            index: 0,
+            value: 0.0,
+        });
     }
     Ok(total)
 }

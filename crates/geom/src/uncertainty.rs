@@ -66,14 +66,24 @@ impl RegistrationUncertainty {
         let ones = vec![1.0; n];
         let w = weights.unwrap_or(&ones);
         if w.len() != n {
-            return Err(GeomError::LengthMismatch { from: n, to: w.len() });
+            return Err(GeomError::LengthMismatch {
+                from: n,
+                to: w.len(),
+            });
         }
-        if let Some((index, &value)) = w.iter().enumerate().find(|(_, w)| !w.is_finite() || **w < 0.0) {
+        if let Some((index, &value)) = w
+            .iter()
+            .enumerate()
+            .find(|(_, w)| !w.is_finite() || **w < 0.0)
+        {
             return Err(GeomError::BadWeight { index, value });
         }
         let total: f64 = w.iter().sum();
         if total <= 0.0 {
-            return Err(GeomError::BadWeight { index: 0, value: 0.0 });
+            return Err(GeomError::BadWeight {
+                index: 0,
+                value: 0.0,
+            });
         }
         let centroid = Point3::from(
             fiducials
@@ -85,7 +95,8 @@ impl RegistrationUncertainty {
         // Residual model: e_i ~ J_i x, J_i = [I, -[q_i]x], x = [dt; dw].
         let jac = |q: &Vector3| {
             let mut j = nalgebra::Matrix3x6::zeros();
-            j.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+            j.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&Matrix3::identity());
             j.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew(q)));
             j
         };
@@ -120,7 +131,8 @@ impl RegistrationUncertainty {
     pub fn covariance_at(&self, target: &Point3) -> Matrix3<f64> {
         let d = target - self.centroid;
         let mut j = nalgebra::Matrix3x6::zeros();
-        j.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+        j.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&Matrix3::identity());
         j.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew(&d)));
         j * self.covariance_at_centroid * j.transpose()
     }

@@ -1,6 +1,8 @@
 //! Synthetic ground truth for the geometry crate: frames, fits, registration,
 //! robust registration and uncertainty, with property tests for the invariants.
 
+#![allow(clippy::unwrap_used)] // a failed unwrap in a test is a failed test
+
 use geom::diagnose::{GeometryWarning, diagnose};
 use geom::fit::{fit_circle, fit_line, fit_plane};
 use geom::frame::{Kuka, abc_from_rotation, from_row_major, rotation_from_abc, to_row_major};
@@ -149,7 +151,11 @@ fn rotations_near_180_degrees() {
         let h = register::horn(&from, &to).unwrap();
         let s = register::svd(&from, &to).unwrap();
         assert!(max_abs_diff(&h, &truth) < 1e-8, "horn at {angle}");
-        assert!(max_abs_diff(&s, &truth) < 1e-7, "svd at {angle}: {}", max_abs_diff(&s, &truth));
+        assert!(
+            max_abs_diff(&s, &truth) < 1e-7,
+            "svd at {angle}: {}",
+            max_abs_diff(&s, &truth)
+        );
     }
 }
 
@@ -183,12 +189,19 @@ fn thousand_points_with_tracker_noise() {
     let mut r = rng(11);
     let truth = random_transform(&mut r);
     let from = random_points(&mut r, 1000, [15000.0, 2000.0, 1000.0]);
-    let to = add_noise(&mut r, &from.iter().map(|p| truth * p).collect::<Vec<_>>(), 0.015);
+    let to = add_noise(
+        &mut r,
+        &from.iter().map(|p| truth * p).collect::<Vec<_>>(),
+        0.015,
+    );
     let h = register::horn(&from, &to).unwrap();
     let res = register::residuals(&h, &from, &to);
     let rms = geom::fit::rms(&res);
     // 3D residual RMS of per-axis 15 um noise: sqrt(3) * 15 um * sqrt(1 - 2/N).
-    assert!((rms / (0.015 * 3f64.sqrt()) - 1.0).abs() < 0.08, "rms {rms}");
+    assert!(
+        (rms / (0.015 * 3f64.sqrt()) - 1.0).abs() < 0.08,
+        "rms {rms}"
+    );
 }
 
 #[test]
@@ -224,23 +237,44 @@ fn robust_mode_names_twenty_percent_outliers() {
         let mut r = rng(seed);
         let truth = random_transform(&mut r);
         let from = random_points(&mut r, n, [3000.0, 2000.0, 1000.0]);
-        let mut to = add_noise(&mut r, &from.iter().map(|p| truth * p).collect::<Vec<_>>(), 0.02);
+        let mut to = add_noise(
+            &mut r,
+            &from.iter().map(|p| truth * p).collect::<Vec<_>>(),
+            0.02,
+        );
         let bad: Vec<usize> = (0..n).filter(|i| i % 5 == 2).collect();
         for &i in &bad {
             let dir: [f64; 3] = UnitSphere.sample(&mut r);
             to[i] += Vector3::from(dir) * r.random_range(0.5..50.0);
         }
-        let fit = register::robust(&from, &to, &RobustOptions { sigma_mm: 0.02 * 2f64.sqrt(), ..Default::default() }).unwrap();
+        let fit = register::robust(
+            &from,
+            &to,
+            &RobustOptions {
+                sigma_mm: 0.02 * 2f64.sqrt(),
+                ..Default::default()
+            },
+        )
+        .unwrap();
         let found = fit.outliers();
         for i in &bad {
-            assert!(found.contains(i), "n={n}: outlier {i} missed; found {found:?}");
+            assert!(
+                found.contains(i),
+                "n={n}: outlier {i} missed; found {found:?}"
+            );
         }
         // False alarms at a 99.9 % threshold: at most a handful.
         let false_alarms = found.len() - bad.len();
-        assert!(false_alarms <= 1 + n / 200, "n={n}: {false_alarms} false alarms");
-        assert!(max_abs_diff(&fit.transform, &truth) < 0.05 , "n={n}");
+        assert!(
+            false_alarms <= 1 + n / 200,
+            "n={n}: {false_alarms} false alarms"
+        );
+        assert!(max_abs_diff(&fit.transform, &truth) < 0.05, "n={n}");
         // The plain fit is visibly pulled by the outliers.
-        assert!(max_abs_diff(&register::horn(&from, &to).unwrap(), &truth) > max_abs_diff(&fit.transform, &truth));
+        assert!(
+            max_abs_diff(&register::horn(&from, &to).unwrap(), &truth)
+                > max_abs_diff(&fit.transform, &truth)
+        );
     }
 }
 
@@ -249,7 +283,11 @@ fn robust_mode_is_repeatable_and_bounded() {
     let mut r = rng(9);
     let truth = random_transform(&mut r);
     let from = random_points(&mut r, 400, [3000.0, 2000.0, 1000.0]);
-    let mut to = add_noise(&mut r, &from.iter().map(|p| truth * p).collect::<Vec<_>>(), 0.02);
+    let mut to = add_noise(
+        &mut r,
+        &from.iter().map(|p| truth * p).collect::<Vec<_>>(),
+        0.02,
+    );
     for p in to.iter_mut().take(80) {
         *p += Vector3::new(5.0, 0.0, 0.0);
     }
@@ -269,24 +307,53 @@ fn robust_mode_reports_the_scale_of_sets_that_do_not_agree() {
     let mut r = rng(13);
     let from = random_points(&mut r, 20, [1000.0, 1000.0, 1000.0]);
     let to = random_points(&mut r, 20, [1000.0, 1000.0, 1000.0]);
-    let fit = register::robust(&from, &to, &RobustOptions { sigma_mm: 0.01, ..Default::default() }).unwrap();
+    let fit = register::robust(
+        &from,
+        &to,
+        &RobustOptions {
+            sigma_mm: 0.01,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     assert!(fit.scale_mm > 100.0 * 0.01, "scale {}", fit.scale_mm);
 }
 
 #[test]
 fn degenerate_sets() {
-    let line: Vec<Point3> = (0..5).map(|i| Point3::new(i as f64 * 100.0, 2.0 * i as f64, 0.0)).collect();
-    assert!(matches!(register::horn(&line, &line), Err(GeomError::Collinear { .. })));
+    let line: Vec<Point3> = (0..5)
+        .map(|i| Point3::new(i as f64 * 100.0, 2.0 * i as f64, 0.0))
+        .collect();
+    assert!(matches!(
+        register::horn(&line, &line),
+        Err(GeomError::Collinear { .. })
+    ));
     assert!(matches!(diagnose(&line), Err(GeomError::Collinear { .. })));
     let same = vec![Point3::new(1.0, 2.0, 3.0); 4];
-    assert!(matches!(register::horn(&same, &same), Err(GeomError::Coincident { .. })));
+    assert!(matches!(
+        register::horn(&same, &same),
+        Err(GeomError::Coincident { .. })
+    ));
     let two = vec![Point3::origin(), Point3::new(1.0, 0.0, 0.0)];
-    assert!(matches!(register::horn(&two, &two), Err(GeomError::TooFewPoints { .. })));
-    let three = vec![Point3::origin(), Point3::new(1.0, 0.0, 0.0), Point3::new(0.0, 1.0, 0.0)];
-    assert!(matches!(register::horn(&three, &three[..2]), Err(GeomError::LengthMismatch { .. })));
+    assert!(matches!(
+        register::horn(&two, &two),
+        Err(GeomError::TooFewPoints { .. })
+    ));
+    let three = vec![
+        Point3::origin(),
+        Point3::new(1.0, 0.0, 0.0),
+        Point3::new(0.0, 1.0, 0.0),
+    ];
+    assert!(matches!(
+        register::horn(&three, &three[..2]),
+        Err(GeomError::LengthMismatch { .. })
+    ));
     let mut nan = three.clone();
     nan[1].y = f64::NAN;
-    assert!(matches!(register::horn(&nan, &three), Err(GeomError::NotFinite { index: 1 })));
+    assert!(matches!(
+        register::horn(&nan, &three),
+        Err(GeomError::NotFinite { index: 1 })
+    ));
 }
 
 #[test]
@@ -298,16 +365,30 @@ fn diagnostics_warn_about_weak_layouts() {
     ];
     let d = diagnose(&paper).unwrap();
     assert!(d.warnings.contains(&GeometryWarning::ThreePoints));
-    assert!(d.warnings.iter().any(|w| matches!(w, GeometryWarning::NearlyCoplanar { .. })));
+    assert!(
+        d.warnings
+            .iter()
+            .any(|w| matches!(w, GeometryWarning::NearlyCoplanar { .. }))
+    );
     let text: Vec<String> = d.warnings.iter().map(|w| w.to_string()).collect();
     assert!(text.iter().any(|t| t.contains("measure at least 6 points")));
     assert!(text.iter().any(|t| t.contains("above and below")));
 
     let nearly_line: Vec<Point3> = (0..6)
-        .map(|i| Point3::new(i as f64 * 500.0, if i % 2 == 0 { 5.0 } else { -5.0 }, (i % 3) as f64 * 4.0))
+        .map(|i| {
+            Point3::new(
+                i as f64 * 500.0,
+                if i % 2 == 0 { 5.0 } else { -5.0 },
+                (i % 3) as f64 * 4.0,
+            )
+        })
         .collect();
     let d = diagnose(&nearly_line).unwrap();
-    assert!(d.warnings.iter().any(|w| matches!(w, GeometryWarning::NearlyCollinear { .. })));
+    assert!(
+        d.warnings
+            .iter()
+            .any(|w| matches!(w, GeometryWarning::NearlyCollinear { .. }))
+    );
 
     let mut r = rng(1);
     let good = random_points(&mut r, 12, [2000.0, 1500.0, 900.0]);
@@ -323,7 +404,11 @@ fn propagation_equals_fitzpatrick_for_isotropic_noise() {
         let fid = random_points(&mut r, n, [2000.0, 1500.0, 900.0]);
         let sigma = 0.01;
         let u = RegistrationUncertainty::isotropic(&fid, sigma).unwrap();
-        for target in [Point3::origin(), Point3::new(0.0, 30000.0, 0.0), Point3::new(4000.0, -3000.0, 2000.0)] {
+        for target in [
+            Point3::origin(),
+            Point3::new(0.0, 30000.0, 0.0),
+            Point3::new(4000.0, -3000.0, 2000.0),
+        ] {
             let a = u.rms_at(&target);
             let b = fitzpatrick_tre(&fid, sigma * 3f64.sqrt(), &target).unwrap();
             assert!((a / b - 1.0).abs() < 1e-9, "n={n}: {a} vs {b}");
@@ -357,18 +442,27 @@ fn prediction_is_honest_in_monte_carlo() {
     for _ in 0..trials {
         let f: Vec<Point3> = from
             .iter()
-            .map(|p| p + Vector3::new(std.sample(&mut r), std.sample(&mut r), std.sample(&mut r)).component_mul(&sig_from))
+            .map(|p| {
+                p + Vector3::new(std.sample(&mut r), std.sample(&mut r), std.sample(&mut r))
+                    .component_mul(&sig_from)
+            })
             .collect();
         let t: Vec<Point3> = to_true
             .iter()
-            .map(|p| p + Vector3::new(std.sample(&mut r), std.sample(&mut r), std.sample(&mut r)).component_mul(&sig_to))
+            .map(|p| {
+                p + Vector3::new(std.sample(&mut r), std.sample(&mut r), std.sample(&mut r))
+                    .component_mul(&sig_to)
+            })
             .collect();
         let est = register::horn(&f, &t).unwrap();
         sum2 += (est * Point3::new(0.0, 30000.0, 0.0) - far).norm_squared();
     }
     let measured = (sum2 / trials as f64).sqrt();
     let ratio = measured / u.rms_at(&far);
-    assert!((0.93..1.07).contains(&ratio), "measured/predicted = {ratio}");
+    assert!(
+        (0.93..1.07).contains(&ratio),
+        "measured/predicted = {ratio}"
+    );
 }
 
 #[test]
@@ -376,10 +470,17 @@ fn worst_corner_and_transform_covariance() {
     let mut r = rng(8);
     let fid = random_points(&mut r, 12, [2000.0, 1500.0, 900.0]);
     let u = RegistrationUncertainty::isotropic(&fid, 0.01).unwrap();
-    let (corner, worst) = u.worst_in_box(&Point3::new(-500.0, 0.0, 0.0), &Point3::new(4500.0, 30000.0, 3000.0));
+    let (corner, worst) = u.worst_in_box(
+        &Point3::new(-500.0, 0.0, 0.0),
+        &Point3::new(4500.0, 30000.0, 3000.0),
+    );
     assert!((corner.y - 30000.0).abs() < 1e-9);
     for _ in 0..200 {
-        let p = Point3::new(r.random_range(-500.0..4500.0), r.random_range(0.0..30000.0), r.random_range(0.0..3000.0));
+        let p = Point3::new(
+            r.random_range(-500.0..4500.0),
+            r.random_range(0.0..30000.0),
+            r.random_range(0.0..3000.0),
+        );
         assert!(u.rms_at(&p) <= worst + 1e-12);
     }
     // Translation sigma at the origin equals the TRE of the origin point.
@@ -393,7 +494,11 @@ fn fle_estimate_from_residuals() {
     let mut r = rng(17);
     let truth = random_transform(&mut r);
     let from = random_points(&mut r, 500, [2000.0, 1500.0, 900.0]);
-    let to = add_noise(&mut r, &from.iter().map(|p| truth * p).collect::<Vec<_>>(), 0.02);
+    let to = add_noise(
+        &mut r,
+        &from.iter().map(|p| truth * p).collect::<Vec<_>>(),
+        0.02,
+    );
     let h = register::horn(&from, &to).unwrap();
     let fle = fle_from_residuals(&register::residuals(&h, &from, &to)).unwrap();
     assert!((fle / (0.02 * 3f64.sqrt()) - 1.0).abs() < 0.06, "{fle}");
@@ -408,14 +513,25 @@ fn plane_fit_recovers_a_tilted_plane() {
     let rot = random_rotation(&mut r);
     let origin = Point3::new(100.0, -50.0, 900.0);
     let pts: Vec<Point3> = (0..40)
-        .map(|_| origin + rot * Vector3::new(r.random_range(-800.0..800.0), r.random_range(-800.0..800.0), 0.0))
+        .map(|_| {
+            origin
+                + rot
+                    * Vector3::new(
+                        r.random_range(-800.0..800.0),
+                        r.random_range(-800.0..800.0),
+                        0.0,
+                    )
+        })
         .collect();
     let noisy = add_noise(&mut r, &pts, 0.01);
     let fit = fit_plane(&noisy).unwrap();
     let n_true = rot * Vector3::z();
     assert!(fit.plane.normal.dot(&n_true).abs() > 1.0 - 1e-9);
     assert!(fit.rms_mm < 0.02 && fit.flatness_mm < 0.1 && fit.flatness_mm > fit.rms_mm);
-    assert!(matches!(fit_plane(&pts[..2]), Err(GeomError::TooFewPoints { .. })));
+    assert!(matches!(
+        fit_plane(&pts[..2]),
+        Err(GeomError::TooFewPoints { .. })
+    ));
     let line: Vec<Point3> = (0..4).map(|i| Point3::new(i as f64, 0.0, 0.0)).collect();
     assert!(matches!(fit_plane(&line), Err(GeomError::Collinear { .. })));
 }
@@ -426,7 +542,9 @@ fn line_fit_direction_and_straightness() {
     let pts: Vec<Point3> = (0..30)
         .map(|i| {
             let s = i as f64 * 1000.0;
-            Point3::new(10.0, 20.0, 30.0) + dir * s + Vector3::new(0.0, 0.0, 0.05 * (s / 30000.0 * 3.0).sin())
+            Point3::new(10.0, 20.0, 30.0)
+                + dir * s
+                + Vector3::new(0.0, 0.0, 0.05 * (s / 30000.0 * 3.0).sin())
         })
         .collect();
     let fit = fit_line(&pts).unwrap();
@@ -436,7 +554,13 @@ fn line_fit_direction_and_straightness() {
     assert!(matches!(fit_line(&same), Err(GeomError::Coincident { .. })));
 }
 
-fn arc_points(r: &mut ChaCha8Rng, radius: f64, arc_deg: f64, n: usize, sigma: f64) -> (Vec<Point3>, Point3, Vector3) {
+fn arc_points(
+    r: &mut ChaCha8Rng,
+    radius: f64,
+    arc_deg: f64,
+    n: usize,
+    sigma: f64,
+) -> (Vec<Point3>, Point3, Vector3) {
     let rot = random_rotation(r);
     let centre = Point3::new(500.0, -200.0, 1045.0);
     let start = r.random_range(0.0..360.0f64);
@@ -470,7 +594,10 @@ fn circle_fit_is_unbiased_on_short_arcs_where_kasa_is_not() {
     let (geo_mean, kasa_mean) = (geo / t, kasa / t);
     let standard_error = ((geo2 / t - geo_mean * geo_mean) / t).sqrt();
     assert!(kasa_mean < -15.0, "kasa bias {kasa_mean}");
-    assert!(geo_mean.abs() < 4.0 * standard_error, "geometric bias {geo_mean} (se {standard_error})");
+    assert!(
+        geo_mean.abs() < 4.0 * standard_error,
+        "geometric bias {geo_mean} (se {standard_error})"
+    );
 }
 
 #[test]
@@ -481,7 +608,11 @@ fn circle_fit_on_a_30_degree_arc_with_tracker_noise() {
     for _ in 0..100 {
         let (pts, centre, normal) = arc_points(&mut r, 2500.0, 30.0, 12, 0.02);
         let fit = fit_circle(&pts).unwrap();
-        assert!((fit.circle.centre - centre).norm() < 2.0, "{}", (fit.circle.centre - centre).norm());
+        assert!(
+            (fit.circle.centre - centre).norm() < 2.0,
+            "{}",
+            (fit.circle.centre - centre).norm()
+        );
         assert!((fit.circle.radius - 2500.0).abs() < 2.0);
         assert!(fit.circle.normal.dot(&normal).abs() > 1.0 - 1e-6);
         assert!((fit.arc_deg - 30.0).abs() < 0.05);
@@ -501,7 +632,10 @@ fn circle_fit_full_circle_and_exact_points() {
     let fit3 = fit_circle(&three).unwrap();
     assert!((fit3.circle.radius - 1800.0).abs() < 1e-6);
     let line: Vec<Point3> = (0..5).map(|i| Point3::new(i as f64, 0.0, 0.0)).collect();
-    assert!(matches!(fit_circle(&line), Err(GeomError::Collinear { .. })));
+    assert!(matches!(
+        fit_circle(&line),
+        Err(GeomError::Collinear { .. })
+    ));
 }
 
 #[test]

@@ -4,6 +4,8 @@
 //! the printed BASE2 Y values have most likely lost their minus signs, and the
 //! printed transform behaves as "BASE2 from BASE1" in frames mirrored in Y and Z.
 
+#![allow(clippy::unwrap_used)] // a failed unwrap in a test is a failed test
+
 use geom::{Point3, frame, register};
 use nalgebra::{Rotation3, Vector3};
 

@@ -27,12 +27,24 @@ fn main() -> Result<(), plot::PlotError> {
         "position error [mm]",
         &categories,
         &[
-            BarSeries { label: "before calibration", values: &before },
-            BarSeries { label: "after calibration", values: &after },
+            BarSeries {
+                label: "before calibration",
+                values: &before,
+            },
+            BarSeries {
+                label: "after calibration",
+                values: &after,
+            },
         ],
         &[
-            Limit { label: "tolerance +0.20 mm", value: 0.2 },
-            Limit { label: "tolerance -0.10 mm", value: -0.1 },
+            Limit {
+                label: "tolerance +0.20 mm",
+                value: 0.2,
+            },
+            Limit {
+                label: "tolerance -0.10 mm",
+                value: -0.1,
+            },
         ],
     )?;
 
@@ -49,10 +61,19 @@ fn main() -> Result<(), plot::PlotError> {
         "iteration",
         "value",
         &[
-            LineSeries { label: "cost [mm²]", points: &cost },
-            LineSeries { label: "step norm [mm]", points: &step },
+            LineSeries {
+                label: "cost [mm²]",
+                points: &cost,
+            },
+            LineSeries {
+                label: "step norm [mm]",
+                points: &step,
+            },
         ],
-        &[Limit { label: "stop threshold", value: 0.1 }],
+        &[Limit {
+            label: "stop threshold",
+            value: 0.1,
+        }],
     )?;
     println!("wrote {} and {}", bar.display(), line.display());
     Ok(())

@@ -64,8 +64,9 @@ use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::series::LineSeries as PathLine;
-use plotters::style::text_anchor::{HPos, Pos, VPos};
-use plotters::style::{FontStyle, FontTransform, register_font};
+use plotters::style::{FontStyle, register_font};
+
+mod text;
 
 /// Width of every chart, in pixels.
 const WIDTH: u32 = 1280;
@@ -194,8 +195,9 @@ pub enum PlotError {
 /// drawn as a dashed horizontal line. The legend lists the series and the
 /// limits by label.
 ///
-/// The y axis spans from `min(0, data, limits)` to `max(data, limits)` plus a
-/// little headroom. Category labels are written under the axis, horizontally
+/// The y axis spans from `min(0, data, limits)` to `max(0, data, limits)`,
+/// with 8 % headroom on each side that is not zero (bars start on the edge of
+/// the plot when all values have one sign). Category labels are written under the axis, horizontally
 /// when they fit, otherwise rotated and, when there are too many to show all,
 /// only every n-th one (with n a round number); over-long labels are shortened
 /// with "…".
@@ -208,7 +210,9 @@ pub enum PlotError {
 /// [`PlotError::LengthMismatch`] when a series has the wrong number of values,
 /// [`PlotError::NotFinite`] for a NaN or infinite value or limit,
 /// [`PlotError::Io`] when the file cannot be written, and
-/// [`PlotError::Draw`] when rendering fails.
+/// [`PlotError::Draw`] when rendering fails (including for values spanning a
+/// range too vast or too narrow to put on an axis, beyond about 1e150 or
+/// below about 1e-150).
 pub fn bar_chart(
     path: &Path,
     title: &str,
@@ -233,7 +237,8 @@ pub fn bar_chart(
     check_limits(limits)?;
     ensure_font()?;
 
-    let (mut lo, mut hi) = (0.0_f64, f64::NEG_INFINITY);
+    // Bars grow from zero, so zero is always in range.
+    let (mut lo, mut hi) = (0.0_f64, 0.0_f64);
     for v in series
         .iter()
         .flat_map(|s| s.values.iter())
@@ -242,10 +247,18 @@ pub fn bar_chart(
         lo = lo.min(*v);
         hi = hi.max(*v);
     }
-    let (y_lo, y_hi) = padded_range(lo, hi, true, HEADROOM);
+    let (y_lo, y_hi) = checked_range(padded_range(lo, hi, true, HEADROOM))?;
 
     write_atomically(path, |tmp| {
-        render_bar_chart(tmp, title, y_label, categories, series, limits, (y_lo, y_hi))
+        render_bar_chart(
+            tmp,
+            title,
+            y_label,
+            categories,
+            series,
+            limits,
+            (y_lo, y_hi),
+        )
     })
 }
 
@@ -264,7 +277,9 @@ pub fn bar_chart(
 /// [`PlotError::NoData`] when there is no series or no series has a point,
 /// [`PlotError::NotFinite`] for a NaN or infinite coordinate or limit,
 /// [`PlotError::Io`] when the file cannot be written, and
-/// [`PlotError::Draw`] when rendering fails.
+/// [`PlotError::Draw`] when rendering fails (including for values spanning a
+/// range too vast or too narrow to put on an axis, beyond about 1e150 or
+/// below about 1e-150).
 pub fn line_chart(
     path: &Path,
     title: &str,
@@ -294,11 +309,13 @@ pub fn line_chart(
     let points = || series.iter().flat_map(|s| s.points.iter());
     let (x_min, x_max) = min_max(points().map(|p| p.0));
     let (y_min, y_max) = min_max(points().map(|p| p.1).chain(limits.iter().map(|l| l.value)));
-    let x_range = padded_range(x_min, x_max, false, X_PADDING);
-    let y_range = padded_range(y_min, y_max, false, HEADROOM);
+    let x_range = checked_range(padded_range(x_min, x_max, false, X_PADDING))?;
+    let y_range = checked_range(padded_range(y_min, y_max, false, HEADROOM))?;
 
     write_atomically(path, |tmp| {
-        render_line_chart(tmp, title, x_label, y_label, series, limits, x_range, y_range)
+        render_line_chart(
+            tmp, title, x_label, y_label, series, limits, x_range, y_range,
+        )
     })
 }
 
@@ -334,23 +351,51 @@ fn min_max(values: impl Iterator<Item = f64>) -> (f64, f64) {
     })
 }
 
-/// Widens `[lo, hi]` by `fraction` of its span on each side (only above when
-/// `zero_based` and `lo == 0`, so bars start on the axis), and makes a
-/// degenerate range non-empty.
+/// Widens `[lo, hi]` by `fraction` of its span on each side and makes a
+/// degenerate range non-empty. With `zero_based` (bars, whose range always
+/// contains zero), a bound that is exactly zero stays there, so bars start on
+/// the edge of the plot.
 fn padded_range(lo: f64, hi: f64, zero_based: bool, fraction: f64) -> (f64, f64) {
-    let mut span = hi - lo;
-    if !(span > f64::EPSILON * hi.abs().max(lo.abs()).max(1.0)) {
-        // All values equal: give them some room, relative to their size.
-        span = if hi.abs() > 0.0 { hi.abs() } else { 1.0 };
-        if !(zero_based && lo == 0.0 && hi == 0.0) {
-            let mid = (lo + hi) / 2.0;
-            return (mid - span / 2.0, mid + span / 2.0);
-        }
-        return (0.0, span);
+    let span = hi - lo;
+    let magnitude = hi.abs().max(lo.abs());
+    if !(span > 0.0 && span > 1e-12 * magnitude) {
+        // All values (practically) equal: give them room relative to their size.
+        let half = if magnitude > 0.0 {
+            magnitude / 2.0
+        } else {
+            0.5
+        };
+        return if zero_based && magnitude == 0.0 {
+            (0.0, 2.0 * half)
+        } else {
+            (lo - half, hi + half)
+        };
     }
     let pad = span * fraction;
-    let lo = if zero_based && lo == 0.0 { 0.0 } else { lo - pad };
-    (lo, hi + pad)
+    let lo = if zero_based && lo == 0.0 {
+        0.0
+    } else {
+        lo - pad
+    };
+    let hi = if zero_based && hi == 0.0 {
+        0.0
+    } else {
+        hi + pad
+    };
+    (lo, hi)
+}
+
+/// Rejects axis ranges the drawing library cannot subdivide: spans that
+/// overflow to infinity or are too small to be told apart from zero.
+fn checked_range((lo, hi): (f64, f64)) -> Result<(f64, f64), PlotError> {
+    let span = hi - lo;
+    if (1e-150..=1e150).contains(&span) && lo.is_finite() && hi.is_finite() {
+        Ok((lo, hi))
+    } else {
+        Err(PlotError::Draw(format!(
+            "cannot draw an axis from {lo:e} to {hi:e}"
+        )))
+    }
 }
 
 // ---------------------------------------------------------------------------
@@ -413,7 +458,9 @@ fn write_atomically(
     result
 }
 
-fn draw_err<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> PlotError {
+pub(crate) fn draw_err<E: std::error::Error + Send + Sync>(
+    e: DrawingAreaErrorKind<E>,
+) -> PlotError {
     PlotError::Draw(e.to_string())
 }
 
@@ -421,38 +468,9 @@ fn draw_err<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> P
 // Layout shared by both charts
 // ---------------------------------------------------------------------------
 
-type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
-type Chart<'a, 'b> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
-
-fn font(size: f64) -> TextStyle<'static> {
-    TextStyle::from((FONT, size).into_font()).color(&BLACK)
-}
-
-fn text_width(area: &Area<'_>, text: &str, style: &TextStyle<'_>) -> Result<i32, PlotError> {
-    let (w, _) = area.estimate_text_size(text, style).map_err(draw_err)?;
-    Ok(i32::try_from(w).unwrap_or(i32::MAX))
-}
-
-/// Shortens `text` with a trailing "…" until it is at most `max_px` wide.
-fn fit_text(
-    area: &Area<'_>,
-    text: &str,
-    style: &TextStyle<'_>,
-    max_px: i32,
-) -> Result<String, PlotError> {
-    if text_width(area, text, style)? <= max_px {
-        return Ok(text.to_owned());
-    }
-    let mut chars: Vec<char> = text.chars().collect();
-    while !chars.is_empty() {
-        chars.pop();
-        let candidate: String = chars.iter().collect::<String>().trim_end().to_owned() + "…";
-        if text_width(area, &candidate, style)? <= max_px {
-            return Ok(candidate);
-        }
-    }
-    Ok("…".to_owned())
-}
+pub(crate) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
 #[derive(Clone, Copy)]
 enum Marker {
@@ -469,7 +487,7 @@ const MARKERS: [Marker; 4] = [
     Marker::Diamond,
 ];
 
-/// Draws a filled marker centred on a pixel position of the whole image.
+/// Draws a filled marker centred on a pixel of the whole image.
 fn draw_marker(
     area: &Area<'_>,
     (x, y): (i32, i32),
@@ -485,7 +503,11 @@ fn draw_marker(
             area.draw(&Rectangle::new([(x - s, y - s), (x + s, y + s)], style))
         }
         Marker::Triangle => area.draw(&Polygon::new(
-            vec![(x, y - size - 1), (x - size - 1, y + size), (x + size + 1, y + size)],
+            vec![
+                (x, y - size - 1),
+                (x - size - 1, y + size),
+                (x + size + 1, y + size),
+            ],
             style,
         )),
         Marker::Diamond => area.draw(&Polygon::new(
@@ -516,43 +538,52 @@ struct LegendEntry {
     label: String,
 }
 
+/// One legend row: its entries with their widths, and the row's width.
+type LegendRow = (Vec<(LegendEntry, i32)>, i32);
+
 const SWATCH_W: i32 = 28;
 const SWATCH_GAP: i32 = 8;
 const ENTRY_GAP: i32 = 28;
 
-/// Lays the legend out in centred rows; returns the rows as
-/// `(entries, row width)` with each entry's label already shortened.
-fn layout_legend(
-    area: &Area<'_>,
-    entries: Vec<LegendEntry>,
-) -> Result<Vec<(Vec<(LegendEntry, i32)>, i32)>, PlotError> {
-    let style = font(LEGEND_SIZE);
+/// Lays the legend out in rows (at most [`LEGEND_MAX_ROWS`], the last one
+/// ending in "(+N more)" when entries do not fit), shortening long labels.
+fn layout_legend(entries: Vec<LegendEntry>) -> Result<Vec<LegendRow>, PlotError> {
     let max_row = WIDTH as i32 - 2 * OUTER_MARGIN;
     let total = entries.len();
-    let mut rows: Vec<(Vec<(LegendEntry, i32)>, i32)> = Vec::new();
+    let mut rows: Vec<LegendRow> = Vec::new();
     let mut row: Vec<(LegendEntry, i32)> = Vec::new();
     let mut row_w = 0;
     for (i, mut entry) in entries.into_iter().enumerate() {
-        entry.label = fit_text(area, &entry.label, &style, LEGEND_LABEL_MAX_PX)?;
-        let w = SWATCH_W + SWATCH_GAP + text_width(area, &entry.label, &style)?;
-        let needed = if row.is_empty() { w } else { row_w + ENTRY_GAP + w };
+        entry.label = text::fit(&entry.label, LEGEND_SIZE, LEGEND_LABEL_MAX_PX)?;
+        let w = SWATCH_W + SWATCH_GAP + text::width(&entry.label, LEGEND_SIZE)?;
+        let needed = if row.is_empty() {
+            w
+        } else {
+            row_w + ENTRY_GAP + w
+        };
         if needed > max_row && !row.is_empty() {
             rows.push((std::mem::take(&mut row), row_w));
             if rows.len() == LEGEND_MAX_ROWS {
                 // Out of room: say how many entries were left out.
                 if let Some((last, last_w)) = rows.last_mut() {
-                    let more = LegendEntry {
-                        swatch: Swatch::None,
-                        label: format!("(+{} more)", total - i),
-                    };
-                    let more_w = text_width(area, &more.label, &style)?;
+                    let mut left_out = total - i;
+                    let more_w = text::width(&format!("(+{} more)", total), LEGEND_SIZE)?;
                     while *last_w + ENTRY_GAP + more_w > max_row && last.len() > 1 {
                         if let Some((_, w)) = last.pop() {
                             *last_w -= ENTRY_GAP + w;
+                            left_out += 1;
                         }
                     }
+                    let label = format!("(+{left_out} more)");
+                    let more_w = text::width(&label, LEGEND_SIZE)?;
                     *last_w += ENTRY_GAP + more_w;
-                    last.push((more, more_w));
+                    last.push((
+                        LegendEntry {
+                            swatch: Swatch::None,
+                            label,
+                        },
+                        more_w,
+                    ));
                 }
                 return Ok(rows);
             }
@@ -568,28 +599,23 @@ fn layout_legend(
     Ok(rows)
 }
 
-fn draw_legend(
-    area: &Area<'_>,
-    rows: &[(Vec<(LegendEntry, i32)>, i32)],
-    top: i32,
-) -> Result<(), PlotError> {
-    let style = font(LEGEND_SIZE).pos(Pos::new(HPos::Left, VPos::Center));
+/// Draws the legend rows, centred, starting at pixel row `top`.
+fn draw_legend(area: &Area<'_>, rows: &[LegendRow], top: i32) -> Result<(), PlotError> {
+    let style = text::Style::new(LEGEND_SIZE).anchor(text::Along::Start, text::Across::Middle);
     for (r, (entries, row_w)) in rows.iter().enumerate() {
         let cy = top + LEGEND_ROW_HEIGHT * r as i32 + LEGEND_ROW_HEIGHT / 2;
         let mut x = (WIDTH as i32 - row_w) / 2;
         for (entry, w) in entries {
-            match entry.swatch {
-                Swatch::None => {
-                    area.draw_text(&entry.label, &style, (x, cy)).map_err(draw_err)?;
-                    x += w + ENTRY_GAP;
-                    continue;
-                }
-                Swatch::Bar(c) => area
-                    .draw(&Rectangle::new(
+            let text_x = match entry.swatch {
+                Swatch::None => x,
+                Swatch::Bar(c) => {
+                    area.draw(&Rectangle::new(
                         [(x + 4, cy - 8), (x + SWATCH_W - 4, cy + 8)],
                         c.filled(),
                     ))
-                    .map_err(draw_err)?,
+                    .map_err(draw_err)?;
+                    x + SWATCH_W + SWATCH_GAP
+                }
                 Swatch::Line(c, m) => {
                     area.draw(&PathElement::new(
                         vec![(x, cy), (x + SWATCH_W, cy)],
@@ -597,6 +623,7 @@ fn draw_legend(
                     ))
                     .map_err(draw_err)?;
                     draw_marker(area, (x + SWATCH_W / 2, cy), m, 4, c)?;
+                    x + SWATCH_W + SWATCH_GAP
                 }
                 Swatch::Limit(c) => {
                     for seg in 0..3 {
@@ -607,14 +634,10 @@ fn draw_legend(
                         ))
                         .map_err(draw_err)?;
                     }
+                    x + SWATCH_W + SWATCH_GAP
                 }
-            }
-            area.draw_text(
-                &entry.label,
-                &style,
-                (x + SWATCH_W + SWATCH_GAP, cy),
-            )
-            .map_err(draw_err)?;
+            };
+            text::draw(area, &entry.label, style, (text_x, cy))?;
             x += w + ENTRY_GAP;
         }
     }
@@ -630,13 +653,12 @@ fn draw_header<'a>(
 ) -> Result<Area<'a>, PlotError> {
     let mut y = OUTER_MARGIN;
     if !title.is_empty() {
-        let style = font(TITLE_SIZE).pos(Pos::new(HPos::Center, VPos::Top));
-        let title = fit_text(root, title, &style, WIDTH as i32 - 2 * OUTER_MARGIN)?;
-        root.draw_text(&title, &style, (WIDTH as i32 / 2, y + 4))
-            .map_err(draw_err)?;
-        y += TITLE_SIZE as i32 + 12;
+        let style = text::Style::new(TITLE_SIZE).anchor(text::Along::Middle, text::Across::Top);
+        let title = text::fit(title, TITLE_SIZE, WIDTH as i32 - 2 * OUTER_MARGIN)?;
+        text::draw(root, &title, style, (WIDTH as i32 / 2, y))?;
+        y += TITLE_SIZE as i32 + 10;
     }
-    let rows = layout_legend(root, entries)?;
+    let rows = layout_legend(entries)?;
     draw_legend(root, &rows, y)?;
     y += LEGEND_ROW_HEIGHT * rows.len() as i32 + 4;
     let (_, rest) = root.split_vertically(y);
@@ -669,7 +691,7 @@ fn draw_limits(
     Ok(())
 }
 
-/// Formats y tick labels with just enough decimals for the tick spacing.
+/// Formats tick labels with just enough decimals for the tick spacing.
 fn tick_formatter(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
     let step = (hi - lo) / 10.0;
     let decimals = if step > 0.0 {
@@ -680,11 +702,18 @@ fn tick_formatter(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
     let large = hi.abs().max(lo.abs()) >= 1e7;
     move |v: &f64| {
         if large {
-            return format!("{v:.2e}");
+            return if *v == 0.0 {
+                "0".to_owned()
+            } else {
+                format!("{v:.2e}")
+            };
         }
         let s = format!("{v:.decimals$}");
         // Avoid "-0.00" for values that round to zero.
-        if s.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+        if s.trim_start_matches('-')
+            .chars()
+            .all(|c| c == '0' || c == '.')
+        {
             s.trim_start_matches('-').to_owned()
         } else {
             s
@@ -694,17 +723,104 @@ fn tick_formatter(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
 
 /// Width of the area left of the plot: tick labels, tick marks and the
 /// rotated axis description.
-fn y_label_area(
-    area: &Area<'_>,
-    fmt: &dyn Fn(&f64) -> String,
-    (lo, hi): (f64, f64),
-) -> Result<u32, PlotError> {
-    let style = font(TICK_SIZE);
+fn y_label_area(fmt: &dyn Fn(&f64) -> String, (lo, hi): (f64, f64)) -> Result<u32, PlotError> {
     let mut widest = 0;
     for v in [lo, hi, (lo + hi) / 2.0, lo + (hi - lo) * 0.9] {
-        widest = widest.max(text_width(area, &fmt(&v), &style)?);
+        widest = widest.max(text::width(&fmt(&v), TICK_SIZE)?);
     }
-    Ok(u32::try_from(widest).unwrap_or(0) + DESC_SIZE as u32 + 34)
+    Ok(u32::try_from(widest).unwrap_or(0) + TICK_GAP as u32 + DESC_SIZE as u32 + 16)
+}
+
+/// Gap between an axis and its tick labels (tick mark included), in pixels.
+const TICK_GAP: i32 = 9;
+
+/// Axis text of a chart.
+struct Axes<'f> {
+    /// Formatter of the x tick labels; `None` leaves the x axis unlabelled
+    /// (the bar chart writes its category labels itself).
+    x_ticks: Option<&'f dyn Fn(&f64) -> String>,
+    x_desc: &'f str,
+    y_ticks: &'f dyn Fn(&f64) -> String,
+    y_desc: &'f str,
+    x_range: (f64, f64),
+    y_range: (f64, f64),
+}
+
+/// Draws grid, axes and tick marks with plotters, then the tick labels and
+/// axis descriptions with [`text`].
+fn draw_axes(root: &Area<'_>, chart: &mut Chart<'_, '_>, axes: &Axes<'_>) -> Result<(), PlotError> {
+    // plotters picks the tick values; record them through the formatters and
+    // let it draw empty labels.
+    let xs = std::cell::RefCell::new(Vec::new());
+    let ys = std::cell::RefCell::new(Vec::new());
+    let record_x = |v: &f64| {
+        xs.borrow_mut().push(*v);
+        String::new()
+    };
+    let record_y = |v: &f64| {
+        ys.borrow_mut().push(*v);
+        String::new()
+    };
+    let mut mesh = chart.configure_mesh();
+    if axes.x_ticks.is_some() {
+        mesh.x_labels(12).x_label_formatter(&record_x);
+    } else {
+        mesh.disable_x_mesh().x_labels(0);
+    }
+    mesh.y_labels(10)
+        .y_label_formatter(&record_y)
+        .label_style((FONT, TICK_SIZE))
+        .set_all_tick_mark_size(5)
+        .max_light_lines(1)
+        .light_line_style(RGBColor(242, 242, 242))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .axis_style(BLACK.stroke_width(1))
+        .draw()
+        .map_err(draw_err)?;
+
+    let (x_lo, x_hi) = axes.x_range;
+    let (y_lo, y_hi) = axes.y_range;
+    let (left, bottom) = chart.backend_coord(&(x_lo, y_lo));
+    let (right, top) = chart.backend_coord(&(x_hi, y_hi));
+
+    let mut ys = ys.into_inner();
+    ys.sort_by(f64::total_cmp);
+    ys.dedup();
+    let style = text::Style::new(TICK_SIZE).anchor(text::Along::End, text::Across::Middle);
+    for v in ys {
+        let y = chart.backend_coord(&(x_lo, v)).1;
+        text::draw(root, &(axes.y_ticks)(&v), style, (left - TICK_GAP, y))?;
+    }
+    if let Some(fmt) = axes.x_ticks {
+        let mut xs = xs.into_inner();
+        xs.sort_by(f64::total_cmp);
+        xs.dedup();
+        let style = text::Style::new(TICK_SIZE).anchor(text::Along::Middle, text::Across::Top);
+        for v in xs {
+            let x = chart.backend_coord(&(v, y_lo)).0;
+            text::draw(root, &fmt(&v), style, (x, bottom + TICK_GAP))?;
+        }
+    }
+
+    if !axes.y_desc.is_empty() {
+        let style = text::Style::new(DESC_SIZE)
+            .anchor(text::Along::Middle, text::Across::Top)
+            .up();
+        let desc = text::fit(axes.y_desc, DESC_SIZE, bottom - top)?;
+        text::draw(
+            root,
+            &desc,
+            style,
+            (CHART_MARGIN_LEFT as i32, (top + bottom) / 2),
+        )?;
+    }
+    if !axes.x_desc.is_empty() {
+        let style = text::Style::new(DESC_SIZE).anchor(text::Along::Middle, text::Across::Top);
+        let desc = text::fit(axes.x_desc, DESC_SIZE, right - left)?;
+        let y = bottom + TICK_GAP + TICK_SIZE as i32 + 10;
+        text::draw(root, &desc, style, ((left + right) / 2, y))?;
+    }
+    Ok(())
 }
 
 fn series_colour(i: usize) -> RGBColor {
@@ -725,34 +841,29 @@ struct CategoryLabels {
     area_height: u32,
 }
 
-fn layout_categories(
-    root: &Area<'_>,
-    categories: &[String],
-    y_area: u32,
-) -> Result<CategoryLabels, PlotError> {
-    let style = font(TICK_SIZE);
+fn layout_categories(categories: &[String], y_area: u32) -> Result<CategoryLabels, PlotError> {
     let plot_w = f64::from(WIDTH - CHART_MARGIN_LEFT - CHART_MARGIN_RIGHT - y_area);
     let slot = plot_w / categories.len() as f64;
     let mut max_w = 0;
     let mut texts = Vec::with_capacity(categories.len());
     for c in categories {
-        let t = fit_text(root, c, &style, CATEGORY_LABEL_MAX_PX)?;
-        max_w = max_w.max(text_width(root, &t, &style)?);
+        let t = text::fit(c, TICK_SIZE, CATEGORY_LABEL_MAX_PX)?;
+        max_w = max_w.max(text::width(&t, TICK_SIZE)?);
         texts.push(t);
     }
-    let line_h = TICK_SIZE as i32 + 2;
+    let line_h = TICK_SIZE as i32;
     if f64::from(max_w + 10) <= slot {
         return Ok(CategoryLabels {
             texts,
             rotated: false,
             step: 1,
-            area_height: (line_h + 14) as u32,
+            area_height: (TICK_GAP + line_h + 8) as u32,
         });
     }
     // Rotated labels need about a line height (plus a gap) of axis each;
     // round the step up to 1, 2, 5, 10, 20, 50, … so the labels are regular.
-    let needed = (f64::from(line_h + 6) / slot).ceil().max(1.0) as usize;
-    let mut step = 1;
+    let needed = (f64::from(line_h + 4) / slot).ceil().max(1.0) as usize;
+    let mut step = needed;
     'outer: for magnitude in [1, 10, 100, 1_000, 10_000, 100_000, 1_000_000] {
         for m in [1, 2, 5] {
             if m * magnitude >= needed {
@@ -761,17 +872,15 @@ fn layout_categories(
             }
         }
     }
-    let step = step.max(needed);
-    let shown_w = texts
-        .iter()
-        .step_by(step)
-        .map(|t| text_width(root, t, &style))
-        .try_fold(0, |acc, w| w.map(|w| acc.max(w)))?;
+    let mut shown_w = 0;
+    for t in texts.iter().step_by(step) {
+        shown_w = shown_w.max(text::width(t, TICK_SIZE)?);
+    }
     Ok(CategoryLabels {
         texts,
         rotated: true,
         step,
-        area_height: (shown_w + 16) as u32,
+        area_height: (TICK_GAP + shown_w + 6) as u32,
     })
 }
 
@@ -798,8 +907,8 @@ fn render_bar_chart(
         .collect();
     let body = draw_header(&root, title, entries)?;
     let fmt = tick_formatter(y_lo, y_hi);
-    let y_area = y_label_area(&root, &fmt, (y_lo, y_hi))?;
-    let labels = layout_categories(&root, categories, y_area)?;
+    let y_area = y_label_area(&fmt, (y_lo, y_hi))?;
+    let labels = layout_categories(categories, y_area)?;
 
     let n = categories.len() as f64;
     let mut chart = ChartBuilder::on(&body)
@@ -811,22 +920,18 @@ fn render_bar_chart(
         .y_label_area_size(y_area)
         .build_cartesian_2d(0.0..n, y_lo..y_hi)
         .map_err(draw_err)?;
-
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        .x_labels(0)
-        .y_labels(10)
-        .y_desc(y_label)
-        .y_label_formatter(&fmt)
-        .label_style(font(TICK_SIZE))
-        .axis_desc_style(font(DESC_SIZE))
-        .max_light_lines(1)
-        .light_line_style(RGBColor(242, 242, 242))
-        .bold_line_style(RGBColor(215, 215, 215))
-        .axis_style(BLACK.stroke_width(1))
-        .draw()
-        .map_err(draw_err)?;
+    draw_axes(
+        &root,
+        &mut chart,
+        &Axes {
+            x_ticks: None,
+            x_desc: "",
+            y_ticks: &fmt,
+            y_desc: y_label,
+            x_range: (0.0, n),
+            y_range: (y_lo, y_hi),
+        },
+    )?;
 
     // Bars: each group fills 80 % of its category slot.
     let bar_w = 0.8 / series.len() as f64;
@@ -848,27 +953,22 @@ fn render_bar_chart(
 
     // Category labels and their ticks, in whole-image pixel coordinates.
     let axis_y = chart.backend_coord(&(0.0, y_lo)).1;
-    let (style, transform_shift) = if labels.rotated {
-        // Rotate270 turns the text to read bottom-to-top; with a right/top
-        // anchor the end of the label sits just under its tick.
-        (
-            font(TICK_SIZE)
-                .transform(FontTransform::Rotate270)
-                .pos(Pos::new(HPos::Right, VPos::Top)),
-            -(TICK_SIZE as i32) / 2,
-        )
+    let style = if labels.rotated {
+        // Reading bottom to top, ending just under the tick.
+        text::Style::new(TICK_SIZE)
+            .anchor(text::Along::End, text::Across::Middle)
+            .up()
     } else {
-        (font(TICK_SIZE).pos(Pos::new(HPos::Center, VPos::Top)), 0)
+        text::Style::new(TICK_SIZE).anchor(text::Along::Middle, text::Across::Top)
     };
-    for (i, text) in labels.texts.iter().enumerate().step_by(labels.step) {
+    for (i, label) in labels.texts.iter().enumerate().step_by(labels.step) {
         let x = chart.backend_coord(&(i as f64 + 0.5, y_lo)).0;
         root.draw(&PathElement::new(
             vec![(x, axis_y), (x, axis_y + 5)],
             BLACK.stroke_width(1),
         ))
         .map_err(draw_err)?;
-        root.draw_text(text, &style, (x + transform_shift, axis_y + 9))
-            .map_err(draw_err)?;
+        text::draw(&root, label, style, (x, axis_y + TICK_GAP))?;
     }
 
     drop(chart);
@@ -905,34 +1005,36 @@ fn render_line_chart(
     let body = draw_header(&root, title, entries)?;
     let x_fmt = tick_formatter(x_lo, x_hi);
     let y_fmt = tick_formatter(y_lo, y_hi);
-    let y_area = y_label_area(&root, &y_fmt, (y_lo, y_hi))?;
+    let y_area = y_label_area(&y_fmt, (y_lo, y_hi))?;
+    let x_area = TICK_GAP as u32
+        + TICK_SIZE as u32
+        + if x_label.is_empty() {
+            8
+        } else {
+            10 + DESC_SIZE as u32 + 6
+        };
 
     let mut chart = ChartBuilder::on(&body)
         .margin_left(CHART_MARGIN_LEFT)
         .margin_right(CHART_MARGIN_RIGHT)
         .margin_top(CHART_MARGIN_TOP)
         .margin_bottom(CHART_MARGIN_BOTTOM)
-        .x_label_area_size(TICK_SIZE as u32 + DESC_SIZE as u32 + 22)
+        .x_label_area_size(x_area)
         .y_label_area_size(y_area)
         .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)
         .map_err(draw_err)?;
-
-    chart
-        .configure_mesh()
-        .x_labels(12)
-        .y_labels(10)
-        .x_desc(x_label)
-        .y_desc(y_label)
-        .x_label_formatter(&x_fmt)
-        .y_label_formatter(&y_fmt)
-        .label_style(font(TICK_SIZE))
-        .axis_desc_style(font(DESC_SIZE))
-        .max_light_lines(1)
-        .light_line_style(RGBColor(242, 242, 242))
-        .bold_line_style(RGBColor(215, 215, 215))
-        .axis_style(BLACK.stroke_width(1))
-        .draw()
-        .map_err(draw_err)?;
+    draw_axes(
+        &root,
+        &mut chart,
+        &Axes {
+            x_ticks: Some(&x_fmt),
+            x_desc: x_label,
+            y_ticks: &y_fmt,
+            y_desc: y_label,
+            x_range: (x_lo, x_hi),
+            y_range: (y_lo, y_hi),
+        },
+    )?;
 
     draw_limits(&mut chart, limits, (x_lo, x_hi))?;
     for (i, s) in series.iter().enumerate() {
@@ -948,7 +1050,13 @@ fn render_line_chart(
         let size = if s.points.len() > 200 { 2 } else { 5 };
         for p in s.points {
             let px = chart.backend_coord(p);
-            draw_marker(&root, px, MARKERS[i % MARKERS.len()], size, series_colour(i))?;
+            draw_marker(
+                &root,
+                px,
+                MARKERS[i % MARKERS.len()],
+                size,
+                series_colour(i),
+            )?;
         }
     }
 
@@ -967,6 +1075,8 @@ mod tests {
         assert!((hi - 10.8).abs() < 1e-9);
         let (lo, hi) = padded_range(-2.0, 8.0, true, HEADROOM);
         assert!(lo < -2.0 && hi > 8.0);
+        let (lo, hi) = padded_range(-4.0, 0.0, true, HEADROOM);
+        assert!(lo < -4.0 && hi == 0.0);
     }
 
     #[test]

@@ -1,2 +1,84 @@
-//! CLI.
-fn main() {}
+//! `tandem`: the command line of the Tandem cell controller.
+//!
+//! Glue only: parse arguments, call the library crates, print reports, map
+//! errors to exit codes (2 for bad input such as a malformed file, 1 for any
+//! other failure). The work lives in `geom`, `calib` and `plot`.
+
+mod bench;
+mod calib_cmd;
+mod plots;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Tandem: open cell controller for dual-robot aircraft drilling and riveting.
+#[derive(Debug, Parser)]
+#[command(name = "tandem", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Laser-tracker calibration: base frames, robot pair, rail, validation.
+    #[command(subcommand)]
+    Calib(calib_cmd::CalibCommand),
+    /// Benchmarks that print measured figures.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+}
+
+/// An error and the exit code it maps to.
+#[derive(Debug)]
+pub struct Failure {
+    /// 2 for bad input, 1 otherwise.
+    pub code: u8,
+    /// One line.
+    pub message: String,
+}
+
+impl Failure {
+    /// Bad input: a file, a value, a layout that cannot give a result.
+    pub fn input(message: impl std::fmt::Display) -> Self {
+        Failure {
+            code: 2,
+            message: message.to_string(),
+        }
+    }
+
+    /// Anything else (an output that cannot be written, a plot that fails).
+    pub fn other(message: impl std::fmt::Display) -> Self {
+        Failure {
+            code: 1,
+            message: message.to_string(),
+        }
+    }
+}
+
+impl From<calib::CalibError> for Failure {
+    fn from(e: calib::CalibError) -> Self {
+        match e {
+            calib::CalibError::Write { .. } => Failure::other(e),
+            _ => Failure::input(e),
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Calib(c) => calib_cmd::run(c),
+        Command::Bench(b) => bench::run(b),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => {
+            // One line, whatever the error's own formatting.
+            let line = f.message.replace('\n', " ");
+            eprintln!("error: {line}");
+            ExitCode::from(f.code)
+        }
+    }
+}

@@ -1,0 +1,383 @@
+//! `tandem calib ...`: argument parsing and printing for the calibration workflows.
+
+use std::path::{Path, PathBuf};
+
+use calib::base::{BaseInput, calibrate_base};
+use calib::calfile::{CalibrationFile, FORMAT, InstrumentRecord, VERSION, rows};
+use calib::instrument::{DEFAULT_RANGE_M, TrackerModel};
+use calib::pair::{PairOptions, Workspace, calibrate_pair};
+use calib::rail::calibrate_rail;
+use calib::report;
+use calib::session::{calibrate_session, pair_record, robot_record};
+use calib::tracker::read_tracker_file;
+use calib::validate::validate;
+use clap::{Args, Subcommand};
+use geom::Point3;
+use geom::fit::{fit_circle, fit_plane};
+
+use crate::{Failure, plots};
+
+/// Calibration commands.
+#[derive(Debug, Subcommand)]
+pub enum CalibCommand {
+    /// One robot's base frame in the tracker's frame (plane, A1 circle, X point).
+    Base {
+        /// Points on the base mounting plane.
+        #[arg(long)]
+        plane: PathBuf,
+        /// Flange target while only A1 turns.
+        #[arg(long)]
+        circle: PathBuf,
+        /// Mounting-hole point with the robot at Y = 0 (repeats are averaged).
+        #[arg(long = "x-point")]
+        x_point: PathBuf,
+        #[command(flatten)]
+        out: Output,
+    },
+    /// base1_from_base2 from common points measured in both base frames.
+    Pair {
+        /// Common points in BASE1.
+        #[arg(long)]
+        base1: PathBuf,
+        /// The same points, by name, in BASE2.
+        #[arg(long)]
+        base2: PathBuf,
+        /// Reject outliers (least median of squares, then refit) and name them.
+        #[arg(long)]
+        robust: bool,
+        /// Box in BASE1 for the worst predicted error: xmin,ymin,zmin,xmax,ymax,zmax (mm).
+        #[arg(long, value_parser = parse_box)]
+        workspace: Option<Workspace>,
+        #[command(flatten)]
+        noise: Noise,
+        /// Also write a calibration file with this transform.
+        #[arg(long = "out")]
+        out_file: Option<PathBuf>,
+        #[command(flatten)]
+        out: Output,
+    },
+    /// The rail (seventh axis) direction and straightness.
+    Rail {
+        /// One target measured at several rail positions, in travel order.
+        #[arg(long)]
+        points: PathBuf,
+        #[command(flatten)]
+        out: Output,
+    },
+    /// The coincidence test (paper's Fig. 7) and ISO 9283 figures.
+    Validate {
+        /// Robot 1's attained points in BASE1.
+        #[arg(long)]
+        base1: PathBuf,
+        /// Robot 2's attained points, by name, in BASE2.
+        #[arg(long)]
+        base2: PathBuf,
+        /// Calibration file giving base1_from_base2.
+        #[arg(long)]
+        calibration: PathBuf,
+        #[command(flatten)]
+        out: Output,
+    },
+    /// Everything, from a folder of tracker files named as `tandem sim tracker-session` writes them.
+    Session {
+        /// The folder.
+        dir: PathBuf,
+        /// Reject outliers among the common points.
+        #[arg(long)]
+        robust: bool,
+        /// Box in BASE1 for the worst predicted error: xmin,ymin,zmin,xmax,ymax,zmax (mm).
+        #[arg(long, value_parser = parse_box)]
+        workspace: Option<Workspace>,
+        #[command(flatten)]
+        noise: Noise,
+        /// Write the calibration file here.
+        #[arg(long = "out")]
+        out_file: Option<PathBuf>,
+        /// Print the report as one JSON document.
+        #[arg(long)]
+        json: bool,
+        /// Draw the charts (pair residuals, coincidence errors, rails) into this folder.
+        #[arg(long = "plot-dir")]
+        plot_dir: Option<PathBuf>,
+    },
+}
+
+/// Report format options shared by the commands.
+#[derive(Debug, Args)]
+pub struct Output {
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Draw the residuals or errors into this PNG file.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+/// The point noise assumed for predictions.
+#[derive(Debug, Args)]
+pub struct Noise {
+    /// Per-axis standard deviation of one measured point, in each file (mm).
+    /// Default: the AT500's MPE at --tracker-range-m, read as 2 sigma.
+    #[arg(long = "sigma-mm")]
+    sigma_mm: Option<f64>,
+    /// Typical tracker range for the default noise (m).
+    #[arg(long = "tracker-range-m", default_value_t = DEFAULT_RANGE_M)]
+    range_m: f64,
+    /// Instrument name recorded in the calibration file.
+    #[arg(long)]
+    instrument: Option<String>,
+}
+
+impl Noise {
+    fn resolve(&self) -> Result<(f64, String), Failure> {
+        let tracker = TrackerModel::at500();
+        if !(self.range_m.is_finite() && self.range_m >= 0.0) {
+            return Err(Failure::input(format!(
+                "--tracker-range-m: {} is not a range in metres",
+                self.range_m
+            )));
+        }
+        let sigma = match self.sigma_mm {
+            Some(s) if s.is_finite() && s > 0.0 => s,
+            Some(s) => {
+                return Err(Failure::input(format!(
+                    "--sigma-mm: {s} is not a positive number"
+                )));
+            }
+            None => tracker.isotropic_sigma_mm(self.range_m),
+        };
+        let name = match (&self.instrument, self.sigma_mm) {
+            (Some(n), _) => n.clone(),
+            (None, Some(s)) => format!("laser tracker, {s} mm per axis"),
+            (None, None) => format!("{} at {} m", tracker.name, self.range_m),
+        };
+        Ok((sigma, name))
+    }
+}
+
+fn parse_box(s: &str) -> Result<Workspace, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| {
+            t.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("\"{t}\" is not a number"))
+        })
+        .collect::<Result<_, _>>()?;
+    let [x0, y0, z0, x1, y1, z1] = v[..] else {
+        return Err(format!(
+            "expected 6 numbers xmin,ymin,zmin,xmax,ymax,zmax, got {}",
+            v.len()
+        ));
+    };
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err("numbers must be finite".into());
+    }
+    if x0 > x1 || y0 > y1 || z0 > z1 {
+        return Err("each min must be at most its max".into());
+    }
+    Ok(Workspace {
+        min: Point3::new(x0, y0, z0),
+        max: Point3::new(x1, y1, z1),
+    })
+}
+
+fn read(path: &Path) -> Result<(String, Vec<calib::tracker::TrackerPoint>), Failure> {
+    Ok((
+        path.display().to_string(),
+        read_tracker_file(path).map_err(Failure::input)?,
+    ))
+}
+
+fn print_json(v: &serde_json::Value) {
+    println!("{}", serde_json::to_string_pretty(v).unwrap_or_default());
+}
+
+fn now_rfc3339() -> String {
+    humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string()
+}
+
+/// Runs one calibration command.
+pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
+    match cmd {
+        CalibCommand::Base {
+            plane,
+            circle,
+            x_point,
+            out,
+        } => {
+            let (pf, pp) = read(&plane)?;
+            let (cf, cp) = read(&circle)?;
+            let (xf, xp) = read(&x_point)?;
+            let r = calibrate_base(&BaseInput {
+                plane: (&pf, &pp),
+                circle: (&cf, &cp),
+                x_point: (&xf, &xp),
+            })?;
+            if let Some(path) = &out.plot {
+                let pos = |v: &[calib::tracker::TrackerPoint]| {
+                    v.iter().map(|p| p.position).collect::<Vec<_>>()
+                };
+                let plane_res = fit_plane(&pos(&pp))
+                    .map(|f| f.residuals_mm)
+                    .unwrap_or_default();
+                let circle_res = fit_circle(&pos(&cp))
+                    .map(|f| f.radial_residuals_mm)
+                    .unwrap_or_default();
+                plots::base(path, &r, &plane_res, &circle_res)?;
+            }
+            if out.json {
+                print_json(&report::base_json(&r));
+            } else {
+                print!("{}", report::base_text(&r));
+            }
+        }
+        CalibCommand::Pair {
+            base1,
+            base2,
+            robust,
+            workspace,
+            noise,
+            out_file,
+            out,
+        } => {
+            let (sigma, instrument) = noise.resolve()?;
+            let (f1, p1) = read(&base1)?;
+            let (f2, p2) = read(&base2)?;
+            let options = PairOptions {
+                robust,
+                point_sigma_mm: sigma,
+                workspace: workspace.unwrap_or_default(),
+            };
+            let r = calibrate_pair(&f1, &p1, &f2, &p2, &options)?;
+            if let Some(path) = &out.plot {
+                plots::pair(path, &r)?;
+            }
+            if let Some(path) = &out_file {
+                let cal = CalibrationFile {
+                    format: FORMAT.into(),
+                    version: VERSION,
+                    created: now_rfc3339(),
+                    instrument: InstrumentRecord {
+                        name: instrument,
+                        point_sigma_mm: sigma,
+                    },
+                    base1_from_base2: rows(&r.base1_from_base2),
+                    pair: Some(pair_record(&r)),
+                    robots: vec![robot_record(1, None, None), robot_record(2, None, None)],
+                };
+                cal.write(path)?;
+            }
+            if out.json {
+                print_json(&report::pair_json(&r));
+            } else {
+                print!("{}", report::pair_text(&r));
+                if let Some(path) = &out_file {
+                    println!("Calibration file written: {}", path.display());
+                }
+            }
+        }
+        CalibCommand::Rail { points, out } => {
+            let (f, p) = read(&points)?;
+            let r = calibrate_rail(&f, &p)?;
+            if let Some(path) = &out.plot {
+                plots::rail(path, &r)?;
+            }
+            if out.json {
+                print_json(&report::rail_json(&r));
+            } else {
+                print!("{}", report::rail_text(&r));
+            }
+        }
+        CalibCommand::Validate {
+            base1,
+            base2,
+            calibration,
+            out,
+        } => {
+            let cal = CalibrationFile::read(&calibration)?;
+            let t = cal.base1_from_base2().map_err(|e| {
+                Failure::input(format!("{}: base1_from_base2: {e}", calibration.display()))
+            })?;
+            let (f1, p1) = read(&base1)?;
+            let (f2, p2) = read(&base2)?;
+            let r = validate(&f1, &p1, &f2, &p2, &t)?;
+            if let Some(path) = &out.plot {
+                plots::validate(path, &r)?;
+            }
+            if out.json {
+                print_json(&report::validate_json(&r));
+            } else {
+                print!("{}", report::validate_text(&r));
+            }
+        }
+        CalibCommand::Session {
+            dir,
+            robust,
+            workspace,
+            noise,
+            out_file,
+            json,
+            plot_dir,
+        } => {
+            let (sigma, instrument) = noise.resolve()?;
+            let options = PairOptions {
+                robust,
+                point_sigma_mm: sigma,
+                workspace: workspace.unwrap_or_default(),
+            };
+            let s = calibrate_session(&dir, &options, &instrument, &now_rfc3339())?;
+            if let Some(d) = &plot_dir {
+                std::fs::create_dir_all(d)
+                    .map_err(|e| Failure::other(format!("{}: cannot create: {e}", d.display())))?;
+                plots::pair(&d.join("pair_residuals.png"), &s.pair)?;
+                if let Some(v) = &s.validation {
+                    plots::validate(&d.join("coincidence.png"), v)?;
+                }
+                for (i, rail) in s.rails.iter().enumerate() {
+                    if let Some(r) = rail {
+                        plots::rail(&d.join(format!("robot{}_rail.png", i + 1)), r)?;
+                    }
+                }
+            }
+            if let Some(path) = &out_file {
+                s.calibration.write(path)?;
+            }
+            if json {
+                let mut v = serde_json::json!({
+                    "pair": report::pair_json(&s.pair),
+                    "bases": s.bases.iter().map(|b| b.as_ref().map(report::base_json)).collect::<Vec<_>>(),
+                    "rails": s.rails.iter().map(|r| r.as_ref().map(report::rail_json)).collect::<Vec<_>>(),
+                    "validation": s.validation.as_ref().map(report::validate_json),
+                });
+                v["calibration"] = serde_json::to_value(&s.calibration).unwrap_or_default();
+                print_json(&v);
+            } else {
+                for (i, b) in s.bases.iter().enumerate() {
+                    if let Some(b) = b {
+                        println!("=== Robot {} base frame ===", i + 1);
+                        print!("{}", report::base_text(b));
+                        println!();
+                    }
+                }
+                for (i, r) in s.rails.iter().enumerate() {
+                    if let Some(r) = r {
+                        println!("=== Robot {} rail ===", i + 1);
+                        print!("{}", report::rail_text(r));
+                        println!();
+                    }
+                }
+                println!("=== Robot pair ===");
+                print!("{}", report::pair_text(&s.pair));
+                if let Some(v) = &s.validation {
+                    println!("\n=== Validation ===");
+                    print!("{}", report::validate_text(v));
+                }
+                if let Some(path) = &out_file {
+                    println!("\nCalibration file written: {}", path.display());
+                }
+            }
+        }
+    }
+    Ok(())
+}
