@@ -117,19 +117,6 @@ pub(crate) fn check_not_collinear(
     points: &[Point3],
 ) -> Result<PrincipalAxes, GeomError> {
     let axes = principal_axes(points)?;
-    let [s0, s1, _] = axes.spread_mm;
-    if s0 <= f64::MIN_POSITIVE || s0 < 1e-12 * axes.centroid.coords.norm() {
-        return Err(GeomError::Coincident {
-            what,
-            spread_mm: s0,
-        });
-    }
-    if s1 <= COLLINEAR_RATIO * s0 {
-        return Err(GeomError::Collinear {
-            what,
-            off_line_mm: s1,
-            along_mm: s0,
-        });
-    }
+    crate::fit::check_not_degenerate(what, &axes)?;
     Ok(axes)
 }

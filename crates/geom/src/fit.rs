@@ -54,9 +54,6 @@ pub fn principal_axes(points: &[Point3]) -> Result<PrincipalAxes, GeomError> {
     })
 }
 
-/// Relative spread below which points count as lying on a line (or at a point).
-const DEGENERATE_RATIO: f64 = 1e-9;
-
 /// A plane through `point` with unit `normal`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Plane {
@@ -395,15 +392,20 @@ fn arc_covered_deg(angles: &mut [f64]) -> f64 {
     (360.0 - largest_gap.to_degrees()).max(0.0)
 }
 
-fn check_not_degenerate(what: &'static str, pa: &PrincipalAxes) -> Result<(), GeomError> {
+/// Errors when the points coincide or lie on one line (spread ratio at most
+/// [`crate::diagnose::COLLINEAR_RATIO`]).
+pub(crate) fn check_not_degenerate(
+    what: &'static str,
+    pa: &PrincipalAxes,
+) -> Result<(), GeomError> {
     let [s0, s1, _] = pa.spread_mm;
-    if s0 <= f64::MIN_POSITIVE {
+    if s0 <= f64::MIN_POSITIVE || s0 < 1e-12 * pa.centroid.coords.norm() {
         return Err(GeomError::Coincident {
             what,
             spread_mm: s0,
         });
     }
-    if s1 <= DEGENERATE_RATIO * s0 {
+    if s1 <= crate::diagnose::COLLINEAR_RATIO * s0 {
         return Err(GeomError::Collinear {
             what,
             off_line_mm: s1,

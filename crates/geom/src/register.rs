@@ -50,7 +50,8 @@ fn check_pairs(from: &[Point3], to: &[Point3]) -> Result<(), GeomError> {
     Ok(())
 }
 
-fn check_weights(weights: &[f64], n: usize) -> Result<f64, GeomError> {
+/// Checks one weight per point, finite and non-negative, not all zero; returns their sum.
+pub(crate) fn check_weights(weights: &[f64], n: usize) -> Result<f64, GeomError> {
     if weights.len() != n {
         return Err(GeomError::LengthMismatch {
             from: n,

@@ -65,26 +65,7 @@ impl RegistrationUncertainty {
         crate::diagnose::check_not_collinear("registration uncertainty", fiducials)?;
         let ones = vec![1.0; n];
         let w = weights.unwrap_or(&ones);
-        if w.len() != n {
-            return Err(GeomError::LengthMismatch {
-                from: n,
-                to: w.len(),
-            });
-        }
-        if let Some((index, &value)) = w
-            .iter()
-            .enumerate()
-            .find(|(_, w)| !w.is_finite() || **w < 0.0)
-        {
-            return Err(GeomError::BadWeight { index, value });
-        }
-        let total: f64 = w.iter().sum();
-        if total <= 0.0 {
-            return Err(GeomError::BadWeight {
-                index: 0,
-                value: 0.0,
-            });
-        }
+        let total = crate::register::check_weights(w, n)?;
         let centroid = Point3::from(
             fiducials
                 .iter()

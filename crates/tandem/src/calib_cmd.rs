@@ -189,6 +189,25 @@ fn read(path: &Path) -> Result<(String, Vec<calib::tracker::TrackerPoint>), Fail
     ))
 }
 
+/// Draws the plot if asked, then prints the report as JSON or text.
+fn emit<R>(
+    out: &Output,
+    r: &R,
+    json: fn(&R) -> serde_json::Value,
+    text: fn(&R) -> String,
+    draw: fn(&Path, &R) -> Result<(), Failure>,
+) -> Result<(), Failure> {
+    if let Some(path) = &out.plot {
+        draw(path, r)?;
+    }
+    if out.json {
+        print_json(&json(r));
+    } else {
+        print!("{}", text(r));
+    }
+    Ok(())
+}
+
 fn print_json(v: &serde_json::Value) {
     println!("{}", serde_json::to_string_pretty(v).unwrap_or_default());
 }
@@ -280,14 +299,7 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
         CalibCommand::Rail { points, out } => {
             let (f, p) = read(&points)?;
             let r = calibrate_rail(&f, &p)?;
-            if let Some(path) = &out.plot {
-                plots::rail(path, &r)?;
-            }
-            if out.json {
-                print_json(&report::rail_json(&r));
-            } else {
-                print!("{}", report::rail_text(&r));
-            }
+            emit(&out, &r, report::rail_json, report::rail_text, plots::rail)?;
         }
         CalibCommand::Validate {
             base1,
@@ -302,14 +314,13 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
             let (f1, p1) = read(&base1)?;
             let (f2, p2) = read(&base2)?;
             let r = validate(&f1, &p1, &f2, &p2, &t)?;
-            if let Some(path) = &out.plot {
-                plots::validate(path, &r)?;
-            }
-            if out.json {
-                print_json(&report::validate_json(&r));
-            } else {
-                print!("{}", report::validate_text(&r));
-            }
+            emit(
+                &out,
+                &r,
+                report::validate_json,
+                report::validate_text,
+                plots::validate,
+            )?;
         }
         CalibCommand::Session {
             dir,
