@@ -34,20 +34,25 @@ pub fn run(cmd: BenchCommand) -> Result<(), Failure> {
             repetitions,
             seed,
         } => {
-            if trials == 0 || pairs < 3 {
+            if trials == 0 || pairs < 3 || repetitions == 0 {
                 return Err(Failure::input(
-                    "--trials must be at least 1 and --pairs at least 3",
+                    "--trials and --repetitions must be at least 1 and --pairs at least 3",
                 ));
             }
             let [s1, s2] = montecarlo::stations();
-            println!(
+            outln!(
                 "Registration error: Monte Carlo, {trials} trials per set, tracker noise (AT500 MPE read as 2 sigma)"
             );
-            println!(
+            outln!(
                 "  both point sets noisy, measured from stations ({:.0}, {:.0}, {:.0}) and ({:.0}, {:.0}, {:.0}) mm in BASE1",
-                s1.x, s1.y, s1.z, s2.x, s2.y, s2.z
+                s1.x,
+                s1.y,
+                s1.z,
+                s2.x,
+                s2.y,
+                s2.z
             );
-            println!(
+            outln!(
                 "  {:<26} {:>3} {:<20} {:>10} {:>13} {:>13} {:>13} {:>7}",
                 "point set",
                 "n",
@@ -78,7 +83,7 @@ pub fn run(cmd: BenchCommand) -> Result<(), Failure> {
                 .map_err(Failure::other)?,
             );
             for r in &rows {
-                println!(
+                outln!(
                     "  {:<26} {:>3} {:<20} {:>10.1} {:>13.4} {:>13.4} {:>13.4} {:>7.3}",
                     r.set,
                     r.points,
@@ -90,18 +95,20 @@ pub fn run(cmd: BenchCommand) -> Result<(), Failure> {
                     r.ratio()
                 );
             }
-            println!(
+            outln!(
                 "  ratio = measured / predicted (first-order propagation of each point's covariance)"
             );
-            println!();
-            println!(
+            outln!();
+            outln!(
                 "Registration time, {pairs} point pairs, median of {repetitions} (input checks included)"
             );
-            println!("  {:<20} {:>12} {:>12}", "method", "median ms", "min ms");
+            outln!("  {:<20} {:>12} {:>12}", "method", "median ms", "min ms");
             for t in montecarlo::timing(pairs, repetitions, seed).map_err(Failure::other)? {
-                println!(
+                outln!(
                     "  {:<20} {:>12.2} {:>12.2}",
-                    t.method, t.median_ms, t.min_ms
+                    t.method,
+                    t.median_ms,
+                    t.min_ms
                 );
             }
         }

@@ -203,13 +203,13 @@ fn emit<R>(
     if out.json {
         print_json(&json(r));
     } else {
-        print!("{}", text(r));
+        out!("{}", text(r));
     }
     Ok(())
 }
 
 fn print_json(v: &serde_json::Value) {
-    println!("{}", serde_json::to_string_pretty(v).unwrap_or_default());
+    outln!("{}", serde_json::to_string_pretty(v).unwrap_or_default());
 }
 
 fn now_rfc3339() -> String {
@@ -248,7 +248,7 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
             if out.json {
                 print_json(&report::base_json(&r));
             } else {
-                print!("{}", report::base_text(&r));
+                out!("{}", report::base_text(&r));
             }
         }
         CalibCommand::Pair {
@@ -290,9 +290,9 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
             if out.json {
                 print_json(&report::pair_json(&r));
             } else {
-                print!("{}", report::pair_text(&r));
+                out!("{}", report::pair_text(&r));
                 if let Some(path) = &out_file {
-                    println!("Calibration file written: {}", path.display());
+                    outln!("Calibration file written: {}", path.display());
                 }
             }
         }
@@ -366,26 +366,26 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
             } else {
                 for (i, b) in s.bases.iter().enumerate() {
                     if let Some(b) = b {
-                        println!("=== Robot {} base frame ===", i + 1);
-                        print!("{}", report::base_text(b));
-                        println!();
+                        outln!("=== Robot {} base frame ===", i + 1);
+                        out!("{}", report::base_text(b));
+                        outln!();
                     }
                 }
                 for (i, r) in s.rails.iter().enumerate() {
                     if let Some(r) = r {
-                        println!("=== Robot {} rail ===", i + 1);
-                        print!("{}", report::rail_text(r));
-                        println!();
+                        outln!("=== Robot {} rail ===", i + 1);
+                        out!("{}", report::rail_text(r));
+                        outln!();
                     }
                 }
-                println!("=== Robot pair ===");
-                print!("{}", report::pair_text(&s.pair));
+                outln!("=== Robot pair ===");
+                out!("{}", report::pair_text(&s.pair));
                 if let Some(v) = &s.validation {
-                    println!("\n=== Validation ===");
-                    print!("{}", report::validate_text(v));
+                    outln!("\n=== Validation ===");
+                    out!("{}", report::validate_text(v));
                 }
                 if let Some(path) = &out_file {
-                    println!("\nCalibration file written: {}", path.display());
+                    outln!("\nCalibration file written: {}", path.display());
                 }
             }
         }

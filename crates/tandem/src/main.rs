@@ -4,6 +4,17 @@
 //! errors to exit codes (2 for bad input such as a malformed file, 1 for any
 //! other failure). The work lives in `geom`, `calib` and `plot`.
 
+/// `print!` to standard output through [`say`].
+macro_rules! out {
+    ($($t:tt)*) => { $crate::say(&format!($($t)*)) };
+}
+
+/// `println!` to standard output through [`say`].
+macro_rules! outln {
+    () => { $crate::say("\n") };
+    ($($t:tt)*) => { $crate::say(&format!("{}\n", format_args!($($t)*))) };
+}
+
 mod bench;
 mod calib_cmd;
 mod plots;
@@ -63,6 +74,24 @@ impl From<calib::CalibError> for Failure {
             calib::CalibError::Write { .. } => Failure::other(e),
             _ => Failure::input(e),
         }
+    }
+}
+
+/// Writes to standard output. A reader that went away (`tandem ... | head`)
+/// ends the program quietly with success, as for any Unix filter; any other
+/// write failure is reported and exits with 1.
+pub fn say(text: &str) {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    if let Err(e) = stdout
+        .write_all(text.as_bytes())
+        .and_then(|()| stdout.flush())
+    {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(0);
+        }
+        eprintln!("error: cannot write to standard output: {e}");
+        std::process::exit(1);
     }
 }
 

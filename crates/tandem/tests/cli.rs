@@ -1,0 +1,940 @@
+//! End-to-end tests of the `tandem` command line: the calibration workflows on
+//! the shipped sample and paper data, the JSON keys scripts rely on, the
+//! calibration file, the plots, the exit codes and one-line errors for bad
+//! input, and that `--out` never leaves a partial or clobbered file.
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+const BIN: &str = env!("CARGO_BIN_EXE_tandem");
+const SAMPLE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../data/sample");
+const PAPER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../data/paper");
+const PNG_SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];
+
+type Mat4 = [[f64; 4]; 4];
+
+// ---------------------------------------------------------------- helpers
+
+fn sample(name: &str) -> String {
+    format!("{SAMPLE}/{name}")
+}
+
+fn paper(name: &str) -> String {
+    format!("{PAPER}/{name}")
+}
+
+fn path_str(p: &Path) -> String {
+    p.to_str().unwrap().to_owned()
+}
+
+fn run(args: &[&str]) -> Output {
+    Command::new(BIN).args(args).output().unwrap()
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8(o.stdout.clone()).unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Runs a command that must succeed and returns its stdout.
+fn ok(args: &[&str]) -> String {
+    let o = run(args);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "tandem {args:?} failed:\n{}",
+        stderr(&o)
+    );
+    stdout(&o)
+}
+
+/// Runs a command that must succeed and print one JSON document.
+fn ok_json(args: &[&str]) -> Value {
+    let out = ok(args);
+    serde_json::from_str(&out).unwrap_or_else(|e| panic!("tandem {args:?}: not JSON: {e}\n{out}"))
+}
+
+/// Runs a command that must fail as bad input: exit code 2, nothing on
+/// stdout, exactly one line on stderr that contains every `needles` string.
+/// Returns that line.
+fn input_error(args: &[&str], needles: &[&str]) -> String {
+    let o = run(args);
+    let err = stderr(&o);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "tandem {args:?}: expected exit code 2, stderr:\n{err}"
+    );
+    assert!(
+        o.stdout.is_empty(),
+        "tandem {args:?}: stdout should be empty, got:\n{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    assert_eq!(
+        err.lines().count(),
+        1,
+        "tandem {args:?}: stderr should be one line, got:\n{err}"
+    );
+    assert!(
+        err.ends_with('\n'),
+        "stderr should end in a newline: {err:?}"
+    );
+    for n in needles {
+        assert!(
+            err.contains(n),
+            "tandem {args:?}: stderr should mention {n:?}, got:\n{err}"
+        );
+    }
+    err
+}
+
+fn num(v: &Value) -> f64 {
+    v.as_f64()
+        .unwrap_or_else(|| panic!("expected a number, got {v}"))
+}
+
+fn key<'a>(v: &'a Value, k: &str) -> &'a Value {
+    v.get(k)
+        .unwrap_or_else(|| panic!("missing key {k:?} in {v}"))
+}
+
+fn arr<'a>(v: &'a Value, k: &str) -> &'a Vec<Value> {
+    key(v, k)
+        .as_array()
+        .unwrap_or_else(|| panic!("{k:?} is not an array: {v}"))
+}
+
+fn vec3(v: &Value) -> [f64; 3] {
+    let a = v.as_array().unwrap();
+    assert_eq!(a.len(), 3, "expected 3 numbers: {v}");
+    [num(&a[0]), num(&a[1]), num(&a[2])]
+}
+
+/// A 4x4 matrix given as nested row arrays; checks the shape and the last row.
+fn mat4(v: &Value) -> Mat4 {
+    let rows = v
+        .as_array()
+        .unwrap_or_else(|| panic!("not an array of rows: {v}"));
+    assert_eq!(rows.len(), 4, "expected 4 rows: {v}");
+    let mut m = [[0.0; 4]; 4];
+    for (i, r) in rows.iter().enumerate() {
+        let r = r
+            .as_array()
+            .unwrap_or_else(|| panic!("row {i} is not an array: {v}"));
+        assert_eq!(r.len(), 4, "row {i} should have 4 numbers: {v}");
+        for (j, x) in r.iter().enumerate() {
+            m[i][j] = num(x);
+        }
+    }
+    assert_eq!(m[3], [0.0, 0.0, 0.0, 1.0], "last row must be [0, 0, 0, 1]");
+    m
+}
+
+fn max_diff(a: &Mat4, b: &Mat4) -> f64 {
+    let mut d: f64 = 0.0;
+    for i in 0..4 {
+        for j in 0..4 {
+            d = d.max((a[i][j] - b[i][j]).abs());
+        }
+    }
+    d
+}
+
+fn max_rotation_diff(a: &Mat4, b: &Mat4) -> f64 {
+    let mut d: f64 = 0.0;
+    for i in 0..3 {
+        for j in 0..3 {
+            d = d.max((a[i][j] - b[i][j]).abs());
+        }
+    }
+    d
+}
+
+fn truth() -> Value {
+    serde_json::from_str(&std::fs::read_to_string(sample("truth.json")).unwrap()).unwrap()
+}
+
+fn mul3(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    let mut m = [[0.0; 3]; 3];
+    for (i, row) in m.iter_mut().enumerate() {
+        for (j, x) in row.iter_mut().enumerate() {
+            *x = (0..3).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    m
+}
+
+/// The KUKA frame {x, y, z, a, b, c} (degrees) as Rz(a) Ry(b) Rx(c) plus translation.
+fn kuka_matrix(k: &Value) -> Mat4 {
+    let [a, b, c] = ["a", "b", "c"].map(|n| num(key(k, n)).to_radians());
+    let rz = [
+        [a.cos(), -a.sin(), 0.0],
+        [a.sin(), a.cos(), 0.0],
+        [0.0, 0.0, 1.0],
+    ];
+    let ry = [
+        [b.cos(), 0.0, b.sin()],
+        [0.0, 1.0, 0.0],
+        [-b.sin(), 0.0, b.cos()],
+    ];
+    let rx = [
+        [1.0, 0.0, 0.0],
+        [0.0, c.cos(), -c.sin()],
+        [0.0, c.sin(), c.cos()],
+    ];
+    let r = mul3(&mul3(&rz, &ry), &rx);
+    let t = ["x", "y", "z"].map(|n| num(key(k, n)));
+    let mut m = [[0.0; 4]; 4];
+    for i in 0..3 {
+        m[i][..3].copy_from_slice(&r[i]);
+        m[i][3] = t[i];
+    }
+    m[3] = [0.0, 0.0, 0.0, 1.0];
+    m
+}
+
+fn assert_png(path: &Path) {
+    let bytes =
+        std::fs::read(path).unwrap_or_else(|e| panic!("{}: not written: {e}", path.display()));
+    assert!(
+        bytes.len() > PNG_SIGNATURE.len() && bytes[..8] == PNG_SIGNATURE,
+        "{} is not a PNG",
+        path.display()
+    );
+}
+
+fn write(dir: &Path, name: &str, bytes: &[u8]) -> String {
+    let p = dir.join(name);
+    std::fs::write(&p, bytes).unwrap();
+    path_str(&p)
+}
+
+/// The sample common points with a line-by-line edit.
+fn edited_sample(
+    dir: &Path,
+    src: &str,
+    name: &str,
+    edit: impl Fn(&str) -> Option<String>,
+) -> String {
+    let text = std::fs::read_to_string(sample(src)).unwrap();
+    let mut out = String::new();
+    for line in text.lines() {
+        if let Some(l) = edit(line) {
+            out.push_str(&l);
+            out.push('\n');
+        }
+    }
+    write(dir, name, out.as_bytes())
+}
+
+fn pair_args<'a>(b1: &'a str, b2: &'a str) -> Vec<&'a str> {
+    vec!["calib", "pair", "--base1", b1, "--base2", b2]
+}
+
+/// Writes a calibration file from the sample pair and returns its path.
+fn sample_calibration(dir: &Path) -> String {
+    let cal = path_str(&dir.join("cal.json"));
+    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+    let mut args = pair_args(&b1, &b2);
+    args.extend(["--out", &cal]);
+    ok(&args);
+    cal
+}
+
+fn validate_args(cal: &str) -> Vec<String> {
+    [
+        "calib",
+        "validate",
+        "--base1",
+        &sample("validate_base1.csv"),
+        "--base2",
+        &sample("validate_base2.csv"),
+        "--calibration",
+        cal,
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+fn dir_entries(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+// ---------------------------------------------------------------- calib pair
+
+#[test]
+fn pair_json_has_the_documented_keys_and_matches_the_truth() {
+    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+    let mut args = pair_args(&b1, &b2);
+    args.push("--json");
+    let v = ok_json(&args);
+
+    let m = mat4(key(&v, "base1_from_base2"));
+    let t = mat4(key(&truth(), "base1_from_base2"));
+    let d = max_diff(&m, &t);
+    assert!(
+        d < 0.05,
+        "base1_from_base2 is {d} from the truth (elements)"
+    );
+    let dr = max_rotation_diff(&m, &t);
+    assert!(dr < 5e-5, "rotation is {dr} from the truth (elements)");
+
+    let q: Vec<f64> = arr(&v, "quaternion").iter().map(num).collect();
+    assert_eq!(q.len(), 4);
+    let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+    assert!((norm - 1.0).abs() < 1e-9, "quaternion norm {norm}");
+
+    let k = key(&v, "kuka");
+    for n in ["x", "y", "z", "a", "b", "c"] {
+        num(key(k, n));
+    }
+    let km = kuka_matrix(k);
+    let dk = max_diff(&km, &m);
+    assert!(
+        dk < 1e-6,
+        "KUKA frame rebuilt differs by {dk}:\n{km:?}\n{m:?}"
+    );
+
+    let res = arr(&v, "residuals");
+    assert_eq!(res.len(), 12);
+    for r in res {
+        assert!(key(r, "name").as_str().unwrap().starts_with('N'));
+        let e = num(key(r, "error_mm"));
+        assert!((0.0..0.2).contains(&e), "residual {e} mm");
+    }
+    assert_eq!(key(&res[0], "name"), "N01");
+    let rms = num(key(&v, "rms_mm"));
+    let max = num(key(&v, "max_mm"));
+    assert!(rms > 0.0 && rms <= max && max < 0.2, "rms {rms} max {max}");
+    let max_res = res
+        .iter()
+        .map(|r| num(key(r, "error_mm")))
+        .fold(0.0, f64::max);
+    assert!((max - max_res).abs() < 1e-12);
+
+    let p = key(&v, "predicted_error_mm");
+    let centroid = num(key(p, "centroid"));
+    let worst = num(key(p, "workspace_worst"));
+    assert!(0.0 < centroid && centroid < worst, "{p}");
+
+    for w in arr(&v, "warnings") {
+        assert!(w.is_string(), "warning {w} is not a string");
+    }
+    assert!(arr(&v, "outliers").is_empty());
+}
+
+#[test]
+fn pair_text_prints_the_matrix_and_rms() {
+    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+    let out = ok(&pair_args(&b1, &b2));
+    let rows: Vec<&str> = out
+        .lines()
+        .filter(|l| l.trim_start().starts_with('['))
+        .collect();
+    assert_eq!(rows.len(), 4, "expected 4 matrix rows in:\n{out}");
+    assert!(
+        rows[0].contains("-0.999983") && rows[0].contains("3983.59"),
+        "{out}"
+    );
+    let last: Vec<f64> = rows[3]
+        .trim()
+        .trim_matches(|c| c == '[' || c == ']')
+        .split_whitespace()
+        .map(|t| t.parse().unwrap())
+        .collect();
+    assert_eq!(last, [0.0, 0.0, 0.0, 1.0]);
+    assert!(out.contains("RMS"), "{out}");
+    assert!(out.contains("N12"), "{out}");
+}
+
+#[test]
+fn pair_robust_names_a_moved_point() {
+    let dir = tempfile::tempdir().unwrap();
+    // N05 moved by 5 mm along X in BASE2.
+    let b2 = edited_sample(dir.path(), "base2.csv", "base2.csv", |l| {
+        Some(l.replace(
+            "Cell::Common::N05,2654.5338,",
+            "Cell::Common::N05,2659.5338,",
+        ))
+    });
+    assert!(std::fs::read_to_string(&b2).unwrap().contains("2659.5338"));
+    let b1 = sample("base1.csv");
+
+    let mut args = pair_args(&b1, &b2);
+    args.extend(["--robust", "--json"]);
+    let o = run(&args);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let outliers: Vec<&str> = arr(&v, "outliers")
+        .iter()
+        .map(|s| s.as_str().unwrap())
+        .collect();
+    assert_eq!(outliers, ["N05"]);
+    assert!(
+        num(key(&v, "rms_mm")) < 0.1,
+        "the refit should be clean: {v}"
+    );
+
+    // Without --robust nothing is rejected and the fit is spoiled.
+    let mut args = pair_args(&b1, &b2);
+    args.push("--json");
+    let v = ok_json(&args);
+    assert!(arr(&v, "outliers").is_empty());
+    assert!(num(key(&v, "rms_mm")) > 0.5);
+}
+
+#[test]
+fn pair_workspace_option() {
+    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+    let worst = |extra: &[&str]| {
+        let mut args = pair_args(&b1, &b2);
+        args.extend(extra);
+        args.push("--json");
+        let v = ok_json(&args);
+        num(key(key(&v, "predicted_error_mm"), "workspace_worst"))
+    };
+    let default = worst(&[]);
+    let small = worst(&["--workspace", "0,0,0,1000,1000,1000"]);
+    assert!(
+        small < default,
+        "small box {small} mm should beat the default {default} mm"
+    );
+
+    for bad in ["1,2,3", "0,0,0,1000,1000,x", "10,0,0,0,1000,1000"] {
+        let mut args = pair_args(&b1, &b2);
+        args.extend(["--workspace", bad, "--json"]);
+        let o = run(&args);
+        assert_eq!(
+            o.status.code(),
+            Some(2),
+            "--workspace {bad}: {}",
+            stderr(&o)
+        );
+        assert!(o.stdout.is_empty());
+        assert!(stderr(&o).contains("--workspace"), "{}", stderr(&o));
+    }
+}
+
+// ---------------------------------------------------------------- calib validate
+
+#[test]
+fn pair_out_then_validate() {
+    let dir = tempfile::tempdir().unwrap();
+    let cal = sample_calibration(dir.path());
+    let file: Value = serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    assert_eq!(key(&file, "format"), "tandem-calibration");
+    assert_eq!(key(&file, "version"), 1);
+    mat4(key(&file, "base1_from_base2"));
+
+    let mut args = validate_args(&cal);
+    args.push("--json".into());
+    let v = ok_json(&strs(&args));
+    let points = arr(&v, "points");
+    assert_eq!(points.len(), 38, "30 poses, V01 and V30 in 5 cycles");
+    for p in points {
+        key(p, "name").as_str().unwrap();
+        let [dx, dy, dz] = ["dx_mm", "dy_mm", "dz_mm"].map(|k| num(key(p, k)));
+        let sum = num(key(p, "sum_abs_mm"));
+        let dist = num(key(p, "distance_mm"));
+        assert!(
+            (sum - (dx.abs() + dy.abs() + dz.abs())).abs() < 1e-9,
+            "sum_abs_mm wrong in {p}"
+        );
+        assert!((dist - (dx * dx + dy * dy + dz * dz).sqrt()).abs() < 1e-9);
+        assert!(sum < 0.5, "{p}");
+    }
+    let sums: Vec<f64> = points.iter().map(|p| num(key(p, "sum_abs_mm"))).collect();
+    let max_sum = num(key(&v, "max_sum_abs_mm"));
+    let mean_sum = num(key(&v, "mean_sum_abs_mm"));
+    assert!((max_sum - sums.iter().copied().fold(0.0, f64::max)).abs() < 1e-12);
+    assert!((mean_sum - sums.iter().sum::<f64>() / sums.len() as f64).abs() < 1e-12);
+    let max_dist = num(key(&v, "max_distance_mm"));
+    let mean_dist = num(key(&v, "mean_distance_mm"));
+    assert!(0.0 < mean_dist && mean_dist <= max_dist && max_dist <= max_sum);
+
+    let iso = arr(&v, "iso9283");
+    let names: Vec<&str> = iso
+        .iter()
+        .map(|i| key(i, "name").as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["V01", "V30"]);
+    for i in iso {
+        assert_eq!(key(i, "cycles"), 5);
+    }
+}
+
+// ---------------------------------------------------------------- calib base, rail
+
+#[test]
+fn base_json_matches_the_truth() {
+    let args = [
+        "calib",
+        "base",
+        "--plane",
+        &sample("robot1_plane.csv"),
+        "--circle",
+        &sample("robot1_circle.csv"),
+        "--x-point",
+        &sample("robot1_xpoint.csv"),
+        "--json",
+    ];
+    let v = ok_json(&args);
+    let m = mat4(key(&v, "tracker_from_base"));
+    let t = mat4(key(&truth(), "tracker_from_base1"));
+    let origin = ((0..3).map(|i| (m[i][3] - t[i][3]).powi(2)).sum::<f64>()).sqrt();
+    assert!(origin < 0.3, "base origin {origin} mm from the truth");
+    let dr = max_rotation_diff(&m, &t);
+    assert!(dr < 1e-3, "base rotation {dr} from the truth");
+    let dk = max_diff(&kuka_matrix(key(&v, "kuka")), &m);
+    assert!(dk < 1e-6, "KUKA frame differs by {dk}");
+    for k in ["plane_rms_mm", "circle_rms_mm"] {
+        let x = num(key(&v, k));
+        assert!((0.0..0.1).contains(&x), "{k} = {x}");
+    }
+    let radius = num(key(&v, "circle_radius_mm"));
+    assert!((radius - 2450.0).abs() < 1.0, "radius {radius}");
+    let arc = num(key(&v, "arc_deg"));
+    assert!((arc - 120.0).abs() < 1.0, "arc {arc} deg");
+}
+
+#[test]
+fn rail_json() {
+    let v = ok_json(&[
+        "calib",
+        "rail",
+        "--points",
+        &sample("robot1_rail.csv"),
+        "--json",
+    ]);
+    let d = vec3(key(&v, "direction"));
+    let n = d.iter().map(|x| x * x).sum::<f64>().sqrt();
+    assert!((n - 1.0).abs() < 1e-9, "direction length {n}");
+    // The truth gives the direction in BASE1: into the tracker frame.
+    let t = truth();
+    let r = mat4(key(&t, "tracker_from_base1"));
+    let db = vec3(key(&t, "rail1_direction_in_base1"));
+    let dt: Vec<f64> = (0..3)
+        .map(|i| (0..3).map(|j| r[i][j] * db[j]).sum())
+        .collect();
+    let cos = (0..3).map(|i| d[i] * dt[i]).sum::<f64>();
+    assert!(
+        cos > (1e-4f64).cos(),
+        "rail direction off by {} rad",
+        cos.acos()
+    );
+    let len = num(key(&v, "length_mm"));
+    assert!((len - 30000.0).abs() < 1.0, "length {len} mm");
+}
+
+// ---------------------------------------------------------------- calib session
+
+#[test]
+fn session_writes_the_calibration_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let cal = path_str(&dir.path().join("CAL.json"));
+    let v = ok_json(&["calib", "session", SAMPLE, "--out", &cal, "--json"]);
+    for k in ["pair", "bases", "rails", "validation", "calibration"] {
+        key(&v, k);
+    }
+    let f: Value = serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    assert_eq!(key(&f, "format"), "tandem-calibration");
+    assert_eq!(key(&f, "version"), 1);
+    mat4(key(&f, "base1_from_base2"));
+    let robots = arr(&f, "robots");
+    assert_eq!(robots.len(), 2);
+    for (i, r) in robots.iter().enumerate() {
+        assert_eq!(key(r, "id"), i as u64 + 1);
+        mat4(key(r, "tracker_from_base"));
+        let rail = key(r, "rail");
+        assert!(rail.is_object(), "robot {} has no rail: {r}", i + 1);
+        vec3(key(rail, "direction_in_tracker"));
+    }
+    // The file is one the cell can read back.
+    let mut args = validate_args(&cal);
+    args.push("--json".into());
+    ok_json(&strs(&args));
+}
+
+#[test]
+fn session_plot_dir() {
+    let dir = tempfile::tempdir().unwrap();
+    let plots = dir.path().join("plots");
+    let out = ok(&["calib", "session", SAMPLE, "--plot-dir", &path_str(&plots)]);
+    assert!(out.contains("RMS"), "{out}");
+    for name in [
+        "pair_residuals.png",
+        "coincidence.png",
+        "robot1_rail.png",
+        "robot2_rail.png",
+    ] {
+        assert_png(&plots.join(name));
+    }
+}
+
+// ---------------------------------------------------------------- --plot
+
+#[test]
+fn plot_option_writes_pngs() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let png = |n: &str| path_str(&d.join(n));
+    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+
+    let pair_png = png("pair.png");
+    let mut args = pair_args(&b1, &b2);
+    args.extend(["--plot", &pair_png]);
+    ok(&args);
+    assert_png(Path::new(&pair_png));
+
+    let cal = sample_calibration(d);
+    let validate_png = png("validate.png");
+    let mut args = validate_args(&cal);
+    args.extend(["--plot".into(), validate_png.clone()]);
+    ok(&strs(&args));
+    assert_png(Path::new(&validate_png));
+
+    let rail_png = png("rail.png");
+    ok(&[
+        "calib",
+        "rail",
+        "--points",
+        &sample("robot2_rail.csv"),
+        "--plot",
+        &rail_png,
+    ]);
+    assert_png(Path::new(&rail_png));
+
+    let base_png = png("base.png");
+    ok(&[
+        "calib",
+        "base",
+        "--plane",
+        &sample("robot2_plane.csv"),
+        "--circle",
+        &sample("robot2_circle.csv"),
+        "--x-point",
+        &sample("robot2_xpoint.csv"),
+        "--plot",
+        &base_png,
+    ]);
+    assert_png(Path::new(&base_png));
+}
+
+// ---------------------------------------------------------------- paper data
+
+#[test]
+fn paper_table1_as_printed() {
+    let (b1, b2) = (paper("table1_base1.csv"), paper("table1_base2.csv"));
+    let mut args = pair_args(&b1, &b2);
+    args.push("--json");
+    let v = ok_json(&args);
+    let errors: Vec<f64> = arr(&v, "residuals")
+        .iter()
+        .map(|r| num(key(r, "error_mm")))
+        .collect();
+    assert_eq!(errors.len(), 3);
+    for (e, want) in errors.iter().zip([0.070, 0.076, 0.146]) {
+        assert!((e - want).abs() < 0.002, "residuals {errors:?}");
+    }
+    let warnings: Vec<&str> = arr(&v, "warnings")
+        .iter()
+        .map(|w| w.as_str().unwrap())
+        .collect();
+    for needle in ["only 3 common points", "coplanar"] {
+        assert!(
+            warnings.iter().any(|w| w.contains(needle)),
+            "no warning mentions {needle:?}: {warnings:?}"
+        );
+    }
+}
+
+#[test]
+fn paper_table1_signs_restored_is_a_half_turn_about_z() {
+    let (b1, b2) = (
+        paper("table1_base1.csv"),
+        paper("table1_base2_signs_restored.csv"),
+    );
+    let mut args = pair_args(&b1, &b2);
+    args.push("--json");
+    let v = ok_json(&args);
+    let k = key(&v, "kuka");
+    let [a, b, c] = ["a", "b", "c"].map(|n| num(key(k, n)));
+    assert!((a.abs() - 180.0).abs() < 0.5, "A = {a}");
+    assert!(b.abs() < 0.5, "B = {b}");
+    assert!(c.abs() < 0.5, "C = {c}");
+}
+
+// ---------------------------------------------------------------- bad input
+
+#[test]
+fn bad_tracker_files_are_one_line_input_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let b2 = sample("base2.csv");
+
+    let missing = path_str(&d.join("missing.csv"));
+    input_error(&pair_args(&missing, &b2), &[&missing]);
+
+    let bad_number = write(
+        d,
+        "bad_number.csv",
+        b"name,x,y,z\nA,1,2,3\nB,1,2.5.1,3\nC,0,0,1\n",
+    );
+    input_error(
+        &pair_args(&bad_number, &b2),
+        &[&format!("{bad_number}:3"), "2.5.1"],
+    );
+
+    let three = write(d, "three.csv", b"name,x,y,z\nA,1,2\n");
+    input_error(&pair_args(&three, &b2), &[&format!("{three}:2"), "found 3"]);
+
+    let empty = write(d, "empty.csv", b"");
+    input_error(&pair_args(&empty, &b2), &[&empty]);
+
+    let not_utf8 = write(d, "latin1.csv", b"A,1,2,3\nB\xe9,1,2,3\n");
+    input_error(
+        &pair_args(&not_utf8, &b2),
+        &[&format!("{not_utf8}:2"), "UTF-8"],
+    );
+
+    // The bad file may be either one.
+    let b1 = sample("base1.csv");
+    input_error(&pair_args(&b1, &bad_number), &[&format!("{bad_number}:3")]);
+}
+
+#[test]
+fn pair_input_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+
+    // N12 twice: the sample's line 14, repeated as line 15.
+    let dup = edited_sample(d, "base1.csv", "dup.csv", |l| {
+        if l.starts_with("Cell::Common::N12") {
+            Some(format!("{l}\n{l}"))
+        } else {
+            Some(l.to_owned())
+        }
+    });
+    input_error(
+        &pair_args(&dup, &b2),
+        &[&format!("{dup}:15"), "N12", "duplicate"],
+    );
+
+    // N01 renamed X01 and N12 dropped: X01 in BASE1 only, N01 and N12 in BASE2 only.
+    let unmatched = edited_sample(d, "base1.csv", "unmatched.csv", |l| {
+        if l.starts_with("Cell::Common::N12") {
+            None
+        } else {
+            Some(l.replace("Cell::Common::N01", "Cell::Common::X01"))
+        }
+    });
+    input_error(
+        &pair_args(&unmatched, &b2),
+        &[&unmatched, &b2, "X01", "N01", "N12"],
+    );
+    input_error(
+        &pair_args(&b1, &unmatched),
+        &[&unmatched, &b1, "X01", "N01"],
+    );
+
+    let line = "A,0,0,0\nB,1000,0,0\nC,2000,0,0\nD,3000,0,0\n";
+    let c1 = write(d, "collinear1.csv", line.as_bytes());
+    let c2 = write(d, "collinear2.csv", line.as_bytes());
+    input_error(&pair_args(&c1, &c2), &[&c1, "collinear"]);
+}
+
+#[test]
+fn bad_calibration_files_are_one_line_input_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let good = sample_calibration(d);
+    let text = std::fs::read_to_string(&good).unwrap();
+    let check = |cal: &str, needles: &[&str]| {
+        let mut n = vec![cal];
+        n.extend(needles);
+        input_error(&strs(&validate_args(cal)), &n)
+    };
+
+    let not_json = write(d, "not_json.json", b"this is not JSON\n");
+    check(&not_json, &["JSON"]);
+
+    let wrong_format = write(
+        d,
+        "wrong_format.json",
+        text.replace("\"tandem-calibration\"", "\"other-calibration\"")
+            .as_bytes(),
+    );
+    check(&wrong_format, &["other-calibration"]);
+
+    // Scale the first row of base1_from_base2 by 1 %: not a rotation any more.
+    let mut v: Value = serde_json::from_str(&text).unwrap();
+    for j in 0..3 {
+        let x = num(&v["base1_from_base2"][0][j]);
+        v["base1_from_base2"][0][j] = Value::from(x * 1.01);
+    }
+    let non_rigid = write(
+        d,
+        "non_rigid.json",
+        serde_json::to_string_pretty(&v).unwrap().as_bytes(),
+    );
+    check(&non_rigid, &["base1_from_base2"]);
+
+    let missing = path_str(&d.join("missing.json"));
+    check(&missing, &[]);
+
+    // The untouched file still works.
+    ok(&strs(&validate_args(&good)));
+}
+
+// ---------------------------------------------------------------- --out safety
+
+#[test]
+fn out_to_a_missing_directory_fails_and_leaves_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+    let target = dir.path().join("no_such_dir").join("cal.json");
+    let target_s = path_str(&target);
+    let mut args = pair_args(&b1, &b2);
+    args.extend(["--out", &target_s]);
+    let o = run(&args);
+    assert_ne!(
+        o.status.code(),
+        Some(0),
+        "writing into a missing directory must fail"
+    );
+    assert!(o.status.code().is_some(), "killed by a signal: {o:?}");
+    let err = stderr(&o);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains(&target_s), "{err}");
+    assert!(!target.exists());
+    assert!(
+        dir_entries(dir.path()).is_empty(),
+        "{:?}",
+        dir_entries(dir.path())
+    );
+
+    // Onto a path that is a directory: the rename fails, no temporary file stays.
+    let sub = dir.path().join("sub");
+    std::fs::create_dir(&sub).unwrap();
+    let sub_s = path_str(&sub);
+    let mut args = pair_args(&b1, &b2);
+    args.extend(["--out", &sub_s]);
+    let o = run(&args);
+    assert_ne!(o.status.code(), Some(0));
+    assert_eq!(dir_entries(dir.path()), ["sub"]);
+    assert!(dir_entries(&sub).is_empty());
+}
+
+#[test]
+fn out_is_untouched_when_the_command_fails() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let previous = b"{\"previous\": \"calibration\"}\n";
+    let cal = write(d, "cal.json", previous);
+    let b2 = sample("base2.csv");
+
+    // A bad input file.
+    let bad = write(d, "bad.csv", b"name,x,y,z\nA,1,2,3\nB,1,nope,3\n");
+    let mut args = pair_args(&bad, &b2);
+    args.extend(["--out", &cal]);
+    input_error(&args, &[&format!("{bad}:3")]);
+    assert_eq!(std::fs::read(&cal).unwrap(), previous);
+
+    // Files that read but cannot be fitted.
+    let line = b"A,0,0,0\nB,1000,0,0\nC,2000,0,0\n";
+    let c1 = write(d, "c1.csv", line);
+    let c2 = write(d, "c2.csv", line);
+    let mut args = pair_args(&c1, &c2);
+    args.extend(["--out", &cal]);
+    input_error(&args, &["collinear"]);
+    assert_eq!(std::fs::read(&cal).unwrap(), previous);
+
+    // A session over a folder that lacks base2.csv.
+    let session_dir = d.join("session");
+    std::fs::create_dir(&session_dir).unwrap();
+    std::fs::copy(sample("base1.csv"), session_dir.join("base1.csv")).unwrap();
+    input_error(
+        &["calib", "session", &path_str(&session_dir), "--out", &cal],
+        &["base2.csv"],
+    );
+    assert_eq!(std::fs::read(&cal).unwrap(), previous);
+
+    let mut names = dir_entries(d);
+    names.retain(|n| n.starts_with('.'));
+    assert!(names.is_empty(), "temporary files left: {names:?}");
+
+    // And a successful run does replace it.
+    let b1 = sample("base1.csv");
+    let mut args = pair_args(&b1, &b2);
+    args.extend(["--out", &cal]);
+    ok(&args);
+    let f: Value = serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    assert_eq!(key(&f, "format"), "tandem-calibration");
+}
+
+// ---------------------------------------------------------------- bench, help
+
+#[test]
+fn bench_calib_smoke() {
+    let out = ok(&[
+        "bench",
+        "calib",
+        "--trials",
+        "200",
+        "--pairs",
+        "1000",
+        "--repetitions",
+        "1",
+    ]);
+    for needle in ["ratio", "Horn", "SVD"] {
+        assert!(out.contains(needle), "no {needle:?} in:\n{out}");
+    }
+}
+
+#[test]
+fn bench_calib_rejects_empty_runs() {
+    for (flag, trials, pairs, repetitions) in [
+        ("--trials", "0", "100", "1"),
+        ("--pairs", "10", "2", "1"),
+        ("--repetitions", "10", "100", "0"),
+    ] {
+        let args = [
+            "bench",
+            "calib",
+            "--trials",
+            trials,
+            "--pairs",
+            pairs,
+            "--repetitions",
+            repetitions,
+        ];
+        input_error(&args, &[flag]);
+    }
+}
+
+#[test]
+fn help() {
+    let out = ok(&["--help"]);
+    assert!(out.contains("calib") && out.contains("bench"), "{out}");
+    let out = ok(&["calib", "--help"]);
+    for sub in ["base", "pair", "rail", "validate", "session"] {
+        assert!(out.contains(sub), "no {sub:?} in:\n{out}");
+    }
+}
