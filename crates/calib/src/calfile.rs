@@ -167,7 +167,8 @@ impl CalibrationFile {
         match head.format.as_deref() {
             Some(FORMAT) => {}
             Some(other) => {
-                return Err(bad(format!("format is \"{other}\", expected \"{FORMAT}\"")));
+                // Debug-quoted: a name with control characters stays on one line.
+                return Err(bad(format!("format is {other:?}, expected \"{FORMAT}\"")));
             }
             None => return Err(bad(format!("no \"format\" field; not a {FORMAT} file"))),
         }

@@ -1,0 +1,1 @@
+//! Capsule collision geometry (being written).

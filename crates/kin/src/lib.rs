@@ -1,0 +1,12 @@
+//! Robot models for Tandem.
+//!
+//! - [`model`]: a six-axis KUKA robot with a spherical wrist as data (OPW
+//!   parameters, joint limits, speeds), read from a model file;
+//! - [`opw`]: its forward and inverse kinematics in KUKA's conventions;
+//! - [`motion`]: motion durations (synchronised point-to-point, linear, rail);
+//! - [`collision`]: capsule geometry and minimum distances.
+//!
+//! Pure computation: no I/O beyond parsing a model file's text, no async.
+
+pub mod collision;
+pub mod motion;

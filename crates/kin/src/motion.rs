@@ -1,0 +1,1 @@
+//! Motion durations (being written).
