@@ -8,5 +8,12 @@
 //!
 //! Pure computation: no I/O beyond parsing a model file's text, no async.
 
+pub mod body;
 pub mod collision;
+pub mod model;
 pub mod motion;
+pub mod opw;
+pub mod rail;
+
+pub use model::RobotModel;
+pub use opw::IkSolution;

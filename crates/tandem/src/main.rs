@@ -2,7 +2,7 @@
 //!
 //! Glue only: parse arguments, call the library crates, print reports, map
 //! errors to exit codes (2 for bad input such as a malformed file, 1 for any
-//! other failure). The work lives in `geom`, `calib` and `plot`.
+//! other failure). The work lives in the library crates.
 
 /// `print!` to standard output through [`say`].
 macro_rules! out {
@@ -17,6 +17,7 @@ macro_rules! outln {
 
 mod bench;
 mod calib_cmd;
+mod kin_cmd;
 mod plots;
 
 use std::process::ExitCode;
@@ -36,6 +37,9 @@ enum Command {
     /// Laser-tracker calibration: base frames, robot pair, rail, validation.
     #[command(subcommand)]
     Calib(calib_cmd::CalibCommand),
+    /// Robot kinematics: forward, inverse, rail placement.
+    #[command(subcommand)]
+    Kin(kin_cmd::KinCommand),
     /// Benchmarks that print measured figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -99,6 +103,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Calib(c) => calib_cmd::run(c),
+        Command::Kin(k) => kin_cmd::run(k),
         Command::Bench(b) => bench::run(b),
     };
     match result {
