@@ -8,6 +8,13 @@ use crate::Failure;
 /// Benchmarks.
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// Calibration on the digital twin: the calibrator's error against the
+    /// twin's ground truth, next to the error it predicts.
+    Twin {
+        /// Tracker sessions (seeds 0..N).
+        #[arg(long, default_value_t = 20)]
+        sessions: u64,
+    },
     /// Prediction honesty (Monte Carlo) and registration speed.
     Calib {
         /// Monte Carlo trials per point set.
@@ -28,6 +35,7 @@ pub enum BenchCommand {
 /// Runs a benchmark.
 pub fn run(cmd: BenchCommand) -> Result<(), Failure> {
     match cmd {
+        BenchCommand::Twin { sessions } => twin(sessions)?,
         BenchCommand::Calib {
             trials,
             pairs,
@@ -113,5 +121,82 @@ pub fn run(cmd: BenchCommand) -> Result<(), Failure> {
             }
         }
     }
+    Ok(())
+}
+
+/// Runs `sessions` twin tracker sessions through the calibration and prints
+/// the errors against the truth beside the predictions.
+fn twin(sessions: u64) -> Result<(), Failure> {
+    use calib::pair::PairOptions;
+    use sim::session::{SessionSpec, common_points_in_base1, generate, write};
+
+    if sessions == 0 {
+        return Err(Failure::input("--sessions must be at least 1"));
+    }
+    outln!("Calibration on the digital twin: {sessions} tracker sessions (seeds 0..{sessions})");
+    outln!(
+        "  {:>4} {:>10} {:>10} {:>13} {:>13} {:>15} {:>15}",
+        "seed",
+        "base1 mm",
+        "base2 mm",
+        "centroid mm",
+        "predicted mm",
+        "far corner mm",
+        "predicted mm"
+    );
+    let (mut s_c, mut s_f, mut p_c, mut p_f) = (0.0, 0.0, 0.0, 0.0);
+    for seed in 0..sessions {
+        let (files, truth) = generate(&SessionSpec {
+            seed,
+            ..SessionSpec::default()
+        })
+        .map_err(Failure::other)?;
+        let dir =
+            std::env::temp_dir().join(format!("tandem-bench-twin-{}-{seed}", std::process::id()));
+        write(&dir, &files)?;
+        let result =
+            calib::session::calibrate_session(&dir, &PairOptions::default(), "twin", "bench");
+        let _ = std::fs::remove_dir_all(&dir);
+        let s = result?;
+        let origin = |k: usize, t: &nalgebra::Isometry3<f64>| {
+            s.bases[k]
+                .as_ref()
+                .map(|b| (b.tracker_from_base.translation.vector - t.translation.vector).norm())
+                .unwrap_or(f64::NAN)
+        };
+        let pts = common_points_in_base1();
+        let centroid = geom::Point3::from(
+            pts.iter().map(|p| p.coords).sum::<nalgebra::Vector3<f64>>() / pts.len() as f64,
+        );
+        let far = s.pair.workspace_worst_corner;
+        let err = |p: &geom::Point3| {
+            (s.pair.base1_from_base2 * (truth.base1_from_base2.inverse() * p) - p).norm()
+        };
+        let (ec, ef) = (err(&centroid), err(&far));
+        s_c += ec * ec;
+        s_f += ef * ef;
+        p_c += s.pair.predicted_centroid_mm.powi(2);
+        p_f += s.pair.predicted_workspace_worst_mm.powi(2);
+        outln!(
+            "  {:>4} {:>10.4} {:>10.4} {:>13.4} {:>13.4} {:>15.4} {:>15.4}",
+            seed,
+            origin(0, &truth.tracker_from_base1),
+            origin(1, &truth.tracker_from_base2),
+            ec,
+            s.pair.predicted_centroid_mm,
+            ef,
+            s.pair.predicted_workspace_worst_mm
+        );
+    }
+    outln!(
+        "  RMS over sessions: centroid {:.4} mm (predicted {:.4}, ratio {:.2}); far corner {:.4} mm (predicted {:.4}, ratio {:.2})",
+        (s_c / sessions as f64).sqrt(),
+        (p_c / sessions as f64).sqrt(),
+        (s_c / p_c).sqrt(),
+        (s_f / sessions as f64).sqrt(),
+        (p_f / sessions as f64).sqrt(),
+        (s_f / p_f).sqrt()
+    );
+    outln!("  base1/base2: distance of each calibrated base origin from the true one");
     Ok(())
 }

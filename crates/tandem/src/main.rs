@@ -19,6 +19,7 @@ mod bench;
 mod calib_cmd;
 mod kin_cmd;
 mod plots;
+mod sim_cmd;
 
 use std::process::ExitCode;
 
@@ -40,6 +41,9 @@ enum Command {
     /// Robot kinematics: forward, inverse, rail placement.
     #[command(subcommand)]
     Kin(kin_cmd::KinCommand),
+    /// The digital twin: simulated measurements with ground truth.
+    #[command(subcommand)]
+    Sim(sim_cmd::SimCommand),
     /// Benchmarks that print measured figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -104,6 +108,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Calib(c) => calib_cmd::run(c),
         Command::Kin(k) => kin_cmd::run(k),
+        Command::Sim(c) => sim_cmd::run(c),
         Command::Bench(b) => bench::run(b),
     };
     match result {

@@ -348,10 +348,22 @@ fn pair_text_prints_the_matrix_and_rms() {
         .filter(|l| l.trim_start().starts_with('['))
         .collect();
     assert_eq!(rows.len(), 4, "expected 4 matrix rows in:\n{out}");
-    assert!(
-        rows[0].contains("-0.999983") && rows[0].contains("3983.59"),
-        "{out}"
-    );
+    // The first row matches the truth's to the printed digits.
+    let t = mat4(key(&truth(), "base1_from_base2"));
+    let first: Vec<f64> = rows[0]
+        .trim()
+        .trim_matches(|c| c == '[' || c == ']')
+        .split_whitespace()
+        .map(|t| t.parse().unwrap())
+        .collect();
+    for (k, v) in first.iter().enumerate() {
+        let tol = if k == 3 { 0.05 } else { 1e-4 };
+        assert!(
+            (v - t[0][k]).abs() < tol,
+            "row 0 element {k}: {v} vs {}\n{out}",
+            t[0][k]
+        );
+    }
     let last: Vec<f64> = rows[3]
         .trim()
         .trim_matches(|c| c == '[' || c == ']')
@@ -368,12 +380,17 @@ fn pair_robust_names_a_moved_point() {
     let dir = tempfile::tempdir().unwrap();
     // N05 moved by 5 mm along X in BASE2.
     let b2 = edited_sample(dir.path(), "base2.csv", "base2.csv", |l| {
-        Some(l.replace(
-            "Cell::Common::N05,2654.5338,",
-            "Cell::Common::N05,2659.5338,",
-        ))
+        if let Some(rest) = l.strip_prefix("Cell::Common::N05,") {
+            let mut f: Vec<String> = rest.split(',').map(str::to_string).collect();
+            let x: f64 = f[0].parse().unwrap();
+            f[0] = format!("{:.4}", x + 5.0);
+            Some(format!("Cell::Common::N05,{}", f.join(",")))
+        } else {
+            Some(l.to_string())
+        }
     });
-    assert!(std::fs::read_to_string(&b2).unwrap().contains("2659.5338"));
+    let original = std::fs::read_to_string(sample("base2.csv")).unwrap();
+    assert_ne!(std::fs::read_to_string(&b2).unwrap(), original);
     let b1 = sample("base1.csv");
 
     let mut args = pair_args(&b1, &b2);
@@ -507,8 +524,30 @@ fn base_json_matches_the_truth() {
         let x = num(key(&v, k));
         assert!((0.0..0.1).contains(&x), "{k} = {x}");
     }
+    // The radius equals the circle points' mean distance from the true A1 axis.
+    let circle_text = std::fs::read_to_string(sample("robot1_circle.csv")).unwrap();
+    let mut dist = Vec::new();
+    for l in circle_text
+        .lines()
+        .filter(|l| l.starts_with("Robot1::A1::"))
+    {
+        let f: Vec<f64> = l
+            .split(',')
+            .skip(1)
+            .map(|t| t.trim().parse().unwrap())
+            .collect();
+        // p_in_base = R^T (p - t)
+        let d: Vec<f64> = (0..3).map(|i| f[i] - t[i][3]).collect();
+        let x = (0..3).map(|i| t[i][0] * d[i]).sum::<f64>();
+        let y = (0..3).map(|i| t[i][1] * d[i]).sum::<f64>();
+        dist.push(x.hypot(y));
+    }
+    let expected = dist.iter().sum::<f64>() / dist.len() as f64;
     let radius = num(key(&v, "circle_radius_mm"));
-    assert!((radius - 2450.0).abs() < 1.0, "radius {radius}");
+    assert!(
+        (radius - expected).abs() < 0.5,
+        "radius {radius} vs {expected}"
+    );
     let arc = num(key(&v, "arc_deg"));
     assert!((arc - 120.0).abs() < 1.0, "arc {arc} deg");
 }
@@ -937,4 +976,137 @@ fn help() {
     for sub in ["base", "pair", "rail", "validate", "session"] {
         assert!(out.contains(sub), "no {sub:?} in:\n{out}");
     }
+}
+
+#[test]
+fn kin_fk_at_home_and_on_the_rail() {
+    let v = ok_json(&["kin", "fk", "--joints", "0,-90,90,0,0,0", "--json"]);
+    let p = key(&v, "pose");
+    assert!((num(key(p, "x")) - 1815.0).abs() < 1e-9);
+    assert!(num(key(p, "y")).abs() < 1e-9);
+    assert!((num(key(p, "z")) - 2290.0).abs() < 1e-9);
+    for k in ["a", "b", "c"] {
+        assert!(num(key(p, k)).abs() < 1e-9, "{k}");
+    }
+    assert_eq!(key(&v, "frame"), "base");
+    let v = ok_json(&[
+        "kin",
+        "fk",
+        "--joints",
+        "0,-90,90,0,0,0",
+        "--e1",
+        "1000",
+        "--json",
+    ]);
+    assert!((num(key(key(&v, "pose"), "y")) - 1000.0).abs() < 1e-9);
+    assert_eq!(key(&v, "frame"), "rail");
+}
+
+#[test]
+fn kin_ik_contains_the_joints_that_made_the_pose() {
+    let q = [12.0, -75.0, 100.0, -30.0, 40.0, 25.0];
+    let joints = q.map(|v| v.to_string()).join(",");
+    let fk = ok_json(&["kin", "fk", "--joints", &joints, "--json"]);
+    let p = key(&fk, "pose");
+    let pose = ["x", "y", "z", "a", "b", "c"]
+        .map(|k| num(key(p, k)).to_string())
+        .join(",");
+    let v = ok_json(&["kin", "ik", "--pose", &pose, "--json"]);
+    let sols = arr(&v, "solutions");
+    assert!(!sols.is_empty());
+    let found = sols.iter().any(|s| {
+        let j = arr(s, "joints");
+        j.len() == 6 && j.iter().zip(&q).all(|(a, b)| (num(a) - b).abs() < 1e-6)
+    });
+    assert!(found, "{v}");
+    assert!(sols.iter().all(|s| key(s, "within_limits").is_boolean()));
+    // Out of reach: no solutions, not an error.
+    let v = ok_json(&["kin", "ik", "--pose", "9000,0,1000,0,0,0", "--json"]);
+    assert!(arr(&v, "solutions").is_empty());
+}
+
+#[test]
+fn kin_place_reaches_the_pose() {
+    let v = ok_json(&["kin", "place", "--pose", "2200,15000,1400,0,0,0", "--json"]);
+    let e1 = num(key(&v, "e1_mm"));
+    assert!((0.0..=30000.0).contains(&e1));
+    let joints: Vec<String> = arr(&v, "joints")
+        .iter()
+        .map(|j| num(j).to_string())
+        .collect();
+    let fk = ok_json(&[
+        "kin",
+        "fk",
+        "--joints",
+        &joints.join(","),
+        "--e1",
+        &e1.to_string(),
+        "--json",
+    ]);
+    let p = key(&fk, "pose");
+    assert!((num(key(p, "x")) - 2200.0).abs() < 1e-4);
+    assert!((num(key(p, "y")) - 15000.0).abs() < 1e-4);
+    assert!((num(key(p, "z")) - 1400.0).abs() < 1e-4);
+}
+
+#[test]
+fn kin_bad_input_is_a_usage_or_input_error() {
+    for args in [
+        vec!["kin", "fk", "--joints", "0,-90,90,0,0"],
+        vec!["kin", "fk", "--joints", "0,-90,90,0,0,x"],
+        vec!["kin", "ik", "--pose", "1,2,3"],
+    ] {
+        let o = run(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+    }
+    input_error(
+        &["kin", "fk", "--joints", "0,-90,90,0,0,0", "--e1", "40000"],
+        &["--e1", "outside"],
+    );
+    input_error(
+        &["kin", "place", "--pose", "9000,50000,1000,0,0,0"],
+        &["no rail position"],
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let bad = write(dir.path(), "model.json", b"{\"format\": 1}");
+    input_error(
+        &["kin", "fk", "--joints", "0,-90,90,0,0,0", "--model", &bad],
+        &["model.json"],
+    );
+}
+
+#[test]
+fn sim_tracker_session_is_calibratable_and_deterministic() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("a");
+    let b = dir.path().join("b");
+    for d in [&a, &b] {
+        ok(&[
+            "sim",
+            "tracker-session",
+            "--out",
+            &path_str(d),
+            "--seed",
+            "3",
+        ]);
+    }
+    for f in [
+        "base1.csv",
+        "robot2_circle.csv",
+        "validate_base2.csv",
+        "truth.json",
+    ] {
+        let x = std::fs::read(a.join(f)).unwrap();
+        assert_eq!(
+            x,
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between runs"
+        );
+    }
+    let cal = dir.path().join("cal.json");
+    ok(&["calib", "session", &path_str(&a), "--out", &path_str(&cal)]);
+    let v: Value = serde_json::from_slice(&std::fs::read(&cal).unwrap()).unwrap();
+    let est = mat4(key(&v, "base1_from_base2"));
+    let t: Value = serde_json::from_slice(&std::fs::read(a.join("truth.json")).unwrap()).unwrap();
+    assert!(max_diff(&est, &mat4(key(&t, "base1_from_base2"))) < 0.1);
 }

@@ -1,0 +1,15 @@
+//! The digital twin of a Tandem cell, deterministic under a seed.
+//!
+//! - [`robot`]: a simulated robot: the nominal model the controller believes
+//!   and a "true" one with perturbed kinematics, plus repeatability noise;
+//! - [`tracker`]: a laser tracker measuring from a station with its MPE noise;
+//! - [`panel`]: a fuselage skin section with holes, placed with a fixture error;
+//! - [`sensors`]: the pressure foot's laser displacement sensors and the 2D
+//!   line scanner;
+//! - [`session`]: the tracker session generator behind `tandem sim tracker-session`.
+
+pub mod panel;
+pub mod robot;
+pub mod sensors;
+pub mod session;
+pub mod tracker;
