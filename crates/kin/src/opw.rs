@@ -20,8 +20,10 @@ use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vect
 
 use crate::model::RobotModel;
 
-/// Below this |theta5| (rad) the wrist counts as singular (A4 and A6 aligned).
-pub const WRIST_SINGULAR_RAD: f64 = 1e-6;
+/// Below this |sin theta5| the wrist counts as singular (A4 and A6 aligned):
+/// only then is theta4 fixed at 0. Above it the ZYZ angles are read directly,
+/// which stays exact because sin theta5 is taken from the off-diagonal terms.
+pub const WRIST_SINGULAR_RAD: f64 = 1e-12;
 
 /// One inverse-kinematics solution.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -223,33 +225,38 @@ impl RobotModel {
         for (t1, t2, t3) in arm {
             let (sin1, cos1) = t1.sin_cos();
             let (s23, c23) = (t2 + t3).sin_cos();
-            let mm = m[(0, 2)] * s23 * cos1 + m[(1, 2)] * s23 * sin1 + m[(2, 2)] * c23;
-            let t5 = (1.0 - mm * mm).max(0.0).sqrt().atan2(mm);
-            let (t4, t6) = if t5.abs() < WRIST_SINGULAR_RAD {
-                // Near the wrist singularity A4 and A6 are (nearly) one axis:
-                // keep theta4 = 0 and read theta6 exactly from
-                // R_ce = Rz(theta4) Ry(theta5) Rz(theta6).
-                let r0c = Matrix3::new(
-                    cos1 * c23,
-                    -sin1,
-                    cos1 * s23, //
-                    sin1 * c23,
-                    cos1,
-                    sin1 * s23, //
-                    -s23,
-                    0.0,
-                    c23,
-                );
-                let rce = r0c.transpose() * m;
-                let rz6 = Rotation3::from_axis_angle(&Vector3::y_axis(), -t5).matrix() * rce;
-                (0.0, rz6[(1, 0)].atan2(rz6[(0, 0)]))
+            // The wrist's rotation R_ce = R_0c^T R = Rz(theta4) Ry(theta5) Rz(theta6),
+            // read as ZYZ angles. theta5 comes from atan2(sin, cos) with the sine
+            // taken from the off-diagonal terms, which stays exact for small
+            // angles (the cosine alone loses half the digits near the singularity).
+            let r0c = Matrix3::new(
+                cos1 * c23,
+                -sin1,
+                cos1 * s23, //
+                sin1 * c23,
+                cos1,
+                sin1 * s23, //
+                -s23,
+                0.0,
+                c23,
+            );
+            let rce = r0c.transpose() * m;
+            let s5 = rce[(0, 2)].hypot(rce[(1, 2)]);
+            let t5 = s5.atan2(rce[(2, 2)]);
+            // theta4 from the third column (0 at the singularity, where only
+            // theta4 + theta6 is defined); theta6 then from
+            // Rz(theta6) = Ry(-theta5) Rz(-theta4) R_ce, which absorbs any error
+            // in theta4, so the solution reproduces R_ce to rounding even
+            // within a hair of the singularity.
+            let t4 = if s5 < WRIST_SINGULAR_RAD {
+                0.0
             } else {
-                let t4 = (m[(1, 2)] * cos1 - m[(0, 2)] * sin1)
-                    .atan2(m[(0, 2)] * c23 * cos1 + m[(1, 2)] * c23 * sin1 - m[(2, 2)] * s23);
-                let t6 = (m[(0, 1)] * s23 * cos1 + m[(1, 1)] * s23 * sin1 + m[(2, 1)] * c23)
-                    .atan2(-m[(0, 0)] * s23 * cos1 - m[(1, 0)] * s23 * sin1 - m[(2, 0)] * c23);
-                (t4, t6)
+                rce[(1, 2)].atan2(rce[(0, 2)])
             };
+            let rz6 = Rotation3::from_axis_angle(&Vector3::y_axis(), -t5).matrix()
+                * Rotation3::from_axis_angle(&Vector3::z_axis(), -t4).matrix()
+                * rce;
+            let t6 = rz6[(1, 0)].atan2(rz6[(0, 0)]);
             sols.push([t1, t2, t3, t4, t5, t6]);
             // The flipped wrist (the same rotation, theta5 mirrored).
             sols.push([

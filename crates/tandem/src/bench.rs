@@ -8,6 +8,19 @@ use crate::Failure;
 /// Benchmarks.
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// The robot link through the whole stack (codec, authentication, server,
+    /// robot-sim processes) against a raw TCP echo of the same size.
+    Comm {
+        /// Simulated robots (robot-sim processes).
+        #[arg(long, default_value_t = 2)]
+        robots: u16,
+        /// Broadcast rounds.
+        #[arg(long, default_value_t = 2000)]
+        rounds: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Calibration on the digital twin: the calibrator's error against the
     /// twin's ground truth, next to the error it predicts.
     Twin {
@@ -36,6 +49,11 @@ pub enum BenchCommand {
 pub fn run(cmd: BenchCommand) -> Result<(), Failure> {
     match cmd {
         BenchCommand::Twin { sessions } => twin(sessions)?,
+        BenchCommand::Comm {
+            robots,
+            rounds,
+            json,
+        } => comm(robots, rounds, json)?,
         BenchCommand::Calib {
             trials,
             pairs,
@@ -199,4 +217,155 @@ fn twin(sessions: u64) -> Result<(), Failure> {
     );
     outln!("  base1/base2: distance of each calibrated base origin from the true one");
     Ok(())
+}
+
+/// `tandem bench comm`.
+fn comm(robots: u16, rounds: usize, json: bool) -> Result<(), Failure> {
+    use comm::stats::summarize;
+    use std::time::Duration;
+
+    if robots == 0 || rounds == 0 {
+        return Err(Failure::input("--robots and --rounds must be at least 1"));
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(Failure::other)?;
+    let (stack, raw) = rt.block_on(async {
+        let (cell, children, _dir) = crate::comm_cmd::sim_cell(
+            robots,
+            comm::link::Encoding::Binary,
+            &["--speed", "instant"],
+            &[],
+            Duration::from_millis(100),
+        )
+        .await?;
+        let addrs: Vec<u16> = (1..=robots).collect();
+        let stack = crate::comm_cmd::measure(&cell, &addrs, rounds).await?;
+        drop(children);
+        drop(cell);
+        let raw = raw_echo(robots, rounds, stack.frame_bytes).await?;
+        Ok::<_, Failure>((stack, raw))
+    })?;
+    let b = summarize(&stack.broadcast);
+    let r = summarize(&raw);
+    let k = summarize(&stack.skew);
+    let doc = serde_json::json!({
+        "robots": robots,
+        "rounds": rounds,
+        "frame_bytes": stack.frame_bytes,
+        "stack": {"p50_ms": b.p50, "p99_ms": b.p99, "mean_ms": b.mean, "max_ms": b.max},
+        "raw_echo": {"p50_ms": r.p50, "p99_ms": r.p99, "mean_ms": r.mean, "max_ms": r.max},
+        "stack_over_raw_p50": b.p50 / r.p50,
+        "stack_over_raw_p99": b.p99 / r.p99,
+        "skew_ms": {"p50": k.p50, "p99": k.p99, "max": k.max},
+        "paper_ms": {"robot1_mean": 48.14, "robot2_mean": 60.76, "single_robot": 16.6},
+    });
+    if json {
+        outln!("{}", serde_json::to_string_pretty(&doc).unwrap_or_default());
+    } else {
+        outln!(
+            "Robot link, {robots} robot-sim processes on loopback, {rounds} broadcast rounds, {}-byte frames",
+            stack.frame_bytes
+        );
+        outln!(
+            "  {:<34} {:>10} {:>10} {:>10} {:>10}",
+            "broadcast round trip",
+            "p50 ms",
+            "p99 ms",
+            "mean ms",
+            "max ms"
+        );
+        outln!(
+            "  {:<34} {:>10.4} {:>10.4} {:>10.4} {:>10.4}",
+            "tandem stack (auth, server, sim)",
+            b.p50,
+            b.p99,
+            b.mean,
+            b.max
+        );
+        outln!(
+            "  {:<34} {:>10.4} {:>10.4} {:>10.4} {:>10.4}",
+            "raw TCP echo, same size",
+            r.p50,
+            r.p99,
+            r.mean,
+            r.max
+        );
+        outln!(
+            "  stack_over_raw_p50 {:.2}, stack_over_raw_p99 {:.2}",
+            b.p50 / r.p50,
+            b.p99 / r.p99
+        );
+        outln!(
+            "  start skew of synchronised moves: p50 {:.4} ms, p99 {:.4} ms, max {:.4} ms",
+            k.p50,
+            k.p99,
+            k.max
+        );
+        outln!(
+            "  the paper: 48.14 ms (robot 1) and 60.76 ms (robot 2) mean response, 16.6 ms for one robot"
+        );
+    }
+    Ok(())
+}
+
+/// A raw TCP echo round: the same bytes to every echo process, until all came back.
+async fn raw_echo(robots: u16, rounds: usize, size: usize) -> Result<Vec<f64>, Failure> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .map_err(Failure::other)?;
+    let addr = listener.local_addr().map_err(Failure::other)?;
+    let exe = std::env::current_exe().map_err(Failure::other)?;
+    let mut children = Vec::new();
+    for _ in 0..robots {
+        children.push(
+            tokio::process::Command::new(&exe)
+                .args([
+                    "robot-sim",
+                    "--echo",
+                    "--address",
+                    "0",
+                    "--server",
+                    &addr.to_string(),
+                ])
+                .kill_on_drop(true)
+                .spawn()
+                .map_err(Failure::other)?,
+        );
+    }
+    let mut conns = Vec::new();
+    for _ in 0..robots {
+        let (s, _) = tokio::time::timeout(std::time::Duration::from_secs(20), listener.accept())
+            .await
+            .map_err(|_| Failure::other("echo processes did not connect"))?
+            .map_err(Failure::other)?;
+        let _ = s.set_nodelay(true);
+        conns.push(s.into_split());
+    }
+    let payload = vec![0x5au8; size.max(1)];
+    let mut out = Vec::with_capacity(rounds);
+    let (mut readers, mut writers): (Vec<_>, Vec<_>) = conns.into_iter().unzip();
+    let _ = &mut readers;
+    for round in 0..rounds + 20 {
+        let t0 = std::time::Instant::now();
+        for w in writers.iter_mut() {
+            w.write_all(&payload).await.map_err(Failure::other)?;
+        }
+        // Read back in turn: all writes are out, so the last read ends when
+        // the slowest echo has arrived (no task spawning inflates the floor).
+        let mut buf = vec![0u8; payload.len()];
+        for r in readers.iter_mut() {
+            r.read_exact(&mut buf).await.map_err(Failure::other)?;
+        }
+        let last = t0.elapsed();
+        if round >= 20 {
+            out.push(last.as_secs_f64() * 1000.0);
+        }
+    }
+    drop(children);
+    Ok(out)
 }

@@ -17,6 +17,7 @@ macro_rules! outln {
 
 mod bench;
 mod calib_cmd;
+mod comm_cmd;
 mod kin_cmd;
 mod plots;
 mod sim_cmd;
@@ -44,6 +45,10 @@ enum Command {
     /// The digital twin: simulated measurements with ground truth.
     #[command(subcommand)]
     Sim(sim_cmd::SimCommand),
+    /// A simulated robot from the digital twin, as a client of the cell server.
+    RobotSim(comm_cmd::RobotSimArgs),
+    /// Response times of the robot link, as the paper's Fig. 4 measures them.
+    Ping(comm_cmd::PingArgs),
     /// Benchmarks that print measured figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -109,6 +114,8 @@ fn main() -> ExitCode {
         Command::Calib(c) => calib_cmd::run(c),
         Command::Kin(k) => kin_cmd::run(k),
         Command::Sim(c) => sim_cmd::run(c),
+        Command::RobotSim(a) => comm_cmd::robot_sim(a),
+        Command::Ping(a) => comm_cmd::ping(a),
         Command::Bench(b) => bench::run(b),
     };
     match result {

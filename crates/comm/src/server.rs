@@ -1,0 +1,754 @@
+//! The cell server: the upper planning layer's side of the robot link.
+//!
+//! Robots connect as clients. A binary client proves it holds its address
+//! code's pre-shared key by HMAC-SHA256 challenge-response, and the server
+//! proves the same back; after that every frame is tagged and sequenced
+//! (`proto::auth::Session`). An EKI client (a KUKA controller running the KRL
+//! program in `robot/kuka/`) cannot compute an HMAC: it is accepted only from
+//! an allowlisted controller IP, and only for the address code bound to that
+//! IP. An address code is held by one connection at a time; an unknown code,
+//! a failed proof or a duplicate is refused and reported with the peer's
+//! address as a [`CellEvent::Refused`].
+//!
+//! [`Cell::broadcast`] sends one broadcast frame to every connected robot
+//! (the paper's topology: all robots receive it, each acts on its own
+//! section) and collects the acknowledgements of the addressed ones. A robot
+//! silent for `lost_after_beats` heartbeat periods is declared lost
+//! ([`CellEvent::Lost`]); one that reconnects is taken back after a fresh
+//! handshake and its first status report ([`CellEvent::Joined`] with
+//! `rejoined`). Each robot's clock offset is estimated NTP-style from
+//! time probes (the sample with the shortest round trip wins), and a move's
+//! `start_at_us`, given on the server's clock, is converted to the robot's.
+
+use std::collections::{HashMap, HashSet};
+use std::net::{IpAddr, SocketAddr};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use proto::auth::{self, Psk, Role, Session, SessionKeys};
+use proto::msg::{Address, Command, Message, SERVER, Section, Status};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{broadcast, mpsc, oneshot};
+use tokio::task::JoinHandle;
+
+use crate::clock::{now_us, offset_sample};
+use crate::link::{Encoding, Link, LinkError, Side};
+
+/// Server settings.
+#[derive(Debug, Clone)]
+pub struct ServerConfig {
+    /// Pre-shared key per address code (binary robots).
+    pub keys: HashMap<Address, Psk>,
+    /// Controller IP -> address code (EKI robots).
+    pub eki_allow: HashMap<IpAddr, Address>,
+    /// Heartbeat period.
+    pub heartbeat: Duration,
+    /// Silent periods after which a robot is lost.
+    pub lost_after_beats: u32,
+    /// Time allowed for a handshake.
+    pub handshake_timeout: Duration,
+    /// Clock probes right after joining.
+    pub clock_probes: usize,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            keys: HashMap::new(),
+            eki_allow: HashMap::new(),
+            heartbeat: Duration::from_millis(100),
+            lost_after_beats: 3,
+            handshake_timeout: Duration::from_secs(2),
+            clock_probes: 16,
+        }
+    }
+}
+
+/// Something the cell must know about.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CellEvent {
+    /// A robot authenticated and joined.
+    Joined {
+        /// Its code.
+        address: Address,
+        /// Where from.
+        peer: SocketAddr,
+        /// Its encoding.
+        encoding: Encoding,
+        /// It had been connected before (a reconnect).
+        rejoined: bool,
+    },
+    /// A robot was lost (silent, disconnected or misbehaving).
+    Lost {
+        /// Its code.
+        address: Address,
+        /// Why.
+        reason: String,
+    },
+    /// A connection was refused.
+    Refused {
+        /// Where from.
+        peer: SocketAddr,
+        /// Why.
+        reason: String,
+    },
+    /// A status report.
+    Status {
+        /// From.
+        address: Address,
+        /// The report.
+        status: Status,
+    },
+    /// A move finished.
+    Done {
+        /// From.
+        address: Address,
+        /// The move.
+        move_id: u32,
+        /// When it started, server clock (us).
+        started_server_us: i64,
+        /// How long it took (us).
+        duration_us: u64,
+    },
+    /// A robot reported an error.
+    RobotError {
+        /// From.
+        address: Address,
+        /// The move concerned.
+        move_id: u32,
+        /// Code.
+        code: u16,
+        /// Text.
+        text: String,
+    },
+}
+
+/// Why a server operation failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CommError {
+    /// Socket trouble.
+    #[error("{context}: {source}")]
+    Io {
+        /// What was being done.
+        context: String,
+        /// The error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Robots did not join in time.
+    #[error("robots {missing:?} did not join within {timeout_ms} ms")]
+    NotJoined {
+        /// Who is missing.
+        missing: Vec<Address>,
+        /// The wait.
+        timeout_ms: u64,
+    },
+    /// A broadcast addressed a robot that is not connected.
+    #[error("robot {0} is not connected")]
+    NotConnected(Address),
+    /// The handshake failed.
+    #[error("handshake: {0}")]
+    Handshake(String),
+    /// A link error.
+    #[error(transparent)]
+    Link(#[from] LinkError),
+}
+
+/// The outcome of one broadcast.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BroadcastReport {
+    /// Per addressed robot that acknowledged: its round trip (command sent to ack received).
+    pub acks: Vec<(Address, Duration)>,
+    /// Addressed robots that did not acknowledge in time.
+    pub missing: Vec<Address>,
+    /// Command sent to the last acknowledgement, when all acknowledged.
+    pub completed: Option<Duration>,
+}
+
+enum Outgoing {
+    Broadcast {
+        id: u64,
+        sections: Arc<Vec<Section>>,
+    },
+    Close,
+}
+
+struct RobotEntry {
+    tx: mpsc::UnboundedSender<Outgoing>,
+    conn: u64,
+    offset_us: i64,
+}
+
+struct Pending {
+    sent: Instant,
+    waiting: HashSet<Address>,
+    acks: Vec<(Address, Duration)>,
+    done: Option<oneshot::Sender<()>>,
+}
+
+struct Shared {
+    config: ServerConfig,
+    robots: Mutex<HashMap<Address, RobotEntry>>,
+    seen: Mutex<HashSet<Address>>,
+    pending: Mutex<HashMap<u64, Pending>>,
+    events: broadcast::Sender<CellEvent>,
+    next_id: std::sync::atomic::AtomicU64,
+}
+
+impl Shared {
+    fn emit(&self, e: CellEvent) {
+        let _ = self.events.send(e);
+    }
+
+    fn ack(&self, id: u64, address: Address) {
+        let mut pending = lock(&self.pending);
+        if let Some(p) = pending.get_mut(&id)
+            && p.waiting.remove(&address)
+        {
+            p.acks.push((address, p.sent.elapsed()));
+            if p.waiting.is_empty()
+                && let Some(tx) = p.done.take()
+            {
+                let _ = tx.send(());
+            }
+        }
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// A running cell server.
+pub struct Cell {
+    shared: Arc<Shared>,
+    tasks: Vec<JoinHandle<()>>,
+    local: SocketAddr,
+    local_eki: Option<SocketAddr>,
+}
+
+impl Drop for Cell {
+    fn drop(&mut self) {
+        for t in &self.tasks {
+            t.abort();
+        }
+    }
+}
+
+impl Cell {
+    /// Starts serving binary robots on `listener` and, if given, EKI robots on `eki`.
+    pub fn start(
+        listener: TcpListener,
+        eki: Option<TcpListener>,
+        config: ServerConfig,
+    ) -> Result<Cell, CommError> {
+        let local = listener.local_addr().map_err(|source| CommError::Io {
+            context: "listener address".into(),
+            source,
+        })?;
+        let local_eki = match &eki {
+            Some(l) => Some(l.local_addr().map_err(|source| CommError::Io {
+                context: "EKI listener address".into(),
+                source,
+            })?),
+            None => None,
+        };
+        let (events, _) = broadcast::channel(4096);
+        let shared = Arc::new(Shared {
+            config,
+            robots: Mutex::new(HashMap::new()),
+            seen: Mutex::new(HashSet::new()),
+            pending: Mutex::new(HashMap::new()),
+            events,
+            next_id: std::sync::atomic::AtomicU64::new(1),
+        });
+        let mut tasks = vec![tokio::spawn(accept_loop(
+            listener,
+            Encoding::Binary,
+            shared.clone(),
+        ))];
+        if let Some(l) = eki {
+            tasks.push(tokio::spawn(accept_loop(l, Encoding::Eki, shared.clone())));
+        }
+        Ok(Cell {
+            shared,
+            tasks,
+            local,
+            local_eki,
+        })
+    }
+
+    /// Where binary robots connect.
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local
+    }
+
+    /// Where EKI robots connect, if enabled.
+    pub fn local_eki_addr(&self) -> Option<SocketAddr> {
+        self.local_eki
+    }
+
+    /// A receiver of the cell's events (from now on).
+    pub fn events(&self) -> broadcast::Receiver<CellEvent> {
+        self.shared.events.subscribe()
+    }
+
+    /// The connected robots, sorted.
+    pub fn robots(&self) -> Vec<Address> {
+        let mut v: Vec<Address> = lock(&self.shared.robots).keys().copied().collect();
+        v.sort_unstable();
+        v
+    }
+
+    /// The estimated clock offset of a robot (robot clock minus server clock, us).
+    pub fn clock_offset_us(&self, address: Address) -> Option<i64> {
+        lock(&self.shared.robots).get(&address).map(|r| r.offset_us)
+    }
+
+    /// Waits until all `addresses` are connected.
+    pub async fn wait_for_robots(
+        &self,
+        addresses: &[Address],
+        timeout: Duration,
+    ) -> Result<(), CommError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let missing: Vec<Address> = {
+                let robots = lock(&self.shared.robots);
+                addresses
+                    .iter()
+                    .copied()
+                    .filter(|a| !robots.contains_key(a))
+                    .collect()
+            };
+            if missing.is_empty() {
+                return Ok(());
+            }
+            if Instant::now() >= deadline {
+                return Err(CommError::NotJoined {
+                    missing,
+                    timeout_ms: timeout.as_millis() as u64,
+                });
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    }
+
+    /// Broadcasts `sections` to every connected robot and waits up to
+    /// `timeout` for the acknowledgements of the addressed ones.
+    pub async fn broadcast(
+        &self,
+        sections: Vec<Section>,
+        timeout: Duration,
+    ) -> Result<BroadcastReport, CommError> {
+        let addressed: HashSet<Address> = sections.iter().map(|s| s.address).collect();
+        let id = self
+            .shared
+            .next_id
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let (tx, rx) = oneshot::channel();
+        let sections = Arc::new(sections);
+        {
+            let robots = lock(&self.shared.robots);
+            if let Some(a) = addressed.iter().find(|a| !robots.contains_key(a)) {
+                return Err(CommError::NotConnected(*a));
+            }
+            lock(&self.shared.pending).insert(
+                id,
+                Pending {
+                    sent: Instant::now(),
+                    waiting: addressed.clone(),
+                    acks: Vec::new(),
+                    done: Some(tx),
+                },
+            );
+            for r in robots.values() {
+                let _ = r.tx.send(Outgoing::Broadcast {
+                    id,
+                    sections: sections.clone(),
+                });
+            }
+        }
+        let _ = tokio::time::timeout(timeout, rx).await;
+        let p = lock(&self.shared.pending).remove(&id);
+        let Some(p) = p else {
+            return Ok(BroadcastReport {
+                acks: Vec::new(),
+                missing: addressed.into_iter().collect(),
+                completed: None,
+            });
+        };
+        let completed = p
+            .waiting
+            .is_empty()
+            .then(|| p.acks.iter().map(|(_, d)| *d).max().unwrap_or_default());
+        let mut missing: Vec<Address> = p.waiting.into_iter().collect();
+        missing.sort_unstable();
+        Ok(BroadcastReport {
+            acks: p.acks,
+            missing,
+            completed,
+        })
+    }
+
+    /// Disconnects a robot (it may reconnect).
+    pub fn disconnect(&self, address: Address) {
+        if let Some(r) = lock(&self.shared.robots).get(&address) {
+            let _ = r.tx.send(Outgoing::Close);
+        }
+    }
+}
+
+async fn accept_loop(listener: TcpListener, encoding: Encoding, shared: Arc<Shared>) {
+    let mut conn = 0u64;
+    loop {
+        let Ok((stream, peer)) = listener.accept().await else {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+            continue;
+        };
+        conn += 1;
+        let shared = shared.clone();
+        tokio::spawn(async move {
+            connection(stream, peer, encoding, shared, conn).await;
+        });
+    }
+}
+
+struct Conn {
+    rd: OwnedReadHalf,
+    wr: OwnedWriteHalf,
+    link: Link,
+    out: Vec<u8>,
+    rbuf: Vec<u8>,
+}
+
+impl Conn {
+    async fn send(&mut self, message: &Message) -> Result<u64, CommError> {
+        self.out.clear();
+        let seq = self.link.encode(now_us(), message, &mut self.out)?;
+        self.wr
+            .write_all(&self.out)
+            .await
+            .map_err(|source| CommError::Io {
+                context: "send".into(),
+                source,
+            })?;
+        Ok(seq)
+    }
+
+    /// The next frame, reading from the socket as needed.
+    async fn recv(&mut self) -> Result<proto::Frame, CommError> {
+        loop {
+            if let Some(f) = self.link.next_frame()? {
+                return Ok(f);
+            }
+            let n = self
+                .rd
+                .read(&mut self.rbuf)
+                .await
+                .map_err(|source| CommError::Io {
+                    context: "receive".into(),
+                    source,
+                })?;
+            if n == 0 {
+                return Err(CommError::Io {
+                    context: "receive".into(),
+                    source: std::io::Error::new(
+                        std::io::ErrorKind::UnexpectedEof,
+                        "connection closed",
+                    ),
+                });
+            }
+            self.link.push(&self.rbuf[..n]);
+        }
+    }
+}
+
+async fn refuse(conn: &mut Conn, shared: &Shared, peer: SocketAddr, reason: String) {
+    let _ = conn
+        .send(&Message::Refused {
+            reason: reason.clone(),
+        })
+        .await;
+    let _ = conn.wr.shutdown().await;
+    shared.emit(CellEvent::Refused { peer, reason });
+}
+
+async fn connection(
+    stream: TcpStream,
+    peer: SocketAddr,
+    encoding: Encoding,
+    shared: Arc<Shared>,
+    conn_id: u64,
+) {
+    let _ = stream.set_nodelay(true);
+    let (rd, wr) = stream.into_split();
+    let mut conn = Conn {
+        rd,
+        wr,
+        link: Link::new(encoding, Side::Server, SERVER, 0),
+        out: Vec::with_capacity(1024),
+        rbuf: vec![0u8; 16 * 1024],
+    };
+    let hs = tokio::time::timeout(
+        shared.config.handshake_timeout,
+        handshake(&mut conn, &shared, peer, encoding),
+    )
+    .await;
+    let address = match hs {
+        Ok(Ok(a)) => a,
+        Ok(Err(reason)) => {
+            refuse(&mut conn, &shared, peer, reason).await;
+            return;
+        }
+        Err(_) => {
+            refuse(&mut conn, &shared, peer, "handshake timed out".into()).await;
+            return;
+        }
+    };
+    let (tx, mut rx) = mpsc::unbounded_channel();
+    let registered = match lock(&shared.robots).entry(address) {
+        std::collections::hash_map::Entry::Occupied(_) => false,
+        std::collections::hash_map::Entry::Vacant(v) => {
+            v.insert(RobotEntry {
+                tx,
+                conn: conn_id,
+                offset_us: 0,
+            });
+            true
+        }
+    };
+    if !registered {
+        refuse(
+            &mut conn,
+            &shared,
+            peer,
+            format!("address {address} is already held by another connection"),
+        )
+        .await;
+        return;
+    }
+    let rejoined = !lock(&shared.seen).insert(address);
+    shared.emit(CellEvent::Joined {
+        address,
+        peer,
+        encoding,
+        rejoined,
+    });
+    let reason = serve_robot(&mut conn, &shared, address, &mut rx).await;
+    {
+        let mut robots = lock(&shared.robots);
+        if robots.get(&address).is_some_and(|r| r.conn == conn_id) {
+            robots.remove(&address);
+        }
+    }
+    // Pending broadcasts stop waiting for this robot.
+    for p in lock(&shared.pending).values_mut() {
+        if p.waiting.remove(&address) && p.waiting.is_empty() {
+            p.done.take().map(|tx| tx.send(()));
+        }
+    }
+    let _ = conn.wr.shutdown().await;
+    shared.emit(CellEvent::Lost { address, reason });
+}
+
+/// Runs the handshake; the robot's address, or why it was refused.
+async fn handshake(
+    conn: &mut Conn,
+    shared: &Shared,
+    peer: SocketAddr,
+    encoding: Encoding,
+) -> Result<Address, String> {
+    let hello = conn.recv().await.map_err(|e| format!("no hello: {e}"))?;
+    let Message::Hello {
+        nonce: client_nonce,
+    } = hello.message
+    else {
+        return Err("the first frame was not a hello".into());
+    };
+    let address = hello.sender;
+    conn.link.set_peer(address);
+    // Refuse a code that is already held before completing the handshake (a
+    // race between two handshakes is caught again when the robot is registered).
+    if lock(&shared.robots).contains_key(&address) {
+        return Err(format!(
+            "address {address} is already held by another connection"
+        ));
+    }
+    match encoding {
+        Encoding::Eki => {
+            let Some(bound) = shared.config.eki_allow.get(&peer.ip()) else {
+                return Err(format!(
+                    "EKI controller {} is not on the allowlist",
+                    peer.ip()
+                ));
+            };
+            if *bound != address {
+                return Err(format!(
+                    "EKI controller {} is bound to address {bound}, not {address}",
+                    peer.ip()
+                ));
+            }
+            conn.send(&Message::Welcome {
+                mac: [0; 32],
+                heartbeat_ms: shared.config.heartbeat.as_millis() as u32,
+            })
+            .await
+            .map_err(|e| e.to_string())?;
+        }
+        Encoding::Binary => {
+            let Some(psk) = shared.config.keys.get(&address) else {
+                return Err(format!("unknown address code {address}"));
+            };
+            let server_nonce = auth::nonce().map_err(|e| e.to_string())?;
+            conn.send(&Message::Challenge {
+                nonce: server_nonce,
+            })
+            .await
+            .map_err(|e| e.to_string())?;
+            let reply = conn.recv().await.map_err(|e| format!("no auth: {e}"))?;
+            let Message::Auth { mac } = reply.message else {
+                return Err("expected auth".into());
+            };
+            let expected = auth::client_mac(psk, address, &server_nonce, &client_nonce);
+            if reply.sender != address || !auth::verify(&expected, &mac) {
+                return Err(format!("authentication failed for address {address}"));
+            }
+            let proof = auth::server_mac(psk, address, &client_nonce, &server_nonce);
+            conn.send(&Message::Welcome {
+                mac: proof,
+                heartbeat_ms: shared.config.heartbeat.as_millis() as u32,
+            })
+            .await
+            .map_err(|e| e.to_string())?;
+            let keys = SessionKeys::derive(psk, address, &server_nonce, &client_nonce);
+            conn.link
+                .set_session(Session::new(Role::Server, &keys, SERVER, address));
+        }
+    }
+    Ok(address)
+}
+
+/// The joined robot's loop; returns why it ended.
+async fn serve_robot(
+    conn: &mut Conn,
+    shared: &Shared,
+    address: Address,
+    rx: &mut mpsc::UnboundedReceiver<Outgoing>,
+) -> String {
+    let period = shared.config.heartbeat;
+    let lost_after = period * shared.config.lost_after_beats.max(1);
+    let mut tick = tokio::time::interval(period);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut last_rx = Instant::now();
+    let mut seq_to_id: HashMap<u64, u64> = HashMap::new();
+    let mut best_rtt = i64::MAX;
+    let mut offset = 0i64;
+    let mut probes_left = shared.config.clock_probes;
+    let mut ticks = 0u64;
+    if probes_left > 0 {
+        probes_left -= 1;
+        if let Err(e) = conn.send(&Message::TimeRequest { t0_us: now_us() }).await {
+            return e.to_string();
+        }
+    }
+    loop {
+        tokio::select! {
+            biased;
+            out = rx.recv() => {
+                match out {
+                    Some(Outgoing::Broadcast { id, sections }) => {
+                        let own: Vec<Section> = sections
+                            .iter()
+                            .map(|s| convert_start(s, address, offset))
+                            .collect();
+                        match conn.send(&Message::Broadcast { sections: own }).await {
+                            Ok(seq) => {
+                                seq_to_id.insert(seq, id);
+                                if seq_to_id.len() > 4096 {
+                                    let floor = seq.saturating_sub(2048);
+                                    seq_to_id.retain(|s, _| *s >= floor);
+                                }
+                            }
+                            Err(e) => return e.to_string(),
+                        }
+                    }
+                    Some(Outgoing::Close) | None => return "disconnected by the server".into(),
+                }
+            }
+            frame = conn.recv() => {
+                let frame = match frame {
+                    Ok(f) => f,
+                    Err(e) => return e.to_string(),
+                };
+                last_rx = Instant::now();
+                match frame.message {
+                    Message::Ack { seq, .. } => {
+                        if let Some(id) = seq_to_id.remove(&seq) {
+                            shared.ack(id, address);
+                        }
+                    }
+                    Message::TimeReply { t0_us, t1_us, t2_us } => {
+                        let (o, rtt) = offset_sample(t0_us, t1_us, t2_us, now_us());
+                        if rtt >= 0 && rtt <= best_rtt {
+                            best_rtt = rtt;
+                            offset = o;
+                            if let Some(r) = lock(&shared.robots).get_mut(&address) {
+                                r.offset_us = o;
+                            }
+                        }
+                        if probes_left > 0 {
+                            probes_left -= 1;
+                            if let Err(e) = conn.send(&Message::TimeRequest { t0_us: now_us() }).await {
+                                return e.to_string();
+                            }
+                        }
+                    }
+                    Message::Done { move_id, started_us, duration_us } => shared.emit(CellEvent::Done {
+                        address,
+                        move_id,
+                        started_server_us: started_us as i64 - offset,
+                        duration_us,
+                    }),
+                    Message::Status(status) => shared.emit(CellEvent::Status { address, status }),
+                    Message::Error { move_id, code, text } => shared.emit(CellEvent::RobotError { address, move_id, code, text }),
+                    Message::Heartbeat => {}
+                    other => return format!("unexpected {:?} from robot {address}", other.type_code()),
+                }
+            }
+            _ = tick.tick() => {
+                if last_rx.elapsed() > lost_after {
+                    return format!("silent for {} ms ({} heartbeat periods)", last_rx.elapsed().as_millis(), shared.config.lost_after_beats);
+                }
+                ticks += 1;
+                let message = if ticks.is_multiple_of(20) {
+                    // Keep the clock estimate fresh (drift), one probe at a time.
+                    best_rtt = best_rtt.saturating_add(best_rtt / 4 + 50);
+                    Message::TimeRequest { t0_us: now_us() }
+                } else {
+                    Message::Heartbeat
+                };
+                if let Err(e) = conn.send(&message).await {
+                    return e.to_string();
+                }
+            }
+        }
+    }
+}
+
+/// The robot's own section with its `start_at` moved to the robot's clock.
+fn convert_start(s: &Section, address: Address, offset_us: i64) -> Section {
+    match s.command {
+        Command::Move(mut m) if s.address == address && m.start_at_us != 0 => {
+            m.start_at_us = (m.start_at_us as i64 + offset_us).max(1) as u64;
+            Section {
+                address: s.address,
+                command: Command::Move(m),
+            }
+        }
+        _ => *s,
+    }
+}

@@ -1,0 +1,312 @@
+//! The cell server and robot clients over real loopback sockets, in one
+//! process: authentication and refusals, broadcast sections by address code,
+//! the heartbeat watchdog, reconnects.
+
+#![allow(clippy::unwrap_used)] // a failed unwrap in a test is a failed test
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use comm::client::{self, ClientConfig, Robot};
+use comm::link::Encoding;
+use comm::server::{Cell, CellEvent, ServerConfig};
+use proto::auth::Psk;
+use proto::msg::{Command, MotionType, MoveCommand, Pose, RobotState, Section, Status};
+use tokio::net::TcpListener;
+
+struct Dummy {
+    moves: u32,
+}
+
+impl Robot for Dummy {
+    fn start_move(&mut self, _m: &MoveCommand) -> Result<Duration, (u16, String)> {
+        self.moves += 1;
+        Ok(Duration::from_millis(1))
+    }
+    fn status(&mut self) -> Status {
+        Status {
+            joints_deg: [0.0, -90.0, 90.0, 0.0, 0.0, 0.0],
+            pose: Pose::default(),
+            e1_mm: 0.0,
+            state: RobotState::Idle,
+            error_code: 0,
+        }
+    }
+    fn stop(&mut self) {}
+}
+
+fn key(n: u8) -> Psk {
+    Psk::new(&[n; 32]).unwrap()
+}
+
+async fn cell(robots: &[u16]) -> Cell {
+    let keys: HashMap<u16, Psk> = robots.iter().map(|a| (*a, key(*a as u8))).collect();
+    let config = ServerConfig {
+        keys,
+        heartbeat: Duration::from_millis(20),
+        ..ServerConfig::default()
+    };
+    Cell::start(
+        TcpListener::bind("127.0.0.1:0").await.unwrap(),
+        None,
+        config,
+    )
+    .unwrap()
+}
+
+fn client_config(server: SocketAddr, address: u16, psk: Psk) -> ClientConfig {
+    ClientConfig {
+        server,
+        address,
+        key: Some(psk),
+        encoding: Encoding::Binary,
+        status_every: 5,
+    }
+}
+
+fn spawn_client(
+    config: ClientConfig,
+) -> tokio::task::JoinHandle<Result<(), comm::server::CommError>> {
+    tokio::spawn(async move {
+        let mut robot = Dummy { moves: 0 };
+        client::run(&config, &mut robot).await
+    })
+}
+
+fn ping(addrs: &[u16]) -> Vec<Section> {
+    addrs
+        .iter()
+        .map(|a| Section {
+            address: *a,
+            command: Command::Ping,
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn robots_join_and_acknowledge_their_own_sections() {
+    let cell = cell(&[1, 2]).await;
+    let a = cell.local_addr();
+    let c1 = spawn_client(client_config(a, 1, key(1)));
+    let c2 = spawn_client(client_config(a, 2, key(2)));
+    cell.wait_for_robots(&[1, 2], Duration::from_secs(5))
+        .await
+        .unwrap();
+    assert_eq!(cell.robots(), vec![1, 2]);
+    let r = cell
+        .broadcast(ping(&[1, 2]), Duration::from_secs(2))
+        .await
+        .unwrap();
+    assert!(r.missing.is_empty());
+    assert_eq!(r.acks.len(), 2);
+    assert!(r.completed.is_some());
+    // A section for robot 1 only: robot 2 receives the broadcast and ignores it.
+    let r = cell
+        .broadcast(ping(&[1]), Duration::from_secs(2))
+        .await
+        .unwrap();
+    assert_eq!(r.acks.iter().map(|(a, _)| *a).collect::<Vec<_>>(), vec![1]);
+    // Moves: acknowledged, then done.
+    let mut ev = cell.events();
+    let mv = Section {
+        address: 2,
+        command: Command::Move(MoveCommand {
+            move_id: 42,
+            target: Pose::default(),
+            e1_mm: 0.0,
+            motion: MotionType::Ptp,
+            speed: 1.0,
+            start_at_us: 0,
+        }),
+    };
+    let r = cell
+        .broadcast(vec![mv], Duration::from_secs(2))
+        .await
+        .unwrap();
+    assert_eq!(r.acks.len(), 1);
+    let done = tokio::time::timeout(Duration::from_secs(2), async {
+        loop {
+            if let Ok(CellEvent::Done {
+                address: 2,
+                move_id: 42,
+                ..
+            }) = ev.recv().await
+            {
+                return;
+            }
+        }
+    })
+    .await;
+    assert!(done.is_ok(), "no Done from robot 2");
+    // Broadcasting to a robot that is not there is an error.
+    assert!(
+        cell.broadcast(ping(&[7]), Duration::from_millis(100))
+            .await
+            .is_err()
+    );
+    c1.abort();
+    c2.abort();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn wrong_key_unknown_code_and_duplicates_are_refused_while_others_work() {
+    let cell = cell(&[1, 2]).await;
+    let a = cell.local_addr();
+    let mut ev = cell.events();
+    let good = spawn_client(client_config(a, 1, key(1)));
+    cell.wait_for_robots(&[1], Duration::from_secs(5))
+        .await
+        .unwrap();
+
+    // Wrong key for robot 2.
+    let bad = spawn_client(client_config(a, 2, key(9)));
+    let e = bad.await.unwrap();
+    assert!(
+        matches!(
+            e,
+            Err(comm::server::CommError::Handshake(_)) | Err(comm::server::CommError::Io { .. })
+        ),
+        "{e:?}"
+    );
+    // Unknown address code.
+    let unknown = spawn_client(client_config(a, 5, key(5)));
+    assert!(unknown.await.unwrap().is_err());
+    // Duplicate of robot 1 with the right key.
+    let dup = spawn_client(client_config(a, 1, key(1)));
+    assert!(dup.await.unwrap().is_err());
+
+    let mut reasons = Vec::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_millis(300);
+    while let Ok(Ok(e)) = tokio::time::timeout_at(deadline, ev.recv()).await {
+        if let CellEvent::Refused { peer, reason } = e {
+            assert!(peer.ip().is_loopback());
+            reasons.push(reason);
+        }
+    }
+    assert!(
+        reasons.iter().any(|r| r.contains("authentication failed")),
+        "{reasons:?}"
+    );
+    assert!(
+        reasons.iter().any(|r| r.contains("unknown address code 5")),
+        "{reasons:?}"
+    );
+    assert!(
+        reasons.iter().any(|r| r.contains("already held")),
+        "{reasons:?}"
+    );
+    // Robot 1 kept working throughout.
+    let r = cell
+        .broadcast(ping(&[1]), Duration::from_secs(2))
+        .await
+        .unwrap();
+    assert!(r.missing.is_empty());
+    assert_eq!(cell.robots(), vec![1]);
+    good.abort();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_silent_robot_is_lost_within_three_heartbeats_and_may_rejoin() {
+    use tokio::io::AsyncWriteExt;
+    let cell = cell(&[1, 3]).await;
+    let a = cell.local_addr();
+    let mut ev = cell.events();
+
+    // A robot that authenticates by hand and then goes silent (socket open).
+    let mut s = tokio::net::TcpStream::connect(a).await.unwrap();
+    let mut link = comm::link::Link::new(Encoding::Binary, comm::link::Side::Robot, 3, 0);
+    let nonce = proto::auth::nonce().unwrap();
+    let mut out = Vec::new();
+    link.encode(
+        comm::clock::now_us(),
+        &proto::Message::Hello { nonce },
+        &mut out,
+    )
+    .unwrap();
+    s.write_all(&out).await.unwrap();
+    let mut buf = vec![0u8; 4096];
+    let challenge = loop {
+        use tokio::io::AsyncReadExt;
+        let n = s.read(&mut buf).await.unwrap();
+        link.push(&buf[..n]);
+        if let Some(f) = link.next_frame().unwrap() {
+            break f;
+        }
+    };
+    let proto::Message::Challenge {
+        nonce: server_nonce,
+    } = challenge.message
+    else {
+        panic!("expected a challenge");
+    };
+    out.clear();
+    let mac = proto::auth::client_mac(&key(3), 3, &server_nonce, &nonce);
+    link.encode(
+        comm::clock::now_us(),
+        &proto::Message::Auth { mac },
+        &mut out,
+    )
+    .unwrap();
+    s.write_all(&out).await.unwrap();
+    cell.wait_for_robots(&[3], Duration::from_secs(2))
+        .await
+        .unwrap();
+    let joined_at = std::time::Instant::now();
+    let lost = tokio::time::timeout(Duration::from_secs(2), async {
+        loop {
+            if let Ok(CellEvent::Lost { address: 3, reason }) = ev.recv().await {
+                return reason;
+            }
+        }
+    })
+    .await
+    .unwrap();
+    let after = joined_at.elapsed();
+    assert!(lost.contains("silent"), "{lost}");
+    // 3 periods of 20 ms, plus one tick of slack and scheduling.
+    assert!(
+        after <= Duration::from_millis(20 * 3 + 20 + 60),
+        "lost after {after:?}"
+    );
+    assert!(!cell.robots().contains(&3));
+
+    // A proper robot that disconnects and reconnects is taken back.
+    let c = spawn_client(client_config(a, 1, key(1)));
+    cell.wait_for_robots(&[1], Duration::from_secs(5))
+        .await
+        .unwrap();
+    c.abort();
+    let _ = c.await;
+    tokio::time::timeout(Duration::from_secs(2), async {
+        while cell.robots().contains(&1) {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    })
+    .await
+    .unwrap();
+    let mut ev = cell.events();
+    let c = spawn_client(client_config(a, 1, key(1)));
+    let rejoined = tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            if let Ok(CellEvent::Joined {
+                address: 1,
+                rejoined,
+                ..
+            }) = ev.recv().await
+            {
+                return rejoined;
+            }
+        }
+    })
+    .await
+    .unwrap();
+    assert!(rejoined);
+    let r = cell
+        .broadcast(ping(&[1]), Duration::from_secs(2))
+        .await
+        .unwrap();
+    assert!(r.missing.is_empty());
+    c.abort();
+    drop(s);
+}

@@ -1,0 +1,248 @@
+//! The cell protocol's messages, independent of any encoding.
+//!
+//! The server (the upper planning layer) talks to robots identified by an
+//! address code. A [`Message::Broadcast`] reaches every robot and carries one
+//! [`Section`] per addressed robot; each robot acts on its own section only.
+//! Replies ([`Message::Ack`], [`Message::Done`], [`Message::Status`],
+//! [`Message::Error`]) carry the robot's code as the frame's sender.
+//!
+//! Times are microseconds on the sender's clock (`timestamp_us`), except
+//! `start_at_us` in a [`MoveCommand`], which is on the *receiving robot's*
+//! clock: the server converts with its estimate of that robot's clock offset
+//! ([`Message::TimeRequest`] / [`Message::TimeReply`], NTP-style), so that
+//! robots with different clocks start together. Lengths are mm, angles
+//! degrees. This module owns the message set; encodings are in
+//! [`crate::binary`] and [`crate::eki`].
+
+/// A robot's address code (1..=65534). 0 is the server.
+pub type Address = u16;
+
+/// The server's address code.
+pub const SERVER: Address = 0;
+
+/// Protocol version carried in every frame.
+pub const VERSION: u8 = 1;
+
+/// A pose in KUKA's form: X Y Z in mm, A B C in degrees.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Pose {
+    /// X (mm).
+    pub x: f64,
+    /// Y (mm).
+    pub y: f64,
+    /// Z (mm).
+    pub z: f64,
+    /// A, about Z (deg).
+    pub a: f64,
+    /// B, about Y (deg).
+    pub b: f64,
+    /// C, about X (deg).
+    pub c: f64,
+}
+
+/// How the robot moves to the target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MotionType {
+    /// Point to point, synchronised joint motion.
+    Ptp,
+    /// Linear in Cartesian space.
+    Lin,
+}
+
+/// A motion command for one robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MoveCommand {
+    /// The server's id of this move (echoed in Ack and Done).
+    pub move_id: u32,
+    /// Target flange/TCP pose in the robot's base.
+    pub target: Pose,
+    /// Target rail position (mm).
+    pub e1_mm: f64,
+    /// Motion type.
+    pub motion: MotionType,
+    /// Speed override, 0 < speed <= 1.
+    pub speed: f64,
+    /// When to start, on the receiving robot's clock (us); 0 = at once.
+    pub start_at_us: u64,
+}
+
+/// What one robot is told to do.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Command {
+    /// Move.
+    Move(MoveCommand),
+    /// Stop at once (the current move is abandoned).
+    Stop,
+    /// Hold: decelerate on the path and wait.
+    Hold,
+    /// Resume a held move.
+    Resume,
+    /// Do nothing but acknowledge (used to measure response times).
+    Ping,
+}
+
+/// One robot's part of a broadcast.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Section {
+    /// The robot it is for.
+    pub address: Address,
+    /// What it is to do.
+    pub command: Command,
+}
+
+/// A robot's state as it reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RobotState {
+    /// Ready for a command.
+    Idle,
+    /// Executing a move.
+    Moving,
+    /// Held.
+    Held,
+    /// Faulted (see the error code).
+    Fault,
+}
+
+/// A robot's status report.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Status {
+    /// Joints A1..A6 (deg).
+    pub joints_deg: [f64; 6],
+    /// Flange pose in the base.
+    pub pose: Pose,
+    /// Rail position (mm).
+    pub e1_mm: f64,
+    /// State.
+    pub state: RobotState,
+    /// 0 when all is well.
+    pub error_code: u16,
+}
+
+/// Every message of the protocol.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Message {
+    /// Robot -> server: I hold this address; here is my nonce.
+    Hello {
+        /// Client nonce for the handshake.
+        nonce: [u8; 16],
+    },
+    /// Server -> robot: prove you hold the key for the address.
+    Challenge {
+        /// Server nonce.
+        nonce: [u8; 16],
+    },
+    /// Robot -> server: `HMAC-SHA256(key, "tandem-auth-client" | address | server nonce | client nonce)`.
+    Auth {
+        /// The MAC.
+        mac: [u8; 32],
+    },
+    /// Server -> robot: accepted; the server's proof of the same key,
+    /// `HMAC-SHA256(key, "tandem-auth-server" | address | client nonce | server nonce)`.
+    Welcome {
+        /// The MAC.
+        mac: [u8; 32],
+        /// Heartbeat period the robot must keep (ms).
+        heartbeat_ms: u32,
+    },
+    /// Server -> robot: refused, with the reason; the server closes the connection.
+    Refused {
+        /// Why.
+        reason: String,
+    },
+    /// Either way: I am alive.
+    Heartbeat,
+    /// Server -> all robots: one section per addressed robot.
+    Broadcast {
+        /// The sections.
+        sections: Vec<Section>,
+    },
+    /// Robot -> server: received and accepted the command in broadcast `seq`.
+    Ack {
+        /// Sequence number of the broadcast frame acknowledged.
+        seq: u64,
+        /// The move acknowledged (0 for non-move commands).
+        move_id: u32,
+    },
+    /// Robot -> server: the move finished.
+    Done {
+        /// The move.
+        move_id: u32,
+        /// When it actually started, robot clock (us).
+        started_us: u64,
+        /// How long it took (us).
+        duration_us: u64,
+    },
+    /// Robot -> server: status.
+    Status(Status),
+    /// Robot -> server: something went wrong.
+    Error {
+        /// The move concerned (0 if none).
+        move_id: u32,
+        /// Error code.
+        code: u16,
+        /// Text for the operator.
+        text: String,
+    },
+    /// Server -> robot: clock probe, server send time (server clock, us).
+    TimeRequest {
+        /// Server time at send.
+        t0_us: u64,
+    },
+    /// Robot -> server: the probe's times (robot clock for t1 receive and t2 send).
+    TimeReply {
+        /// Echoed server send time.
+        t0_us: u64,
+        /// Robot receive time.
+        t1_us: u64,
+        /// Robot send time.
+        t2_us: u64,
+    },
+}
+
+impl Message {
+    /// The message's type code in the binary encoding.
+    pub fn type_code(&self) -> u8 {
+        match self {
+            Message::Hello { .. } => 1,
+            Message::Challenge { .. } => 2,
+            Message::Auth { .. } => 3,
+            Message::Welcome { .. } => 4,
+            Message::Refused { .. } => 5,
+            Message::Heartbeat => 6,
+            Message::Broadcast { .. } => 7,
+            Message::Ack { .. } => 8,
+            Message::Done { .. } => 9,
+            Message::Status(_) => 10,
+            Message::Error { .. } => 11,
+            Message::TimeRequest { .. } => 12,
+            Message::TimeReply { .. } => 13,
+        }
+    }
+
+    /// The handshake messages travel before a session key exists and carry no tag.
+    pub fn is_handshake(&self) -> bool {
+        matches!(
+            self,
+            Message::Hello { .. }
+                | Message::Challenge { .. }
+                | Message::Auth { .. }
+                | Message::Welcome { .. }
+                | Message::Refused { .. }
+        )
+    }
+}
+
+/// A framed message.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Protocol version ([`VERSION`]).
+    pub version: u8,
+    /// Sender's sequence number, strictly increasing per connection and direction.
+    pub seq: u64,
+    /// Sender's address code ([`SERVER`] for the server).
+    pub sender: Address,
+    /// Sender's clock at send (us).
+    pub timestamp_us: u64,
+    /// The message.
+    pub message: Message,
+}

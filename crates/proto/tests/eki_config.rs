@@ -1,0 +1,413 @@
+//! Checks the controller's EthernetKRL configuration `robot/kuka/TandemCell.xml`
+//! against `proto::eki`: the RECEIVE and SEND element lists match
+//! `RECEIVE_TAGS` (with types) and `SEND_TAGS` both ways, the buffer limits fit
+//! `MAX_MESSAGE`, and every attribute the encoders actually write is declared.
+//! The codec itself is tested in `eki.rs`; the KRL program is not testable here.
+#![allow(clippy::unwrap_used)]
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use proto::eki::{self, EkiType, MAX_MESSAGE, RECEIVE_TAGS, SEND_TAGS};
+use proto::msg::{SERVER, VERSION};
+use proto::{Command, Frame, Message, MotionType, MoveCommand, Pose, RobotState, Section, Status};
+use quick_xml::Reader;
+use quick_xml::events::{BytesStart, Event};
+
+const CONFIG: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../robot/kuka/TandemCell.xml"
+);
+
+/// What the configuration declares.
+#[derive(Default)]
+struct Config {
+    /// RECEIVE elements: tag -> (Type, Set_Flag).
+    receive: BTreeMap<String, (Option<String>, Option<String>)>,
+    /// SEND elements: tag -> Type.
+    send: BTreeMap<String, Option<String>>,
+    /// Other elements by path: their attributes.
+    settings: BTreeMap<String, BTreeMap<String, String>>,
+    /// Text of elements by path.
+    texts: BTreeMap<String, String>,
+}
+
+fn attrs(e: &BytesStart<'_>) -> BTreeMap<String, String> {
+    e.attributes()
+        .map(|a| {
+            let a = a.unwrap();
+            (
+                String::from_utf8(a.key.as_ref().to_vec()).unwrap(),
+                a.unescape_value().unwrap().into_owned(),
+            )
+        })
+        .collect()
+}
+
+fn read_config() -> Config {
+    let xml = std::fs::read_to_string(CONFIG).unwrap();
+    let mut reader = Reader::from_str(&xml);
+    let mut path: Vec<String> = Vec::new();
+    let mut config = Config::default();
+    let on_element = |path: &[String], e: &BytesStart<'_>, config: &mut Config| {
+        let name = String::from_utf8(e.name().as_ref().to_vec()).unwrap();
+        let a = attrs(e);
+        let joined = path.join("/");
+        if name == "ELEMENT" {
+            let tag = a
+                .get("Tag")
+                .unwrap_or_else(|| panic!("ELEMENT without Tag under {joined}"))
+                .clone();
+            match joined.as_str() {
+                "ETHERNETKRL/RECEIVE/XML" => {
+                    let old = config.receive.insert(
+                        tag.clone(),
+                        (a.get("Type").cloned(), a.get("Set_Flag").cloned()),
+                    );
+                    assert!(old.is_none(), "RECEIVE declares {tag} twice");
+                }
+                "ETHERNETKRL/SEND/XML" => {
+                    let old = config.send.insert(tag.clone(), a.get("Type").cloned());
+                    assert!(old.is_none(), "SEND declares {tag} twice");
+                }
+                other => panic!("ELEMENT {tag} in an unexpected place: {other}"),
+            }
+        } else {
+            config.settings.insert(format!("{joined}/{name}"), a);
+        }
+    };
+    loop {
+        match reader.read_event().unwrap() {
+            Event::Start(e) => {
+                on_element(&path, &e, &mut config);
+                path.push(String::from_utf8(e.name().as_ref().to_vec()).unwrap());
+            }
+            Event::Empty(e) => on_element(&path, &e, &mut config),
+            Event::End(_) => {
+                path.pop();
+            }
+            Event::Text(t) => {
+                let text = t.decode().unwrap().trim().to_string();
+                if !text.is_empty() {
+                    config.texts.insert(path.join("/"), text);
+                }
+            }
+            Event::Eof => break,
+            _ => {}
+        }
+    }
+    assert!(path.is_empty(), "unbalanced configuration");
+    config
+}
+
+fn setting(config: &Config, path: &str, attr: &str) -> String {
+    config
+        .settings
+        .get(path)
+        .and_then(|a| a.get(attr))
+        .unwrap_or_else(|| panic!("{path} @{attr} missing"))
+        .clone()
+}
+
+#[test]
+fn receive_elements_match_receive_tags() {
+    let config = read_config();
+    let root = config
+        .receive
+        .get(eki::TO_ROBOT_ROOT)
+        .expect("root flag element");
+    assert_eq!(
+        root.1.as_deref(),
+        Some("998"),
+        "the root carries Set_Flag 998"
+    );
+    assert_eq!(root.0, None, "the root flag element has no Type");
+    for (tag, ty) in RECEIVE_TAGS {
+        let declared = config
+            .receive
+            .get(*tag)
+            .unwrap_or_else(|| panic!("{tag} not declared under RECEIVE"));
+        assert_eq!(
+            declared.0.as_deref(),
+            Some(ty.config_name()),
+            "Type of {tag}"
+        );
+        assert_eq!(declared.1, None, "{tag} has no Set_Flag");
+    }
+    let known: BTreeSet<&str> = RECEIVE_TAGS.iter().map(|(t, _)| *t).collect();
+    for tag in config.receive.keys() {
+        assert!(
+            tag == eki::TO_ROBOT_ROOT || known.contains(tag.as_str()),
+            "RECEIVE declares {tag}, which RECEIVE_TAGS does not list"
+        );
+    }
+}
+
+#[test]
+fn send_elements_match_send_tags() {
+    let config = read_config();
+    for tag in SEND_TAGS {
+        assert!(
+            config.send.contains_key(*tag),
+            "{tag} not declared under SEND"
+        );
+    }
+    let known: BTreeSet<&str> = SEND_TAGS.iter().copied().collect();
+    for (tag, ty) in &config.send {
+        assert!(
+            known.contains(tag.as_str()),
+            "SEND declares {tag}, which SEND_TAGS does not list"
+        );
+        assert_eq!(*ty, None, "SEND element {tag} needs no Type");
+    }
+}
+
+#[test]
+fn limits_fit_the_codec() {
+    let config = read_config();
+    let internal = "ETHERNETKRL/CONFIGURATION/INTERNAL";
+    let buffsize: usize = setting(&config, &format!("{internal}/BUFFSIZE"), "Limit")
+        .parse()
+        .unwrap();
+    assert!(
+        buffsize >= MAX_MESSAGE,
+        "BUFFSIZE {buffsize} < MAX_MESSAGE {MAX_MESSAGE}"
+    );
+    assert!(buffsize <= 65534, "BUFFSIZE above the EKI maximum");
+    let buffering: usize = setting(&config, &format!("{internal}/BUFFERING"), "Limit")
+        .parse()
+        .unwrap();
+    assert!((1..=512).contains(&buffering));
+    assert_eq!(
+        setting(&config, &format!("{internal}/BUFFERING"), "Mode"),
+        "FIFO"
+    );
+    assert_eq!(
+        setting(&config, &format!("{internal}/ALIVE"), "Set_Out"),
+        "666"
+    );
+    assert_eq!(
+        config
+            .texts
+            .get(&format!("{internal}/ENVIRONMENT"))
+            .map(String::as_str),
+        Some("Program")
+    );
+    assert_eq!(
+        config
+            .texts
+            .get(&format!("{internal}/PROTOCOL"))
+            .map(String::as_str),
+        Some("TCP")
+    );
+    let external = "ETHERNETKRL/CONFIGURATION/EXTERNAL";
+    assert_eq!(
+        config
+            .texts
+            .get(&format!("{external}/TYPE"))
+            .map(String::as_str),
+        Some("Server")
+    );
+    let port: u16 = config.texts[&format!("{external}/PORT")].parse().unwrap();
+    assert!(port > 0);
+    assert!(config.texts.contains_key(&format!("{external}/IP")));
+}
+
+/// Every `Root/Child/@attr` in a stream of encoded messages.
+fn written_tags(stream: &[u8]) -> BTreeSet<String> {
+    let mut reader = Reader::from_reader(stream);
+    let mut path: Vec<String> = Vec::new();
+    let mut tags = BTreeSet::new();
+    let collect = |path: &[String], e: &BytesStart<'_>, tags: &mut BTreeSet<String>| {
+        let name = String::from_utf8(e.name().as_ref().to_vec()).unwrap();
+        for key in attrs(e).keys() {
+            let mut full = path.to_vec();
+            full.push(name.clone());
+            tags.insert(format!("{}/@{key}", full.join("/")));
+        }
+    };
+    loop {
+        match reader.read_event().unwrap() {
+            Event::Start(e) => {
+                collect(&path, &e, &mut tags);
+                path.push(String::from_utf8(e.name().as_ref().to_vec()).unwrap());
+            }
+            Event::Empty(e) => collect(&path, &e, &mut tags),
+            Event::End(_) => {
+                path.pop();
+            }
+            Event::Eof => break,
+            _ => {}
+        }
+    }
+    tags
+}
+
+fn mv(motion: MotionType) -> Command {
+    Command::Move(MoveCommand {
+        move_id: 3,
+        target: Pose {
+            x: 1.0,
+            y: 2.0,
+            z: 3.0,
+            a: 4.0,
+            b: 5.0,
+            c: 6.0,
+        },
+        e1_mm: 7.0,
+        motion,
+        speed: 0.25,
+        start_at_us: 1_000,
+    })
+}
+
+#[test]
+fn every_attribute_the_encoders_write_is_declared() {
+    let to_robot = [
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 1,
+                command: mv(MotionType::Ptp),
+            }],
+        },
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 1,
+                command: mv(MotionType::Lin),
+            }],
+        },
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 1,
+                command: Command::Stop,
+            }],
+        },
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 1,
+                command: Command::Hold,
+            }],
+        },
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 1,
+                command: Command::Resume,
+            }],
+        },
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 1,
+                command: Command::Ping,
+            }],
+        },
+        Message::Heartbeat,
+        Message::TimeRequest { t0_us: 5 },
+        Message::Welcome {
+            mac: [0; 32],
+            heartbeat_ms: 200,
+        },
+        Message::Refused {
+            reason: "no".into(),
+        },
+    ];
+    let mut down = Vec::new();
+    for message in to_robot {
+        let frame = Frame {
+            version: VERSION,
+            seq: 1,
+            sender: SERVER,
+            timestamp_us: 2,
+            message,
+        };
+        eki::encode_to_robot(&frame, 1, &mut down).unwrap();
+    }
+    let receive: BTreeSet<String> = RECEIVE_TAGS.iter().map(|(t, _)| t.to_string()).collect();
+    let written = written_tags(&down);
+    for tag in &written {
+        assert!(
+            receive.contains(tag),
+            "encode_to_robot writes {tag}, not in RECEIVE_TAGS"
+        );
+    }
+    assert_eq!(
+        written, receive,
+        "every RECEIVE tag is used by some message"
+    );
+
+    let from_robot = [
+        Message::Hello { nonce: [0; 16] },
+        Message::Heartbeat,
+        Message::Ack { seq: 1, move_id: 3 },
+        Message::Done {
+            move_id: 3,
+            started_us: 10,
+            duration_us: 20,
+        },
+        Message::Status(Status {
+            joints_deg: [1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+            pose: Pose::default(),
+            e1_mm: 0.0,
+            state: RobotState::Held,
+            error_code: 0,
+        }),
+        Message::Error {
+            move_id: 3,
+            code: 2,
+            text: "x".into(),
+        },
+        Message::TimeReply {
+            t0_us: 1,
+            t1_us: 2,
+            t2_us: 3,
+        },
+    ];
+    let mut up = Vec::new();
+    for message in from_robot {
+        let frame = Frame {
+            version: VERSION,
+            seq: 1,
+            sender: 1,
+            timestamp_us: 2,
+            message,
+        };
+        eki::encode_from_robot(&frame, &mut up).unwrap();
+    }
+    let send: BTreeSet<String> = SEND_TAGS.iter().map(|t| t.to_string()).collect();
+    let written = written_tags(&up);
+    for tag in &written {
+        assert!(
+            send.contains(tag),
+            "encode_from_robot writes {tag}, not in SEND_TAGS"
+        );
+    }
+    assert_eq!(written, send, "every SEND tag is used by some message");
+}
+
+#[test]
+fn types_are_the_config_names() {
+    assert_eq!(EkiType::Real.config_name(), "REAL");
+    assert_eq!(EkiType::Int.config_name(), "INT");
+    assert_eq!(EkiType::Bool.config_name(), "BOOL");
+    assert_eq!(EkiType::String.config_name(), "STRING");
+}
+
+#[test]
+fn the_krl_program_uses_every_tag() {
+    let src = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../robot/kuka/tandem_cell.src"
+    ))
+    .unwrap();
+    for tag in RECEIVE_TAGS
+        .iter()
+        .map(|(t, _)| *t)
+        .chain(SEND_TAGS.iter().copied())
+    {
+        assert!(
+            src.contains(&format!("\"{tag}\"")),
+            "tandem_cell.src never uses {tag}"
+        );
+    }
+    assert!(src.contains("EKI_Open(\"TandemCell\")"));
+    assert!(src.contains("EKI_Send(\"TandemCell\",\"Robot\")"));
+    assert!(src.contains("$FLAG[998]"));
+}

@@ -1,0 +1,743 @@
+//! `tandem robot-sim`, `tandem ping` and `tandem bench comm`: the robot link
+//! on the command line.
+
+use std::collections::HashMap;
+use std::net::{IpAddr, SocketAddr};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use clap::{Args, ValueEnum};
+use comm::client::{self, ClientConfig, Robot};
+use comm::link::Encoding;
+use comm::server::{Cell, CellEvent, ServerConfig};
+use comm::stats::{Summary, summarize};
+use geom::frame::Kuka;
+use kin::RobotModel;
+use proto::auth::Psk;
+use proto::msg::{Address, Command, MotionType, MoveCommand, Pose, RobotState, Section, Status};
+use serde_json::json;
+use sim::robot::{ErrorModel, SimRobot};
+
+use crate::Failure;
+
+/// The link's encoding on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EncodingArg {
+    /// Compact binary frames with HMAC-SHA256 authentication.
+    Binary,
+    /// KUKA EthernetKRL XML (no authentication; IP allowlist).
+    Eki,
+}
+
+impl From<EncodingArg> for Encoding {
+    fn from(e: EncodingArg) -> Self {
+        match e {
+            EncodingArg::Binary => Encoding::Binary,
+            EncodingArg::Eki => Encoding::Eki,
+        }
+    }
+}
+
+/// `tandem robot-sim`.
+#[derive(Debug, Args)]
+pub struct RobotSimArgs {
+    /// The cell server, HOST:PORT.
+    #[arg(long)]
+    server: SocketAddr,
+    /// This robot's address code.
+    #[arg(long)]
+    address: Address,
+    /// Pre-shared key file (hex) for the binary encoding.
+    #[arg(long)]
+    key: Option<PathBuf>,
+    /// Encoding.
+    #[arg(long, value_enum, default_value_t = EncodingArg::Binary)]
+    encoding: EncodingArg,
+    /// Speed factor of simulated time (2 = twice real time), or "instant".
+    #[arg(long, default_value = "1")]
+    speed: String,
+    /// Shift this robot's clock (ms), to exercise the clock synchronisation.
+    #[arg(
+        long = "clock-offset-ms",
+        default_value_t = 0.0,
+        allow_hyphen_values = true
+    )]
+    clock_offset_ms: f64,
+    /// Seed of the simulated robot's errors.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Raw TCP echo instead of a robot (the physical floor for `bench comm`).
+    #[arg(long, hide = true)]
+    echo: bool,
+}
+
+/// The digital twin's robot behind the link.
+struct TwinRobot {
+    robot: SimRobot,
+    instant: bool,
+}
+
+impl Robot for TwinRobot {
+    fn start_move(&mut self, m: &MoveCommand) -> Result<Duration, (u16, String)> {
+        let p = m.target;
+        let target_in_base = Kuka {
+            x: p.x,
+            y: p.y,
+            z: p.z,
+            a: p.a,
+            b: p.b,
+            c: p.c,
+        }
+        .to_isometry();
+        let target = self.robot.nominal_world_from_base_at(m.e1_mm) * target_in_base;
+        let speed = m.speed.clamp(0.01, 1.0);
+        match self.robot.move_to(&target, Some(m.e1_mm)) {
+            Ok(t) if self.instant => {
+                let _ = t;
+                Ok(Duration::ZERO)
+            }
+            Ok(t) => Ok(Duration::from_secs_f64((t / speed).max(0.0))),
+            Err(e) => Err((1, e.to_string())),
+        }
+    }
+
+    fn status(&mut self) -> Status {
+        let k = Kuka::from_isometry(&self.robot.nominal.forward(&self.robot.joints_deg()));
+        Status {
+            joints_deg: self.robot.joints_deg(),
+            pose: Pose {
+                x: k.x,
+                y: k.y,
+                z: k.z,
+                a: k.a,
+                b: k.b,
+                c: k.c,
+            },
+            e1_mm: self.robot.e1_mm(),
+            state: RobotState::Idle,
+            error_code: 0,
+        }
+    }
+
+    fn stop(&mut self) {}
+}
+
+fn read_key(path: &Path) -> Result<Psk, Failure> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| Failure::input(format!("{}: cannot read: {e}", path.display())))?;
+    Psk::parse_key_file(&text).map_err(|e| Failure::input(format!("{}: {e}", path.display())))
+}
+
+/// Runs `tandem robot-sim`: connects, serves, and reconnects after a lost link.
+pub fn robot_sim(args: RobotSimArgs) -> Result<(), Failure> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(Failure::other)?;
+    if args.echo {
+        return rt.block_on(echo(args.server));
+    }
+    comm::clock::set_offset_us((args.clock_offset_ms * 1000.0) as i64);
+    let (instant, factor) = match args.speed.as_str() {
+        "instant" => (true, 1.0),
+        s => match s.parse::<f64>() {
+            Ok(f) if f.is_finite() && f > 0.0 => (false, f),
+            _ => {
+                return Err(Failure::input(format!(
+                    "--speed: \"{s}\" is neither a positive number nor \"instant\""
+                )));
+            }
+        },
+    };
+    let key = match (&args.key, args.encoding) {
+        (Some(p), _) => Some(read_key(p)?),
+        (None, EncodingArg::Binary) => {
+            return Err(Failure::input("--key is needed with the binary encoding"));
+        }
+        (None, EncodingArg::Eki) => None,
+    };
+    let model = RobotModel::kr500_r2830().map_err(Failure::other)?;
+    let mut robot = SimRobot::new(
+        model,
+        nalgebra::Isometry3::identity(),
+        &ErrorModel::default(),
+        args.seed,
+    );
+    robot.speed_factor = factor;
+    let mut twin = TwinRobot { robot, instant };
+    let config = ClientConfig {
+        server: args.server,
+        address: args.address,
+        key,
+        encoding: args.encoding.into(),
+        status_every: 5,
+    };
+    rt.block_on(async move {
+        let mut failures = 0u32;
+        loop {
+            match client::run(&config, &mut twin).await {
+                Ok(()) => failures = 0,
+                Err(comm::server::CommError::Handshake(reason)) => {
+                    return Err(Failure::input(format!(
+                        "robot {}: {reason}",
+                        config.address
+                    )));
+                }
+                Err(e) => {
+                    failures += 1;
+                    if failures > 50 {
+                        return Err(Failure::other(format!("robot {}: {e}", config.address)));
+                    }
+                }
+            }
+            // The server went away or is not up yet: try again shortly.
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    })
+}
+
+async fn echo(server: SocketAddr) -> Result<(), Failure> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(server)
+        .await
+        .map_err(Failure::other)?;
+    let _ = s.set_nodelay(true);
+    let mut buf = vec![0u8; 64 * 1024];
+    loop {
+        let n = s.read(&mut buf).await.map_err(Failure::other)?;
+        if n == 0 {
+            return Ok(());
+        }
+        s.write_all(&buf[..n]).await.map_err(Failure::other)?;
+    }
+}
+
+/// `tandem ping`.
+#[derive(Debug, Args)]
+pub struct PingArgs {
+    /// Wait for the robots of a real cell on this address (HOST:PORT).
+    #[arg(long, conflicts_with = "sim", required_unless_present = "sim")]
+    listen: Option<SocketAddr>,
+    /// Start this many simulated robots (robot-sim processes) on loopback.
+    #[arg(long)]
+    sim: Option<u16>,
+    /// Folder of `robotN.key` files (with --listen).
+    #[arg(long)]
+    keys: Option<PathBuf>,
+    /// Also accept KUKA EKI controllers on this address (with --listen).
+    #[arg(long = "eki-listen")]
+    eki_listen: Option<SocketAddr>,
+    /// EKI allowlist entries IP=ADDRESS (with --eki-listen).
+    #[arg(long = "eki-allow")]
+    eki_allow: Vec<String>,
+    /// Robots to wait for (with --listen): comma-separated address codes.
+    #[arg(long, value_delimiter = ',')]
+    robots: Vec<Address>,
+    /// Encoding of the simulated robots.
+    #[arg(long, value_enum, default_value_t = EncodingArg::Binary)]
+    encoding: EncodingArg,
+    /// Clock offsets of the simulated robots (ms, comma-separated, one per
+    /// robot): exercises the clock synchronisation.
+    #[arg(
+        long = "clock-offsets-ms",
+        value_delimiter = ',',
+        allow_hyphen_values = true
+    )]
+    clock_offsets_ms: Vec<f64>,
+    /// Rounds.
+    #[arg(long, default_value_t = 200)]
+    count: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+    /// Draw the round trips per round into this PNG.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+/// Measured link figures.
+pub struct PingResult {
+    /// Per robot round trips (ms).
+    pub per_robot: Vec<(Address, Vec<f64>)>,
+    /// Broadcast completion times (ms).
+    pub broadcast: Vec<f64>,
+    /// Start skews (ms).
+    pub skew: Vec<f64>,
+    /// Encoded size of one broadcast frame (bytes).
+    pub frame_bytes: usize,
+    /// Estimated clock offset per robot (robot minus server, ms).
+    pub offsets_ms: HashMap<Address, f64>,
+}
+
+/// Random hex key text.
+fn new_key_text() -> Result<String, Failure> {
+    let a = proto::auth::nonce().map_err(Failure::other)?;
+    let b = proto::auth::nonce().map_err(Failure::other)?;
+    Ok(a.iter()
+        .chain(b.iter())
+        .map(|x| format!("{x:02x}"))
+        .collect::<String>()
+        + "\n")
+}
+
+/// A loopback cell with `n` robot-sim processes; returns the cell and the children.
+pub async fn sim_cell(
+    n: u16,
+    encoding: Encoding,
+    extra: &[&str],
+    offsets_ms: &[f64],
+    heartbeat: Duration,
+) -> Result<(Cell, Vec<tokio::process::Child>, tempdir::Dir), Failure> {
+    let dir = tempdir::Dir::new()?;
+    let exe = std::env::current_exe().map_err(Failure::other)?;
+    let mut config = ServerConfig {
+        heartbeat,
+        ..ServerConfig::default()
+    };
+    for a in 1..=n {
+        let text = new_key_text()?;
+        let path = dir.path().join(format!("robot{a}.key"));
+        std::fs::write(&path, &text).map_err(Failure::other)?;
+        config
+            .keys
+            .insert(a, Psk::parse_key_file(&text).map_err(Failure::other)?);
+    }
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .map_err(Failure::other)?;
+    let (eki, server) = match encoding {
+        Encoding::Binary => (None, listener),
+        Encoding::Eki => {
+            config.eki_allow.insert(IpAddr::from([127, 0, 0, 1]), 1);
+            (
+                Some(
+                    tokio::net::TcpListener::bind("127.0.0.1:0")
+                        .await
+                        .map_err(Failure::other)?,
+                ),
+                listener,
+            )
+        }
+    };
+    if encoding == Encoding::Eki && n > 1 {
+        return Err(Failure::input(
+            "the EKI allowlist binds one address per controller IP: simulate one EKI robot at a time on loopback",
+        ));
+    }
+    let cell = Cell::start(server, eki, config).map_err(Failure::other)?;
+    let target = match encoding {
+        Encoding::Binary => cell.local_addr(),
+        Encoding::Eki => cell.local_eki_addr().unwrap_or(cell.local_addr()),
+    };
+    let mut children = Vec::new();
+    for a in 1..=n {
+        let mut cmd = tokio::process::Command::new(&exe);
+        cmd.arg("robot-sim")
+            .arg("--server")
+            .arg(target.to_string())
+            .arg("--address")
+            .arg(a.to_string())
+            .arg("--encoding")
+            .arg(encoding.to_string())
+            .arg("--seed")
+            .arg(a.to_string())
+            .args(extra)
+            .arg(format!(
+                "--clock-offset-ms={}",
+                offsets_ms.get(usize::from(a) - 1).copied().unwrap_or(0.0)
+            ))
+            .kill_on_drop(true)
+            .stdin(std::process::Stdio::null());
+        if encoding == Encoding::Binary {
+            cmd.arg("--key")
+                .arg(dir.path().join(format!("robot{a}.key")));
+        }
+        children.push(cmd.spawn().map_err(Failure::other)?);
+    }
+    let addrs: Vec<Address> = (1..=n).collect();
+    cell.wait_for_robots(&addrs, Duration::from_secs(20))
+        .await
+        .map_err(Failure::other)?;
+    Ok((cell, children, dir))
+}
+
+/// Measures round trips, broadcast completion and start skew on a running cell.
+pub async fn measure(cell: &Cell, robots: &[Address], count: usize) -> Result<PingResult, Failure> {
+    let ping: Vec<Section> = robots
+        .iter()
+        .map(|a| Section {
+            address: *a,
+            command: Command::Ping,
+        })
+        .collect();
+    // Warm up the connections and the clock estimates.
+    for _ in 0..20.min(count) {
+        cell.broadcast(ping.clone(), Duration::from_secs(2))
+            .await
+            .map_err(Failure::other)?;
+    }
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let mut per: HashMap<Address, Vec<f64>> = HashMap::new();
+    let mut broadcast = Vec::with_capacity(count);
+    for _ in 0..count {
+        let r = cell
+            .broadcast(ping.clone(), Duration::from_secs(2))
+            .await
+            .map_err(Failure::other)?;
+        if !r.missing.is_empty() {
+            return Err(Failure::other(format!(
+                "robots {:?} did not acknowledge",
+                r.missing
+            )));
+        }
+        for (a, d) in &r.acks {
+            per.entry(*a).or_default().push(d.as_secs_f64() * 1000.0);
+        }
+        if let Some(c) = r.completed {
+            broadcast.push(c.as_secs_f64() * 1000.0);
+        }
+    }
+    // Synchronised starts: zero-length moves at "now + 5 ms" on the server's clock.
+    let rounds = (count / 10).clamp(5, 100);
+    let mut events = cell.events();
+    let mut skew = Vec::with_capacity(rounds);
+    for k in 0..rounds {
+        let start = comm::clock::now_us() + 5_000;
+        let move_id = 1_000_000 + k as u32;
+        let sections: Vec<Section> = robots
+            .iter()
+            .map(|a| Section {
+                address: *a,
+                command: Command::Move(MoveCommand {
+                    move_id,
+                    target: home_pose(),
+                    e1_mm: 0.0,
+                    motion: MotionType::Ptp,
+                    speed: 1.0,
+                    start_at_us: start,
+                }),
+            })
+            .collect();
+        cell.broadcast(sections, Duration::from_secs(2))
+            .await
+            .map_err(Failure::other)?;
+        let mut starts: HashMap<Address, i64> = HashMap::new();
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
+        while starts.len() < robots.len() {
+            match tokio::time::timeout_at(deadline, events.recv()).await {
+                Ok(Ok(CellEvent::Done {
+                    address,
+                    move_id: id,
+                    started_server_us,
+                    ..
+                })) if id == move_id => {
+                    starts.insert(address, started_server_us);
+                }
+                Ok(Ok(_)) => {}
+                Ok(Err(tokio::sync::broadcast::error::RecvError::Lagged(_))) => {}
+                _ => {
+                    return Err(Failure::other(
+                        "robots did not report their synchronised starts",
+                    ));
+                }
+            }
+        }
+        let max = starts.values().max().copied().unwrap_or(0);
+        let min = starts.values().min().copied().unwrap_or(0);
+        skew.push((max - min) as f64 / 1000.0);
+    }
+    let mut per_robot: Vec<(Address, Vec<f64>)> = per.into_iter().collect();
+    per_robot.sort_by_key(|(a, _)| *a);
+    let mut probe = Vec::new();
+    let frame = proto::msg::Frame {
+        version: proto::msg::VERSION,
+        seq: 1,
+        sender: 0,
+        timestamp_us: 0,
+        message: proto::msg::Message::Broadcast { sections: ping },
+    };
+    let _ = proto::binary::encode(&frame, Some(&[0u8; 32]), &mut probe);
+    let offsets_ms = robots
+        .iter()
+        .filter_map(|a| cell.clock_offset_us(*a).map(|o| (*a, o as f64 / 1000.0)))
+        .collect();
+    Ok(PingResult {
+        per_robot,
+        broadcast,
+        skew,
+        frame_bytes: probe.len(),
+        offsets_ms,
+    })
+}
+
+/// KUKA's home pose of the KR 500 flange, in the base.
+fn home_pose() -> Pose {
+    Pose {
+        x: 1815.0,
+        y: 0.0,
+        z: 2290.0,
+        a: 0.0,
+        b: 0.0,
+        c: 0.0,
+    }
+}
+
+fn summary_json(s: &Summary) -> serde_json::Value {
+    json!({"count": s.count, "mean_ms": s.mean, "min_ms": s.min, "max_ms": s.max, "p50_ms": s.p50, "p99_ms": s.p99})
+}
+
+/// The `tandem ping` JSON document.
+pub fn ping_json(r: &PingResult) -> serde_json::Value {
+    let robots: Vec<_> = r
+        .per_robot
+        .iter()
+        .map(|(a, v)| {
+            let mut j = summary_json(&summarize(v));
+            j["address"] = json!(a);
+            j["clock_offset_ms"] = json!(r.offsets_ms.get(a));
+            j
+        })
+        .collect();
+    let b = summarize(&r.broadcast);
+    let k = summarize(&r.skew);
+    json!({
+        "robots": robots,
+        "broadcast": {"mean_ms": b.mean, "p50_ms": b.p50, "p99_ms": b.p99, "max_ms": b.max, "count": b.count},
+        "skew_ms": {"p50": k.p50, "p99": k.p99, "max": k.max, "count": k.count},
+        "frame_bytes": r.frame_bytes,
+    })
+}
+
+fn print_ping(r: &PingResult) {
+    outln!("Response times (command to acknowledge), as the paper's Fig. 4 measures them");
+    outln!(
+        "  {:<10} {:>6} {:>10} {:>10} {:>10} {:>10} {:>10}",
+        "robot",
+        "count",
+        "mean ms",
+        "min ms",
+        "max ms",
+        "p50 ms",
+        "p99 ms"
+    );
+    for (a, v) in &r.per_robot {
+        let s = summarize(v);
+        outln!(
+            "  {:<10} {:>6} {:>10.3} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
+            format!("robot {a}"),
+            s.count,
+            s.mean,
+            s.min,
+            s.max,
+            s.p50,
+            s.p99
+        );
+    }
+    let b = summarize(&r.broadcast);
+    outln!(
+        "  {:<10} {:>6} {:>10.3} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
+        "broadcast",
+        b.count,
+        b.mean,
+        b.min,
+        b.max,
+        b.p50,
+        b.p99
+    );
+    let k = summarize(&r.skew);
+    outln!(
+        "  start skew of synchronised moves: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms ({} moves)",
+        k.p50,
+        k.p99,
+        k.max,
+        k.count
+    );
+    outln!(
+        "  the paper: robot 1 mean 48.14 ms (45-62), robot 2 mean 60.76 ms (46-78), one robot alone 16.6 ms"
+    );
+}
+
+/// Runs `tandem ping`.
+pub fn ping(args: PingArgs) -> Result<(), Failure> {
+    if args.count == 0 {
+        return Err(Failure::input("--count must be at least 1"));
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(Failure::other)?;
+    let result = rt.block_on(async {
+        if let Some(n) = args.sim {
+            if n == 0 {
+                return Err(Failure::input("--sim must be at least 1"));
+            }
+            if !args.clock_offsets_ms.is_empty() && args.clock_offsets_ms.len() != usize::from(n) {
+                return Err(Failure::input(format!(
+                    "--clock-offsets-ms: {} values for {n} robots",
+                    args.clock_offsets_ms.len()
+                )));
+            }
+            let (cell, children, _dir) = sim_cell(
+                n,
+                args.encoding.into(),
+                &["--speed", "instant"],
+                &args.clock_offsets_ms,
+                Duration::from_millis(100),
+            )
+            .await?;
+            let robots: Vec<Address> = (1..=n).collect();
+            let r = measure(&cell, &robots, args.count).await;
+            drop(children);
+            r
+        } else {
+            let listen = args
+                .listen
+                .ok_or_else(|| Failure::input("--listen or --sim is needed"))?;
+            let config = listen_config(&args)?;
+            if args.robots.is_empty() {
+                return Err(Failure::input(
+                    "--robots: which address codes to wait for (e.g. --robots 1,2)",
+                ));
+            }
+            let listener = tokio::net::TcpListener::bind(listen)
+                .await
+                .map_err(|e| Failure::input(format!("{listen}: {e}")))?;
+            let eki = match args.eki_listen {
+                Some(a) => Some(
+                    tokio::net::TcpListener::bind(a)
+                        .await
+                        .map_err(|e| Failure::input(format!("{a}: {e}")))?,
+                ),
+                None => None,
+            };
+            let cell = Cell::start(listener, eki, config).map_err(Failure::other)?;
+            let mut events = cell.events();
+            tokio::spawn(async move {
+                while let Ok(e) = events.recv().await {
+                    if let CellEvent::Refused { peer, reason } = e {
+                        eprintln!("refused {peer}: {reason}");
+                    }
+                }
+            });
+            eprintln!("waiting for robots {:?} on {listen}", args.robots);
+            cell.wait_for_robots(&args.robots, Duration::from_secs(600))
+                .await
+                .map_err(Failure::other)?;
+            measure(&cell, &args.robots, args.count).await
+        }
+    })?;
+    if let Some(path) = &args.plot {
+        let series: Vec<(String, Vec<(f64, f64)>)> = result
+            .per_robot
+            .iter()
+            .map(|(a, v)| {
+                (
+                    format!("robot {a}"),
+                    v.iter()
+                        .enumerate()
+                        .map(|(i, x)| (i as f64 + 1.0, *x))
+                        .collect(),
+                )
+            })
+            .collect();
+        let lines: Vec<plot::LineSeries<'_>> = series
+            .iter()
+            .map(|(l, p)| plot::LineSeries {
+                label: l,
+                points: p,
+            })
+            .collect();
+        plot::line_chart(
+            path,
+            "Response time per round (command to acknowledge)",
+            "round",
+            "response time (ms)",
+            &lines,
+            &[],
+        )
+        .map_err(|e| Failure::other(format!("{}: {e}", path.display())))?;
+    }
+    if args.json {
+        outln!(
+            "{}",
+            serde_json::to_string_pretty(&ping_json(&result)).unwrap_or_default()
+        );
+    } else {
+        print_ping(&result);
+    }
+    Ok(())
+}
+
+fn listen_config(args: &PingArgs) -> Result<ServerConfig, Failure> {
+    let mut config = ServerConfig::default();
+    if let Some(dir) = &args.keys {
+        let entries = std::fs::read_dir(dir)
+            .map_err(|e| Failure::input(format!("{}: {e}", dir.display())))?;
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if let Some(n) = name
+                .strip_prefix("robot")
+                .and_then(|r| r.strip_suffix(".key"))
+            {
+                let a: Address = n.parse().map_err(|_| {
+                    Failure::input(format!(
+                        "{}: \"{n}\" is not an address code",
+                        e.path().display()
+                    ))
+                })?;
+                config.keys.insert(a, read_key(&e.path())?);
+            }
+        }
+    }
+    for entry in &args.eki_allow {
+        let (ip, a) = entry
+            .split_once('=')
+            .ok_or_else(|| Failure::input(format!("--eki-allow {entry}: expected IP=ADDRESS")))?;
+        let ip: IpAddr = ip
+            .parse()
+            .map_err(|_| Failure::input(format!("--eki-allow {entry}: bad IP")))?;
+        let a: Address = a
+            .parse()
+            .map_err(|_| Failure::input(format!("--eki-allow {entry}: bad address code")))?;
+        config.eki_allow.insert(ip, a);
+    }
+    if config.keys.is_empty() && config.eki_allow.is_empty() {
+        return Err(Failure::input(
+            "no robot can join: give --keys DIR and/or --eki-allow IP=ADDRESS",
+        ));
+    }
+    Ok(config)
+}
+
+/// A temporary folder removed on drop.
+pub mod tempdir {
+    use std::path::{Path, PathBuf};
+
+    use crate::Failure;
+
+    /// The folder.
+    pub struct Dir(PathBuf);
+
+    impl Dir {
+        /// A fresh folder under the system's temporary directory.
+        pub fn new() -> Result<Dir, Failure> {
+            let n = proto::auth::nonce().map_err(Failure::other)?;
+            let name: String = n.iter().take(6).map(|b| format!("{b:02x}")).collect();
+            let p = std::env::temp_dir().join(format!("tandem-{}-{name}", std::process::id()));
+            std::fs::create_dir_all(&p).map_err(Failure::other)?;
+            Ok(Dir(p))
+        }
+
+        /// Its path.
+        pub fn path(&self) -> &Path {
+            &self.0
+        }
+    }
+
+    impl Drop for Dir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}

@@ -1,0 +1,238 @@
+//! The robot link end to end with real processes: `tandem ping --sim N`
+//! starting robot-sim processes over loopback, the EKI encoding, clock
+//! synchronisation, a robot process killed mid-move, a wrong key.
+
+#![allow(clippy::unwrap_used)] // a failed unwrap in a test is a failed test
+
+use std::collections::HashMap;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use comm::server::{Cell, CellEvent, ServerConfig};
+use proto::auth::Psk;
+use proto::msg::{Command as Cmd, MotionType, MoveCommand, Pose, Section};
+use serde_json::Value;
+
+const BIN: &str = env!("CARGO_BIN_EXE_tandem");
+
+fn ping(args: &[&str]) -> Value {
+    let o = Command::new(BIN)
+        .arg("ping")
+        .args(args)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+fn f(v: &Value, k: &str) -> f64 {
+    v.get(k)
+        .and_then(Value::as_f64)
+        .unwrap_or_else(|| panic!("{k} missing in {v}"))
+}
+
+#[test]
+fn ping_two_simulated_robots_reports_the_documented_keys() {
+    let v = ping(&["--sim", "2", "--count", "100"]);
+    let robots = v["robots"].as_array().unwrap();
+    assert_eq!(robots.len(), 2);
+    for (i, r) in robots.iter().enumerate() {
+        assert_eq!(r["address"], (i + 1) as u64);
+        assert_eq!(r["count"], 100);
+        for k in ["mean_ms", "min_ms", "max_ms", "p50_ms", "p99_ms"] {
+            let x = f(r, k);
+            assert!(x > 0.0 && x < 1000.0, "{k} {x}");
+        }
+        assert!(
+            f(r, "min_ms") <= f(r, "p50_ms")
+                && f(r, "p50_ms") <= f(r, "p99_ms")
+                && f(r, "p99_ms") <= f(r, "max_ms")
+        );
+    }
+    for k in ["mean_ms", "p50_ms", "p99_ms"] {
+        assert!(f(&v["broadcast"], k) > 0.0);
+    }
+    assert!(f(&v["skew_ms"], "p50") >= 0.0 && f(&v["skew_ms"], "p99") >= f(&v["skew_ms"], "p50"));
+}
+
+#[test]
+fn ping_sixteen_robot_processes() {
+    let v = ping(&["--sim", "16", "--count", "20"]);
+    assert_eq!(v["robots"].as_array().unwrap().len(), 16);
+}
+
+#[test]
+fn eki_robot_over_loopback() {
+    let v = ping(&["--sim", "1", "--encoding", "eki", "--count", "30"]);
+    assert_eq!(v["robots"].as_array().unwrap().len(), 1);
+}
+
+#[test]
+fn clock_offsets_are_estimated_and_starts_stay_together() {
+    let v = ping(&[
+        "--sim",
+        "2",
+        "--count",
+        "50",
+        "--clock-offsets-ms",
+        "50,-30",
+    ]);
+    let robots = v["robots"].as_array().unwrap();
+    let est: Vec<f64> = robots.iter().map(|r| f(r, "clock_offset_ms")).collect();
+    assert!((est[0] - 50.0).abs() < 2.0, "{est:?}");
+    assert!((est[1] + 30.0).abs() < 2.0, "{est:?}");
+    // Without the conversion the starts would be 80 ms apart.
+    assert!(f(&v["skew_ms"], "p50") < 2.0, "{v}");
+}
+
+fn key_file(dir: &std::path::Path, name: &str, byte: u8) -> (std::path::PathBuf, Psk) {
+    let text: String = std::iter::repeat_n(format!("{byte:02x}"), 32).collect();
+    let path = dir.join(name);
+    std::fs::write(&path, &text).unwrap();
+    (path, Psk::parse_key_file(&text).unwrap())
+}
+
+#[test]
+fn a_robot_process_killed_mid_move_is_lost_within_the_watchdog_bound() {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let dir = tempfile::tempdir().unwrap();
+        let (path, psk) = key_file(dir.path(), "robot1.key", 0x11);
+        let heartbeat = Duration::from_millis(100);
+        let config = ServerConfig {
+            keys: HashMap::from([(1, psk)]),
+            heartbeat,
+            ..ServerConfig::default()
+        };
+        let cell = Cell::start(
+            tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap(),
+            None,
+            config,
+        )
+        .unwrap();
+        let mut child = tokio::process::Command::new(BIN)
+            .args([
+                "robot-sim",
+                "--address",
+                "1",
+                "--speed",
+                "1",
+                "--server",
+                &cell.local_addr().to_string(),
+            ])
+            .arg("--key")
+            .arg(&path)
+            .kill_on_drop(true)
+            .spawn()
+            .unwrap();
+        cell.wait_for_robots(&[1], Duration::from_secs(20))
+            .await
+            .unwrap();
+        let mut ev = cell.events();
+        // A long rail move (20 m at 1 m/s), in real time.
+        let mv = Section {
+            address: 1,
+            command: Cmd::Move(MoveCommand {
+                move_id: 9,
+                target: Pose {
+                    x: 1815.0,
+                    y: 0.0,
+                    z: 2290.0,
+                    a: 0.0,
+                    b: 0.0,
+                    c: 0.0,
+                },
+                e1_mm: 20000.0,
+                motion: MotionType::Ptp,
+                speed: 1.0,
+                start_at_us: 0,
+            }),
+        };
+        let r = cell
+            .broadcast(vec![mv], Duration::from_secs(2))
+            .await
+            .unwrap();
+        assert!(r.missing.is_empty());
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        child.kill().await.unwrap();
+        let killed = Instant::now();
+        let reason = tokio::time::timeout(Duration::from_secs(3), async {
+            loop {
+                match ev.recv().await {
+                    Ok(CellEvent::Lost { address: 1, reason }) => return reason,
+                    Ok(CellEvent::Done { address: 1, .. }) => {
+                        panic!("the move cannot have finished")
+                    }
+                    _ => {}
+                }
+            }
+        })
+        .await
+        .unwrap();
+        assert!(
+            killed.elapsed() <= heartbeat * 3 + Duration::from_millis(200),
+            "lost after {:?}: {reason}",
+            killed.elapsed()
+        );
+        assert!(cell.robots().is_empty());
+    });
+}
+
+#[test]
+fn a_robot_with_the_wrong_key_is_refused_and_says_so() {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let dir = tempfile::tempdir().unwrap();
+        let (_, psk) = key_file(dir.path(), "server.key", 0x22);
+        let (wrong, _) = key_file(dir.path(), "robot.key", 0x33);
+        let config = ServerConfig {
+            keys: HashMap::from([(1, psk)]),
+            ..ServerConfig::default()
+        };
+        let cell = Cell::start(
+            tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap(),
+            None,
+            config,
+        )
+        .unwrap();
+        let mut ev = cell.events();
+        let out = tokio::process::Command::new(BIN)
+            .args([
+                "robot-sim",
+                "--address",
+                "1",
+                "--server",
+                &cell.local_addr().to_string(),
+            ])
+            .arg("--key")
+            .arg(&wrong)
+            .output()
+            .await
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert!(err.contains("refused"), "{err}");
+        let refused = tokio::time::timeout(Duration::from_secs(2), async {
+            loop {
+                if let Ok(CellEvent::Refused { peer, reason }) = ev.recv().await {
+                    return (peer, reason);
+                }
+            }
+        })
+        .await
+        .unwrap();
+        assert!(refused.0.ip().is_loopback());
+        assert!(refused.1.contains("authentication failed"), "{}", refused.1);
+        assert!(cell.robots().is_empty());
+    });
+}
