@@ -15,9 +15,9 @@
 //! section) and collects the acknowledgements of the addressed ones. A robot
 //! silent for `lost_after_beats` heartbeat periods is declared lost
 //! ([`CellEvent::Lost`]); one that reconnects is taken back after a fresh
-//! handshake and its first status report ([`CellEvent::Joined`] with
-//! `rejoined`). Each robot's clock offset is estimated NTP-style from
-//! time probes (the sample with the shortest round trip wins), and a move's
+//! handshake and its first status report, which the [`CellEvent::Joined`]
+//! event carries (with `rejoined`) so the cell can check its state. Each robot's clock offset is
+//! estimated NTP-style from time probes (the sample with the shortest round trip wins), and a move's
 //! `start_at_us`, given on the server's clock, is converted to the robot's.
 
 use std::collections::{HashMap, HashSet};
@@ -79,6 +79,9 @@ pub enum CellEvent {
         encoding: Encoding,
         /// It had been connected before (a reconnect).
         rejoined: bool,
+        /// Its first status report, read before it is taken into the cell
+        /// (None if it sent none within the handshake timeout).
+        status: Option<Status>,
     },
     /// A robot was lost (silent, disconnected or misbehaving).
     Lost {
@@ -509,6 +512,23 @@ async fn connection(
             return;
         }
     };
+    // Check the robot's state before taking it into the cell: its first
+    // status report (a robot sends one right after the handshake).
+    let status = tokio::time::timeout(shared.config.handshake_timeout, async {
+        loop {
+            match conn.recv().await {
+                Ok(f) => {
+                    if let Message::Status(s) = f.message {
+                        return Some(s);
+                    }
+                }
+                Err(_) => return None,
+            }
+        }
+    })
+    .await
+    .ok()
+    .flatten();
     let (tx, mut rx) = mpsc::unbounded_channel();
     let registered = match lock(&shared.robots).entry(address) {
         std::collections::hash_map::Entry::Occupied(_) => false,
@@ -537,6 +557,7 @@ async fn connection(
         peer,
         encoding,
         rejoined,
+        status,
     });
     let reason = serve_robot(&mut conn, &shared, address, &mut rx).await;
     {

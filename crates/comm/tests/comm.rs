@@ -88,6 +88,7 @@ fn ping(addrs: &[u16]) -> Vec<Section> {
 async fn robots_join_and_acknowledge_their_own_sections() {
     let cell = cell(&[1, 2]).await;
     let a = cell.local_addr();
+    let mut joined = cell.events();
     let c1 = spawn_client(client_config(a, 1, key(1)));
     let c2 = spawn_client(client_config(a, 2, key(2)));
     cell.wait_for_robots(&[1, 2], Duration::from_secs(5))

@@ -236,3 +236,18 @@ fn a_robot_with_the_wrong_key_is_refused_and_says_so() {
         assert!(cell.robots().is_empty());
     });
 }
+
+#[test]
+fn ping_draws_its_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("ping.png");
+    let o = Command::new(BIN)
+        .args(["ping", "--sim", "1", "--count", "20", "--plot"])
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("48.14"));
+}
