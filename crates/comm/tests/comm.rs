@@ -95,6 +95,21 @@ async fn robots_join_and_acknowledge_their_own_sections() {
         .await
         .unwrap();
     assert_eq!(cell.robots(), vec![1, 2]);
+    // Each robot is taken in with its first status report.
+    for _ in 0..2 {
+        match tokio::time::timeout(Duration::from_secs(2), joined.recv())
+            .await
+            .unwrap()
+            .unwrap()
+        {
+            CellEvent::Joined {
+                status: Some(s),
+                rejoined: false,
+                ..
+            } => assert_eq!(s.state, RobotState::Idle),
+            other => panic!("expected Joined with a status, got {other:?}"),
+        }
+    }
     let r = cell
         .broadcast(ping(&[1, 2]), Duration::from_secs(2))
         .await
