@@ -17,6 +17,7 @@ macro_rules! outln {
 
 mod bench;
 mod calib_cmd;
+mod cell_cmd;
 mod comm_cmd;
 mod kin_cmd;
 mod plots;
@@ -45,6 +46,10 @@ enum Command {
     /// The digital twin: simulated measurements with ground truth.
     #[command(subcommand)]
     Sim(sim_cmd::SimCommand),
+    /// Plan a hole program: rail positions, roles, sequence, cycle time.
+    Plan(cell_cmd::PlanArgs),
+    /// Print the hole journal.
+    Journal(cell_cmd::JournalArgs),
     /// A simulated robot from the digital twin, as a client of the cell server.
     RobotSim(comm_cmd::RobotSimArgs),
     /// Response times of the robot link, as the paper's Fig. 4 measures them.
@@ -114,6 +119,8 @@ fn main() -> ExitCode {
         Command::Calib(c) => calib_cmd::run(c),
         Command::Kin(k) => kin_cmd::run(k),
         Command::Sim(c) => sim_cmd::run(c),
+        Command::Plan(a) => cell_cmd::plan_cmd(a),
+        Command::Journal(a) => cell_cmd::journal_cmd(a),
         Command::RobotSim(a) => comm_cmd::robot_sim(a),
         Command::Ping(a) => comm_cmd::ping(a),
         Command::Bench(b) => bench::run(b),

@@ -1110,3 +1110,88 @@ fn sim_tracker_session_is_calibratable_and_deterministic() {
     let t: Value = serde_json::from_slice(&std::fs::read(a.join("truth.json")).unwrap()).unwrap();
     assert!(max_diff(&est, &mat4(key(&t, "base1_from_base2"))) < 0.1);
 }
+
+const PROGRAMS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../data/programs");
+
+#[test]
+fn plan_the_sample_program() {
+    for f in ["sample.csv", "sample.catia.txt", "sample.json"] {
+        let v = ok_json(&["plan", "--program", &format!("{PROGRAMS}/{f}"), "--json"]);
+        let holes = arr(&v, "holes");
+        assert_eq!(holes.len(), 42, "{f}");
+        assert_eq!(key(&v, "role_switches"), 1);
+        let tour = num(key(&v, "tour_length_mm"));
+        assert!(tour <= num(key(&v, "nn_tour_length_mm")) + 1e-6);
+        assert!(tour >= num(key(&v, "lower_bound_mm")) - 1e-6);
+        assert!(num(key(&v, "estimated_cycle_s")) > 0.0);
+        let mut orders: Vec<u64> = holes
+            .iter()
+            .map(|h| key(h, "order").as_u64().unwrap())
+            .collect();
+        orders.sort_unstable();
+        assert_eq!(orders, (0..42).collect::<Vec<u64>>());
+    }
+    let text = ok(&["plan", "--program", &format!("{PROGRAMS}/sample.csv")]);
+    assert!(text.contains("role switch"), "{text}");
+}
+
+#[test]
+fn plan_refuses_bad_programs_by_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = std::fs::read_to_string(format!("{PROGRAMS}/sample.csv")).unwrap();
+    let mut lines: Vec<String> = good.lines().map(str::to_string).collect();
+    let n = lines.iter().position(|l| l.starts_with("A05,")).unwrap();
+    lines[n] = lines[n].replace("NAS1097AD5", "NOSUCHRIVET");
+    let bad = write(dir.path(), "bad.csv", (lines.join("\n") + "\n").as_bytes());
+    let o = run(&["plan", "--program", &bad]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = stderr(&o);
+    assert!(
+        err.contains(&format!("bad.csv:{}", n + 1)) && err.contains("NOSUCHRIVET"),
+        "{err}"
+    );
+}
+
+#[test]
+fn journal_prints_json_and_csv() {
+    use cell::journal::{Journal, Measurements, PlannedRow, Step};
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("journal.sqlite");
+    {
+        let mut j = Journal::open(&db).unwrap();
+        let rows: Vec<PlannedRow> = ["H1", "H2"]
+            .iter()
+            .enumerate()
+            .map(|(i, id)| PlannedRow {
+                id: id.to_string(),
+                seq: i as i64,
+                master: 1,
+                e1_mm: [1000.0, 2000.0],
+                fastener: "NAS1097AD5".into(),
+                stack_mm: 4.0,
+            })
+            .collect();
+        j.plan_holes(&rows).unwrap();
+        j.begin_step("H1", Step::Drill, &Value::Null).unwrap();
+        j.finish_step("H1", Step::Drill, &Measurements::default())
+            .unwrap();
+    }
+    let v = ok_json(&["journal", "--db", &path_str(&db), "--json"]);
+    let holes = v.as_array().unwrap();
+    assert_eq!(holes.len(), 2);
+    assert_eq!(key(&holes[0], "id"), "H1");
+    assert_eq!(key(&holes[0], "state"), "in_progress");
+    assert_eq!(key(&holes[0], "drill_count"), 1);
+    assert_eq!(key(&holes[1], "state"), "planned");
+    let csv = ok(&["journal", "--db", &path_str(&db), "--csv"]);
+    assert!(csv.lines().next().unwrap().starts_with("id,"), "{csv}");
+    assert_eq!(csv.lines().count(), 3);
+    input_error(
+        &[
+            "journal",
+            "--db",
+            &path_str(&dir.path().join("none.sqlite")),
+        ],
+        &["none.sqlite"],
+    );
+}

@@ -1,0 +1,1404 @@
+//! The hole journal: a sequential, durable record of each hole's production
+//! (AS9100-style traceability), kept in SQLite.
+//!
+//! # Protocol
+//!
+//! Every step is recorded *before* it is commanded: the caller calls
+//! [`Journal::begin_step`], and only when that returns `Ok` commands the
+//! robots; then it calls [`Journal::finish_step`] (with what was measured) or
+//! [`Journal::fail_step`]. After a crash, [`Journal::recover`] therefore knows
+//! every step that may have been under way: a hole whose drill step had begun
+//! is never drilled again automatically, it becomes `needs_inspection`.
+//!
+//! # Durability
+//!
+//! The database is in WAL mode with `synchronous=FULL`. With WAL,
+//! `synchronous=NORMAL` keeps the file consistent but may lose the last
+//! committed transactions on a power cut (the WAL is only synced at
+//! checkpoints). A lost `begin_step` of the drill step would let the cell
+//! drill the same hole twice after restart, so every commit must be on stable
+//! storage before `begin_step` returns: `FULL` syncs the WAL on every commit.
+//! Every mutation is one `BEGIN IMMEDIATE` transaction, so nothing is ever
+//! half written.
+//!
+//! # Schema (version [`SCHEMA_VERSION`], in `PRAGMA user_version`)
+//!
+//! - `holes`: one row per planned hole, its state (`planned`, `in_progress`,
+//!   `done`, `needs_inspection`, `skipped`), its plan (seq, master, rail
+//!   positions, fastener, stack) and the last measured value of each quantity;
+//! - `steps`: the sequential log, one row per step phase (`begun`, `done`,
+//!   `failed`) with a UTC timestamp and a JSON detail;
+//! - `meta`: key/value text (program source, plan, calibration file hash,
+//!   seed, ...). Keys starting with `journal.` are the journal's own.
+//!
+//! A journal written by a newer schema version is refused; an empty file is
+//! initialised.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::time::Duration;
+
+use rusqlite::{Connection, OptionalExtension, Row, Transaction, TransactionBehavior, params};
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+use crate::hole::RobotId;
+
+/// The schema version this build writes and reads.
+pub const SCHEMA_VERSION: i64 = 1;
+
+/// The `meta` key under which the journal keeps the plan it was given.
+const PLAN_KEY: &str = "journal.plan";
+/// Prefix of the `meta` keys reserved for the journal.
+const RESERVED_PREFIX: &str = "journal.";
+
+/// SQLite timestamp: ISO 8601 UTC with milliseconds.
+const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ','now')";
+
+const SCHEMA: &str = "
+CREATE TABLE holes (
+    id TEXT PRIMARY KEY NOT NULL,
+    seq INTEGER NOT NULL UNIQUE,
+    state TEXT NOT NULL DEFAULT 'planned'
+        CHECK (state IN ('planned','in_progress','done','needs_inspection','skipped')),
+    master INTEGER NOT NULL CHECK (master IN (1, 2)),
+    e1_robot1_mm REAL,
+    e1_robot2_mm REAL,
+    corrected_x REAL,
+    corrected_y REAL,
+    corrected_z REAL,
+    normal_x REAL,
+    normal_y REAL,
+    normal_z REAL,
+    normal_deviation_deg REAL,
+    clamp_force_robot1_n REAL,
+    clamp_force_robot2_n REAL,
+    stack_mm REAL,
+    drill_depth_mm REAL,
+    countersink_depth_mm REAL,
+    fastener TEXT,
+    rivet_energy_j REAL,
+    result TEXT,
+    drill_count INTEGER NOT NULL DEFAULT 0 CHECK (drill_count >= 0),
+    started_at TEXT,
+    finished_at TEXT,
+    tool_serial TEXT,
+    head_serial TEXT
+);
+CREATE TABLE steps (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    hole_id TEXT NOT NULL REFERENCES holes(id),
+    step TEXT NOT NULL CHECK (step IN
+        ('approach','reference','normal','clamp','drill','countersink','insert','rivet','unclamp')),
+    phase TEXT NOT NULL CHECK (phase IN ('begun','done','failed')),
+    at TEXT NOT NULL,
+    detail TEXT CHECK (detail IS NULL OR json_valid(detail))
+);
+CREATE INDEX steps_hole ON steps(hole_id, id);
+CREATE TABLE meta (
+    key TEXT PRIMARY KEY NOT NULL,
+    value TEXT NOT NULL
+);
+";
+
+/// Every column of `holes`, in table order (also the CSV header).
+pub const HOLE_COLUMNS: [&str; 26] = [
+    "id",
+    "seq",
+    "state",
+    "master",
+    "e1_robot1_mm",
+    "e1_robot2_mm",
+    "corrected_x",
+    "corrected_y",
+    "corrected_z",
+    "normal_x",
+    "normal_y",
+    "normal_z",
+    "normal_deviation_deg",
+    "clamp_force_robot1_n",
+    "clamp_force_robot2_n",
+    "stack_mm",
+    "drill_depth_mm",
+    "countersink_depth_mm",
+    "fastener",
+    "rivet_energy_j",
+    "result",
+    "drill_count",
+    "started_at",
+    "finished_at",
+    "tool_serial",
+    "head_serial",
+];
+
+/// Errors of the journal. None of them leaves a partial write behind.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum JournalError {
+    /// The file could not be opened or read as an SQLite database (missing
+    /// directory, permissions, not a database, corrupt).
+    #[error("cannot open the hole journal {path}: {source}")]
+    Open {
+        /// The journal file.
+        path: PathBuf,
+        /// What SQLite said.
+        #[source]
+        source: rusqlite::Error,
+    },
+    /// The journal was written by a newer Tandem (schema version too high).
+    #[error(
+        "the hole journal {path} has schema version {found}, newer than the {supported} this build supports; refusing to open it (use a newer Tandem)"
+    )]
+    NewerSchema {
+        /// The journal file.
+        path: PathBuf,
+        /// The version in the file.
+        found: i64,
+        /// The newest version this build knows.
+        supported: i64,
+    },
+    /// The file is an SQLite database but not a hole journal.
+    #[error("{path} is not a Tandem hole journal: {why}")]
+    NotAJournal {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        why: String,
+    },
+    /// A database error after opening.
+    #[error("hole journal database error: {0}")]
+    Sqlite(#[from] rusqlite::Error),
+    /// The hole is not in the journal's plan.
+    #[error("hole {0:?} is not in the plan")]
+    UnknownHole(String),
+    /// The requested transition is not allowed in the hole's current state.
+    #[error("hole {id:?}: cannot {action}: {why}")]
+    IllegalTransition {
+        /// The hole.
+        id: String,
+        /// What was asked (e.g. "begin drill").
+        action: String,
+        /// Why it is refused.
+        why: String,
+    },
+    /// The plan differs from the one already in the journal.
+    #[error("the plan differs from the one already in the journal: {0}")]
+    PlanMismatch(String),
+    /// The plan given is itself invalid.
+    #[error("invalid plan: {0}")]
+    InvalidPlan(String),
+    /// A measurement or argument is invalid (e.g. not finite).
+    #[error("invalid value: {0}")]
+    InvalidValue(String),
+    /// The database content does not make sense (edited by hand, damaged).
+    #[error("the hole journal content is inconsistent: {0}")]
+    Corrupt(String),
+    /// A `meta` key reserved for the journal itself.
+    #[error("meta key {0:?} is reserved for the journal itself (prefix \"journal.\")")]
+    ReservedKey(String),
+}
+
+/// A step of a hole's production, in process order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Step {
+    /// Move both robots to the hole.
+    Approach,
+    /// Reference the hole position (vision / datum).
+    Reference,
+    /// Measure and correct the surface normal.
+    Normal,
+    /// Clamp the stack between the two end effectors.
+    Clamp,
+    /// Drill (irreversible).
+    Drill,
+    /// Countersink (irreversible).
+    Countersink,
+    /// Insert the fastener.
+    Insert,
+    /// Rivet / swage the fastener (irreversible).
+    Rivet,
+    /// Release the clamp.
+    Unclamp,
+}
+
+impl Step {
+    /// All steps, in process order.
+    pub const ALL: [Step; 9] = [
+        Step::Approach,
+        Step::Reference,
+        Step::Normal,
+        Step::Clamp,
+        Step::Drill,
+        Step::Countersink,
+        Step::Insert,
+        Step::Rivet,
+        Step::Unclamp,
+    ];
+
+    /// The name stored in the journal.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Step::Approach => "approach",
+            Step::Reference => "reference",
+            Step::Normal => "normal",
+            Step::Clamp => "clamp",
+            Step::Drill => "drill",
+            Step::Countersink => "countersink",
+            Step::Insert => "insert",
+            Step::Rivet => "rivet",
+            Step::Unclamp => "unclamp",
+        }
+    }
+
+    /// Steps from the drill to the rivet change the part irreversibly.
+    pub fn is_irreversible(self) -> bool {
+        matches!(
+            self,
+            Step::Drill | Step::Countersink | Step::Insert | Step::Rivet
+        )
+    }
+}
+
+impl fmt::Display for Step {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Step {
+    type Err = JournalError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Step::ALL
+            .into_iter()
+            .find(|x| x.as_str() == s)
+            .ok_or_else(|| JournalError::Corrupt(format!("unknown step {s:?}")))
+    }
+}
+
+/// The phase of a step record.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Recorded before the step was commanded.
+    Begun,
+    /// The step finished.
+    Done,
+    /// The step failed (or was interrupted, found by [`Journal::recover`]).
+    Failed,
+}
+
+impl Phase {
+    /// The name stored in the journal.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Phase::Begun => "begun",
+            Phase::Done => "done",
+            Phase::Failed => "failed",
+        }
+    }
+}
+
+impl fmt::Display for Phase {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Phase {
+    type Err = JournalError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        [Phase::Begun, Phase::Done, Phase::Failed]
+            .into_iter()
+            .find(|x| x.as_str() == s)
+            .ok_or_else(|| JournalError::Corrupt(format!("unknown step phase {s:?}")))
+    }
+}
+
+/// The state of a hole.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HoleState {
+    /// Not started (or returned to the queue before any drilling).
+    Planned,
+    /// Steps under way.
+    InProgress,
+    /// Riveted and completed.
+    Done,
+    /// Drilling began but the hole was not completed: a person must look at
+    /// it; it is never drilled again automatically.
+    NeedsInspection,
+    /// Skipped before drilling.
+    Skipped,
+}
+
+impl HoleState {
+    /// The name stored in the journal.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            HoleState::Planned => "planned",
+            HoleState::InProgress => "in_progress",
+            HoleState::Done => "done",
+            HoleState::NeedsInspection => "needs_inspection",
+            HoleState::Skipped => "skipped",
+        }
+    }
+}
+
+impl fmt::Display for HoleState {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for HoleState {
+    type Err = JournalError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        [
+            HoleState::Planned,
+            HoleState::InProgress,
+            HoleState::Done,
+            HoleState::NeedsInspection,
+            HoleState::Skipped,
+        ]
+        .into_iter()
+        .find(|x| x.as_str() == s)
+        .ok_or_else(|| JournalError::Corrupt(format!("unknown hole state {s:?}")))
+    }
+}
+
+/// One hole of the plan, as given to [`Journal::plan_holes`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlannedRow {
+    /// The hole id (unique, non-empty).
+    pub id: String,
+    /// Its position in the sequence (unique).
+    pub seq: i64,
+    /// The drilling (master) robot, 1 or 2.
+    pub master: RobotId,
+    /// Planned rail (E1) positions of robot 1 and robot 2 (mm).
+    pub e1_mm: [f64; 2],
+    /// Fastener part number.
+    pub fastener: String,
+    /// Nominal stack thickness (mm).
+    pub stack_mm: f64,
+}
+
+/// Values measured during a step; each `Some` overwrites the hole's column,
+/// each `None` leaves it as it was.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Measurements {
+    /// Actual rail position of robot 1 (mm).
+    pub e1_robot1_mm: Option<f64>,
+    /// Actual rail position of robot 2 (mm).
+    pub e1_robot2_mm: Option<f64>,
+    /// Corrected hole position (x, y, z), mm.
+    pub corrected: Option<[f64; 3]>,
+    /// Measured surface normal (x, y, z).
+    pub normal: Option<[f64; 3]>,
+    /// Deviation of the measured normal from the nominal (degrees).
+    pub normal_deviation_deg: Option<f64>,
+    /// Clamp force of robot 1 (N).
+    pub clamp_force_robot1_n: Option<f64>,
+    /// Clamp force of robot 2 (N).
+    pub clamp_force_robot2_n: Option<f64>,
+    /// Measured stack thickness (mm).
+    pub stack_mm: Option<f64>,
+    /// Drilled depth (mm).
+    pub drill_depth_mm: Option<f64>,
+    /// Countersink depth (mm).
+    pub countersink_depth_mm: Option<f64>,
+    /// Fastener actually inserted (part number).
+    pub fastener: Option<String>,
+    /// Rivet energy (J).
+    pub rivet_energy_j: Option<f64>,
+    /// Serial of the cutting tool.
+    pub tool_serial: Option<String>,
+    /// Serial of the end effector head.
+    pub head_serial: Option<String>,
+}
+
+impl Measurements {
+    fn validate(&self) -> Result<(), JournalError> {
+        let scalars = [
+            ("e1_robot1_mm", self.e1_robot1_mm),
+            ("e1_robot2_mm", self.e1_robot2_mm),
+            ("normal_deviation_deg", self.normal_deviation_deg),
+            ("clamp_force_robot1_n", self.clamp_force_robot1_n),
+            ("clamp_force_robot2_n", self.clamp_force_robot2_n),
+            ("stack_mm", self.stack_mm),
+            ("drill_depth_mm", self.drill_depth_mm),
+            ("countersink_depth_mm", self.countersink_depth_mm),
+            ("rivet_energy_j", self.rivet_energy_j),
+        ];
+        for (name, v) in scalars {
+            if let Some(v) = v
+                && !v.is_finite()
+            {
+                return Err(JournalError::InvalidValue(format!(
+                    "{name} is {v}, not a finite number"
+                )));
+            }
+        }
+        for (name, v) in [("corrected", self.corrected), ("normal", self.normal)] {
+            if let Some(v) = v
+                && v.iter().any(|c| !c.is_finite())
+            {
+                return Err(JournalError::InvalidValue(format!(
+                    "{name} is {v:?}, not finite"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// The measurements as a JSON object holding only the `Some` fields.
+    fn to_detail(&self) -> Value {
+        let mut map = serde_json::Map::new();
+        let mut put = |k: &str, v: Value| {
+            map.insert(k.to_owned(), v);
+        };
+        let scalars = [
+            ("e1_robot1_mm", self.e1_robot1_mm),
+            ("e1_robot2_mm", self.e1_robot2_mm),
+            ("normal_deviation_deg", self.normal_deviation_deg),
+            ("clamp_force_robot1_n", self.clamp_force_robot1_n),
+            ("clamp_force_robot2_n", self.clamp_force_robot2_n),
+            ("stack_mm", self.stack_mm),
+            ("drill_depth_mm", self.drill_depth_mm),
+            ("countersink_depth_mm", self.countersink_depth_mm),
+            ("rivet_energy_j", self.rivet_energy_j),
+        ];
+        for (k, v) in scalars {
+            if let Some(v) = v {
+                put(k, json!(v));
+            }
+        }
+        if let Some(v) = self.corrected {
+            put("corrected", json!(v));
+        }
+        if let Some(v) = self.normal {
+            put("normal", json!(v));
+        }
+        for (k, v) in [
+            ("fastener", &self.fastener),
+            ("tool_serial", &self.tool_serial),
+            ("head_serial", &self.head_serial),
+        ] {
+            if let Some(v) = v {
+                put(k, json!(v));
+            }
+        }
+        Value::Object(map)
+    }
+}
+
+/// One row of `holes`, every column.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HoleRecord {
+    /// Hole id.
+    pub id: String,
+    /// Sequence position.
+    pub seq: i64,
+    /// State.
+    pub state: HoleState,
+    /// Drilling (master) robot.
+    pub master: RobotId,
+    /// Rail position of robot 1 (mm): planned, then measured.
+    pub e1_robot1_mm: Option<f64>,
+    /// Rail position of robot 2 (mm): planned, then measured.
+    pub e1_robot2_mm: Option<f64>,
+    /// Corrected position x (mm).
+    pub corrected_x: Option<f64>,
+    /// Corrected position y (mm).
+    pub corrected_y: Option<f64>,
+    /// Corrected position z (mm).
+    pub corrected_z: Option<f64>,
+    /// Measured normal x.
+    pub normal_x: Option<f64>,
+    /// Measured normal y.
+    pub normal_y: Option<f64>,
+    /// Measured normal z.
+    pub normal_z: Option<f64>,
+    /// Normal deviation (degrees).
+    pub normal_deviation_deg: Option<f64>,
+    /// Clamp force of robot 1 (N).
+    pub clamp_force_robot1_n: Option<f64>,
+    /// Clamp force of robot 2 (N).
+    pub clamp_force_robot2_n: Option<f64>,
+    /// Stack thickness (mm): planned, then measured.
+    pub stack_mm: Option<f64>,
+    /// Drilled depth (mm).
+    pub drill_depth_mm: Option<f64>,
+    /// Countersink depth (mm).
+    pub countersink_depth_mm: Option<f64>,
+    /// Fastener part number: planned, then inserted.
+    pub fastener: Option<String>,
+    /// Rivet energy (J).
+    pub rivet_energy_j: Option<f64>,
+    /// Result text (from [`Journal::complete_hole`] or the skip reason).
+    pub result: Option<String>,
+    /// How many times the drill step has begun (never more than 1).
+    pub drill_count: u32,
+    /// When the first step began (UTC, ISO 8601).
+    pub started_at: Option<String>,
+    /// When the hole was completed or skipped (UTC, ISO 8601).
+    pub finished_at: Option<String>,
+    /// Cutting tool serial.
+    pub tool_serial: Option<String>,
+    /// End effector head serial.
+    pub head_serial: Option<String>,
+}
+
+impl HoleRecord {
+    fn from_row(row: &Row<'_>) -> Result<HoleRecord, JournalError> {
+        let state: String = row.get("state")?;
+        Ok(HoleRecord {
+            id: row.get("id")?,
+            seq: row.get("seq")?,
+            state: state.parse()?,
+            master: row.get("master")?,
+            e1_robot1_mm: row.get("e1_robot1_mm")?,
+            e1_robot2_mm: row.get("e1_robot2_mm")?,
+            corrected_x: row.get("corrected_x")?,
+            corrected_y: row.get("corrected_y")?,
+            corrected_z: row.get("corrected_z")?,
+            normal_x: row.get("normal_x")?,
+            normal_y: row.get("normal_y")?,
+            normal_z: row.get("normal_z")?,
+            normal_deviation_deg: row.get("normal_deviation_deg")?,
+            clamp_force_robot1_n: row.get("clamp_force_robot1_n")?,
+            clamp_force_robot2_n: row.get("clamp_force_robot2_n")?,
+            stack_mm: row.get("stack_mm")?,
+            drill_depth_mm: row.get("drill_depth_mm")?,
+            countersink_depth_mm: row.get("countersink_depth_mm")?,
+            fastener: row.get("fastener")?,
+            rivet_energy_j: row.get("rivet_energy_j")?,
+            result: row.get("result")?,
+            drill_count: row.get("drill_count")?,
+            started_at: row.get("started_at")?,
+            finished_at: row.get("finished_at")?,
+            tool_serial: row.get("tool_serial")?,
+            head_serial: row.get("head_serial")?,
+        })
+    }
+
+    /// The record's columns as (name, JSON value) pairs, in table order.
+    fn columns(&self) -> [(&'static str, Value); 26] {
+        [
+            ("id", json!(self.id)),
+            ("seq", json!(self.seq)),
+            ("state", json!(self.state.as_str())),
+            ("master", json!(self.master)),
+            ("e1_robot1_mm", json!(self.e1_robot1_mm)),
+            ("e1_robot2_mm", json!(self.e1_robot2_mm)),
+            ("corrected_x", json!(self.corrected_x)),
+            ("corrected_y", json!(self.corrected_y)),
+            ("corrected_z", json!(self.corrected_z)),
+            ("normal_x", json!(self.normal_x)),
+            ("normal_y", json!(self.normal_y)),
+            ("normal_z", json!(self.normal_z)),
+            ("normal_deviation_deg", json!(self.normal_deviation_deg)),
+            ("clamp_force_robot1_n", json!(self.clamp_force_robot1_n)),
+            ("clamp_force_robot2_n", json!(self.clamp_force_robot2_n)),
+            ("stack_mm", json!(self.stack_mm)),
+            ("drill_depth_mm", json!(self.drill_depth_mm)),
+            ("countersink_depth_mm", json!(self.countersink_depth_mm)),
+            ("fastener", json!(self.fastener)),
+            ("rivet_energy_j", json!(self.rivet_energy_j)),
+            ("result", json!(self.result)),
+            ("drill_count", json!(self.drill_count)),
+            ("started_at", json!(self.started_at)),
+            ("finished_at", json!(self.finished_at)),
+            ("tool_serial", json!(self.tool_serial)),
+            ("head_serial", json!(self.head_serial)),
+        ]
+    }
+}
+
+/// One row of `steps`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    /// Position in the journal's sequential log (strictly increasing).
+    pub seq: i64,
+    /// The hole.
+    pub hole_id: String,
+    /// The step.
+    pub step: Step,
+    /// The phase.
+    pub phase: Phase,
+    /// When it was recorded (UTC, ISO 8601).
+    pub at: String,
+    /// The detail: the `begin_step` detail, the measurements, or the reason.
+    pub detail: Value,
+}
+
+/// What [`Journal::recover`] did.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Recovery {
+    /// Holes whose drilling had begun and which were not completed: now
+    /// `needs_inspection`, never drilled again automatically.
+    pub needs_inspection: Vec<String>,
+    /// Holes in progress that had not begun drilling: back to `planned`.
+    pub replanned: Vec<String>,
+    /// Steps found begun but neither done nor failed (the crash happened
+    /// while they were commanded); each is now recorded as failed.
+    pub interrupted: Vec<(String, Step)>,
+}
+
+/// The hole journal, an SQLite database (see the [module docs](self)).
+#[derive(Debug)]
+pub struct Journal {
+    conn: Connection,
+    path: PathBuf,
+}
+
+fn illegal(id: &str, action: impl Into<String>, why: impl Into<String>) -> JournalError {
+    JournalError::IllegalTransition {
+        id: id.to_owned(),
+        action: action.into(),
+        why: why.into(),
+    }
+}
+
+impl Journal {
+    /// Opens the journal at `path`, creating it (and its schema) if the file
+    /// is missing or empty. Sets WAL mode and `synchronous=FULL`, checks the
+    /// schema version (a newer one is refused).
+    pub fn open(path: &Path) -> Result<Journal, JournalError> {
+        let open_err = |source| JournalError::Open {
+            path: path.to_owned(),
+            source,
+        };
+        let conn = Connection::open(path).map_err(open_err)?;
+        conn.busy_timeout(Duration::from_secs(5))
+            .map_err(open_err)?;
+        // The first statement reads the header: a file of random bytes fails here.
+        let version: i64 = conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .map_err(open_err)?;
+        if version > SCHEMA_VERSION {
+            return Err(JournalError::NewerSchema {
+                path: path.to_owned(),
+                found: version,
+                supported: SCHEMA_VERSION,
+            });
+        }
+        if version < 0 {
+            return Err(JournalError::NotAJournal {
+                path: path.to_owned(),
+                why: format!("schema version {version}"),
+            });
+        }
+        if version == 0 {
+            let objects: i64 = conn
+                .query_row("SELECT count(*) FROM sqlite_schema", [], |r| r.get(0))
+                .map_err(open_err)?;
+            if objects != 0 {
+                return Err(JournalError::NotAJournal {
+                    path: path.to_owned(),
+                    why: format!("it has {objects} schema objects but no schema version"),
+                });
+            }
+        }
+        let mode: String = conn
+            .pragma_update_and_check(None, "journal_mode", "WAL", |r| r.get(0))
+            .map_err(open_err)?;
+        if !mode.eq_ignore_ascii_case("wal") {
+            return Err(JournalError::NotAJournal {
+                path: path.to_owned(),
+                why: format!("cannot use WAL mode (SQLite gave journal_mode {mode:?})"),
+            });
+        }
+        conn.pragma_update(None, "synchronous", "FULL")
+            .map_err(open_err)?;
+        conn.pragma_update(None, "foreign_keys", "ON")
+            .map_err(open_err)?;
+        let mut journal = Journal {
+            conn,
+            path: path.to_owned(),
+        };
+        journal.init_schema(version)?;
+        Ok(journal)
+    }
+
+    fn init_schema(&mut self, version: i64) -> Result<(), JournalError> {
+        let path = self.path.clone();
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)?;
+        // Re-read under the write lock: another process may have initialised it.
+        let version_now: i64 = tx.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+        if version_now != version && version_now > SCHEMA_VERSION {
+            return Err(JournalError::NewerSchema {
+                path,
+                found: version_now,
+                supported: SCHEMA_VERSION,
+            });
+        }
+        if version_now == 0 {
+            let objects: i64 =
+                tx.query_row("SELECT count(*) FROM sqlite_schema", [], |r| r.get(0))?;
+            if objects != 0 {
+                return Err(JournalError::NotAJournal {
+                    path,
+                    why: format!("it has {objects} schema objects but no schema version"),
+                });
+            }
+            tx.execute_batch(SCHEMA)?;
+            tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
+            tx.commit()?;
+            return Ok(());
+        }
+        for table in ["holes", "steps", "meta"] {
+            let found: i64 = tx.query_row(
+                "SELECT count(*) FROM sqlite_schema WHERE type = 'table' AND name = ?1",
+                [table],
+                |r| r.get(0),
+            )?;
+            if found != 1 {
+                return Err(JournalError::NotAJournal {
+                    path,
+                    why: format!("table {table:?} is missing"),
+                });
+            }
+        }
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// The journal file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Records the plan: every hole as `planned`, in one transaction.
+    ///
+    /// If the journal already holds a plan, the same plan is accepted (a
+    /// restart) and nothing is written; a different one is refused with the
+    /// first difference named.
+    pub fn plan_holes(&mut self, holes: &[PlannedRow]) -> Result<(), JournalError> {
+        validate_plan(holes)?;
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let existing: i64 = tx.query_row("SELECT count(*) FROM holes", [], |r| r.get(0))?;
+        if existing > 0 {
+            let stored: Option<String> = tx
+                .query_row("SELECT value FROM meta WHERE key = ?1", [PLAN_KEY], |r| {
+                    r.get(0)
+                })
+                .optional()?;
+            let Some(stored) = stored else {
+                return Err(JournalError::PlanMismatch(format!(
+                    "the journal has {existing} holes but no recorded plan"
+                )));
+            };
+            let stored: Vec<PlannedRow> = serde_json::from_str(&stored).map_err(|e| {
+                JournalError::Corrupt(format!("the recorded plan is not readable: {e}"))
+            })?;
+            return match plan_difference(&stored, holes) {
+                None => Ok(()),
+                Some(diff) => Err(JournalError::PlanMismatch(diff)),
+            };
+        }
+        {
+            let mut insert = tx.prepare(
+                "INSERT INTO holes (id, seq, state, master, e1_robot1_mm, e1_robot2_mm, fastener, stack_mm)
+                 VALUES (?1, ?2, 'planned', ?3, ?4, ?5, ?6, ?7)",
+            )?;
+            for h in holes {
+                insert.execute(params![
+                    h.id, h.seq, h.master, h.e1_mm[0], h.e1_mm[1], h.fastener, h.stack_mm
+                ])?;
+            }
+        }
+        let plan = serde_json::to_string(holes)
+            .map_err(|e| JournalError::InvalidPlan(format!("cannot serialise the plan: {e}")))?;
+        tx.execute(
+            "INSERT OR REPLACE INTO meta (key, value) VALUES (?1, ?2)",
+            params![PLAN_KEY, plan],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// Records that `step` of hole `id` begins, durably, before the caller
+    /// commands it. [`Step::Drill`] increments `drill_count`; any step puts
+    /// the hole `in_progress`.
+    ///
+    /// Refused: a hole not in the plan; a hole `done`, `needs_inspection` or
+    /// `skipped`; a step while another is still open; a second drill; a step
+    /// before the drill once drilling began; countersink or insert before the
+    /// drill is done; rivet before the insert is done; an irreversible step
+    /// twice or out of order; any step after the unclamp of a drilled hole.
+    pub fn begin_step(&mut self, id: &str, step: Step, detail: &Value) -> Result<(), JournalError> {
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let action = format!("begin {step}");
+        let (state, drill_count) = hole_state(&tx, id)?;
+        match state {
+            HoleState::Planned | HoleState::InProgress => {}
+            other => return Err(illegal(id, action, format!("the hole is {other}"))),
+        }
+        let log = step_log(&tx, id)?;
+        if let Err(why) = check_begin(step, drill_count, &log) {
+            return Err(illegal(id, action, why));
+        }
+        insert_step(&tx, id, step, Phase::Begun, &detail.to_string())?;
+        tx.execute(
+            &format!(
+                "UPDATE holes SET state = 'in_progress', started_at = COALESCE(started_at, {NOW}),
+                 drill_count = drill_count + ?2 WHERE id = ?1"
+            ),
+            params![id, i64::from(step == Step::Drill)],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// Records that the open `step` of hole `id` finished, with what was
+    /// measured (stored in the step's detail and in the hole's columns).
+    pub fn finish_step(
+        &mut self,
+        id: &str,
+        step: Step,
+        measurements: &Measurements,
+    ) -> Result<(), JournalError> {
+        measurements.validate()?;
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let action = format!("finish {step}");
+        check_open(&tx, id, step, &action)?;
+        insert_step(
+            &tx,
+            id,
+            step,
+            Phase::Done,
+            &measurements.to_detail().to_string(),
+        )?;
+        let m = measurements;
+        let [cx, cy, cz] = m.corrected.map_or([None; 3], |v| v.map(Some));
+        let [nx, ny, nz] = m.normal.map_or([None; 3], |v| v.map(Some));
+        tx.execute(
+            "UPDATE holes SET
+                e1_robot1_mm = COALESCE(?2, e1_robot1_mm),
+                e1_robot2_mm = COALESCE(?3, e1_robot2_mm),
+                corrected_x = COALESCE(?4, corrected_x),
+                corrected_y = COALESCE(?5, corrected_y),
+                corrected_z = COALESCE(?6, corrected_z),
+                normal_x = COALESCE(?7, normal_x),
+                normal_y = COALESCE(?8, normal_y),
+                normal_z = COALESCE(?9, normal_z),
+                normal_deviation_deg = COALESCE(?10, normal_deviation_deg),
+                clamp_force_robot1_n = COALESCE(?11, clamp_force_robot1_n),
+                clamp_force_robot2_n = COALESCE(?12, clamp_force_robot2_n),
+                stack_mm = COALESCE(?13, stack_mm),
+                drill_depth_mm = COALESCE(?14, drill_depth_mm),
+                countersink_depth_mm = COALESCE(?15, countersink_depth_mm),
+                fastener = COALESCE(?16, fastener),
+                rivet_energy_j = COALESCE(?17, rivet_energy_j),
+                tool_serial = COALESCE(?18, tool_serial),
+                head_serial = COALESCE(?19, head_serial)
+             WHERE id = ?1",
+            params![
+                id,
+                m.e1_robot1_mm,
+                m.e1_robot2_mm,
+                cx,
+                cy,
+                cz,
+                nx,
+                ny,
+                nz,
+                m.normal_deviation_deg,
+                m.clamp_force_robot1_n,
+                m.clamp_force_robot2_n,
+                m.stack_mm,
+                m.drill_depth_mm,
+                m.countersink_depth_mm,
+                m.fastener,
+                m.rivet_energy_j,
+                m.tool_serial,
+                m.head_serial,
+            ],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// Records that the open `step` of hole `id` failed. A hole whose drill
+    /// step had begun becomes `needs_inspection`; one not yet drilled returns
+    /// to `planned` (the caller may retry it or [skip](Self::skip_hole) it).
+    pub fn fail_step(&mut self, id: &str, step: Step, reason: &str) -> Result<(), JournalError> {
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let action = format!("fail {step}");
+        let drill_count = check_open(&tx, id, step, &action)?;
+        insert_step(
+            &tx,
+            id,
+            step,
+            Phase::Failed,
+            &json!({ "reason": reason }).to_string(),
+        )?;
+        let state = if drill_count > 0 {
+            HoleState::NeedsInspection
+        } else {
+            HoleState::Planned
+        };
+        tx.execute(
+            "UPDATE holes SET state = ?2 WHERE id = ?1",
+            params![id, state.as_str()],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// Marks hole `id` done with its `result`: only when it is in progress,
+    /// its rivet step is done and no step is open.
+    pub fn complete_hole(&mut self, id: &str, result: &str) -> Result<(), JournalError> {
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let action = "complete the hole";
+        let (state, _) = hole_state(&tx, id)?;
+        if state != HoleState::InProgress {
+            return Err(illegal(
+                id,
+                action,
+                format!("the hole is {state}, not in_progress"),
+            ));
+        }
+        let log = step_log(&tx, id)?;
+        if let Some((open, Phase::Begun)) = log.last() {
+            return Err(illegal(id, action, format!("step {open} is still open")));
+        }
+        if !log
+            .iter()
+            .any(|&(s, p)| s == Step::Rivet && p == Phase::Done)
+        {
+            return Err(illegal(id, action, "the rivet step is not done"));
+        }
+        tx.execute(
+            &format!(
+                "UPDATE holes SET state = 'done', result = ?2, finished_at = {NOW} WHERE id = ?1"
+            ),
+            params![id, result],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// Skips hole `id` (the reason goes in `result`): only before its drill
+    /// step has begun and while no step is open.
+    pub fn skip_hole(&mut self, id: &str, reason: &str) -> Result<(), JournalError> {
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let action = "skip the hole";
+        let (state, drill_count) = hole_state(&tx, id)?;
+        match state {
+            HoleState::Planned | HoleState::InProgress => {}
+            other => return Err(illegal(id, action, format!("the hole is {other}"))),
+        }
+        if drill_count > 0 {
+            return Err(illegal(
+                id,
+                action,
+                "drilling has begun on it; it must be inspected",
+            ));
+        }
+        if let Some((open, Phase::Begun)) = step_log(&tx, id)?.last() {
+            return Err(illegal(id, action, format!("step {open} is still open")));
+        }
+        tx.execute(
+            &format!(
+                "UPDATE holes SET state = 'skipped', result = ?2, finished_at = {NOW} WHERE id = ?1"
+            ),
+            params![id, reason],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// Resumes after a crash, in one transaction: every open step is recorded
+    /// as failed (interrupted); every `in_progress` hole whose drill step had
+    /// begun becomes `needs_inspection` (even if riveted: it was not
+    /// completed, so a person decides); every other `in_progress` hole goes
+    /// back to `planned`. Idempotent.
+    pub fn recover(&mut self) -> Result<Recovery, JournalError> {
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let mut rec = Recovery::default();
+        let in_progress: Vec<(String, u32)> = {
+            let mut stmt = tx.prepare(
+                "SELECT id, drill_count FROM holes WHERE state = 'in_progress' ORDER BY seq",
+            )?;
+            stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?
+                .collect::<Result<_, _>>()?
+        };
+        for (id, drill_count) in in_progress {
+            if let Some(&(step, Phase::Begun)) = step_log(&tx, &id)?.last() {
+                let detail = json!({ "reason": "interrupted: the controller stopped while this step was commanded (found by recovery)" });
+                insert_step(&tx, &id, step, Phase::Failed, &detail.to_string())?;
+                rec.interrupted.push((id.clone(), step));
+            }
+            let state = if drill_count > 0 {
+                HoleState::NeedsInspection
+            } else {
+                HoleState::Planned
+            };
+            tx.execute(
+                "UPDATE holes SET state = ?2 WHERE id = ?1",
+                params![id, state.as_str()],
+            )?;
+            if drill_count > 0 {
+                rec.needs_inspection.push(id);
+            } else {
+                rec.replanned.push(id);
+            }
+        }
+        tx.commit()?;
+        Ok(rec)
+    }
+
+    /// The `planned` hole with the lowest seq, if any.
+    pub fn next_hole(&self) -> Result<Option<String>, JournalError> {
+        Ok(self
+            .conn
+            .query_row(
+                "SELECT id FROM holes WHERE state = 'planned' ORDER BY seq LIMIT 1",
+                [],
+                |r| r.get(0),
+            )
+            .optional()?)
+    }
+
+    /// Every hole, every column, in seq order.
+    pub fn holes(&self) -> Result<Vec<HoleRecord>, JournalError> {
+        let mut stmt = self.conn.prepare(&format!(
+            "SELECT {} FROM holes ORDER BY seq",
+            HOLE_COLUMNS.join(", ")
+        ))?;
+        let mut rows = stmt.query([])?;
+        let mut out = Vec::new();
+        while let Some(row) = rows.next()? {
+            out.push(HoleRecord::from_row(row)?);
+        }
+        Ok(out)
+    }
+
+    /// One hole, every column.
+    pub fn hole(&self, id: &str) -> Result<HoleRecord, JournalError> {
+        let mut stmt = self.conn.prepare(&format!(
+            "SELECT {} FROM holes WHERE id = ?1",
+            HOLE_COLUMNS.join(", ")
+        ))?;
+        let mut rows = stmt.query([id])?;
+        match rows.next()? {
+            Some(row) => HoleRecord::from_row(row),
+            None => Err(JournalError::UnknownHole(id.to_owned())),
+        }
+    }
+
+    /// The step log of hole `id`, oldest first.
+    pub fn steps(&self, id: &str) -> Result<Vec<StepRecord>, JournalError> {
+        let mut stmt = self.conn.prepare(
+            "SELECT id, hole_id, step, phase, at, detail FROM steps WHERE hole_id = ?1 ORDER BY id",
+        )?;
+        let mut rows = stmt.query([id])?;
+        let mut out = Vec::new();
+        while let Some(row) = rows.next()? {
+            let step: String = row.get(2)?;
+            let phase: String = row.get(3)?;
+            let detail: Option<String> = row.get(5)?;
+            let detail = match detail {
+                None => Value::Null,
+                Some(d) => serde_json::from_str(&d)
+                    .map_err(|e| JournalError::Corrupt(format!("step detail is not JSON: {e}")))?,
+            };
+            out.push(StepRecord {
+                seq: row.get(0)?,
+                hole_id: row.get(1)?,
+                step: step.parse()?,
+                phase: phase.parse()?,
+                at: row.get(4)?,
+                detail,
+            });
+        }
+        Ok(out)
+    }
+
+    /// Sets a `meta` value (program source, plan, calibration hash, seed...).
+    /// Keys starting with `journal.` are refused.
+    pub fn set_meta(&mut self, key: &str, value: &str) -> Result<(), JournalError> {
+        if key.starts_with(RESERVED_PREFIX) {
+            return Err(JournalError::ReservedKey(key.to_owned()));
+        }
+        self.conn.execute(
+            "INSERT INTO meta (key, value) VALUES (?1, ?2) ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+            params![key, value],
+        )?;
+        Ok(())
+    }
+
+    /// A `meta` value, if set.
+    pub fn get_meta(&self, key: &str) -> Result<Option<String>, JournalError> {
+        Ok(self
+            .conn
+            .query_row("SELECT value FROM meta WHERE key = ?1", [key], |r| r.get(0))
+            .optional()?)
+    }
+
+    /// Runs `PRAGMA integrity_check`: `Ok(vec!["ok"])` for a sound file,
+    /// otherwise SQLite's list of problems.
+    pub fn integrity_check(&self) -> Result<Vec<String>, JournalError> {
+        let mut stmt = self.conn.prepare("PRAGMA integrity_check")?;
+        let rows = stmt.query_map([], |r| r.get(0))?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+}
+
+fn validate_plan(holes: &[PlannedRow]) -> Result<(), JournalError> {
+    let mut ids = std::collections::HashSet::new();
+    let mut seqs = std::collections::HashSet::new();
+    for h in holes {
+        if h.id.is_empty() {
+            return Err(JournalError::InvalidPlan(format!(
+                "a hole (seq {}) has an empty id",
+                h.seq
+            )));
+        }
+        if !ids.insert(h.id.as_str()) {
+            return Err(JournalError::InvalidPlan(format!(
+                "hole {:?} appears twice",
+                h.id
+            )));
+        }
+        if !seqs.insert(h.seq) {
+            return Err(JournalError::InvalidPlan(format!(
+                "seq {} is used twice (hole {:?})",
+                h.seq, h.id
+            )));
+        }
+        if !matches!(h.master, 1 | 2) {
+            return Err(JournalError::InvalidPlan(format!(
+                "hole {:?}: master robot {} is not 1 or 2",
+                h.id, h.master
+            )));
+        }
+        if !h.e1_mm.iter().all(|v| v.is_finite()) || !h.stack_mm.is_finite() {
+            return Err(JournalError::InvalidPlan(format!(
+                "hole {:?}: a rail position or the stack is not finite",
+                h.id
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The first difference between the recorded plan and a new one, if any.
+fn plan_difference(stored: &[PlannedRow], new: &[PlannedRow]) -> Option<String> {
+    for s in stored {
+        match new.iter().find(|n| n.id == s.id) {
+            None => {
+                return Some(format!(
+                    "hole {:?} is in the journal but not in the new plan",
+                    s.id
+                ));
+            }
+            Some(n) if n != s => {
+                let what = if n.seq != s.seq {
+                    format!("seq {} in the journal, {} in the new plan", s.seq, n.seq)
+                } else if n.master != s.master {
+                    format!(
+                        "master robot {} in the journal, {} in the new plan",
+                        s.master, n.master
+                    )
+                } else if n.e1_mm != s.e1_mm {
+                    format!(
+                        "rail positions {:?} mm in the journal, {:?} mm in the new plan",
+                        s.e1_mm, n.e1_mm
+                    )
+                } else if n.fastener != s.fastener {
+                    format!(
+                        "fastener {:?} in the journal, {:?} in the new plan",
+                        s.fastener, n.fastener
+                    )
+                } else {
+                    format!(
+                        "stack {} mm in the journal, {} mm in the new plan",
+                        s.stack_mm, n.stack_mm
+                    )
+                };
+                return Some(format!("hole {:?}: {what}", s.id));
+            }
+            Some(_) => {}
+        }
+    }
+    new.iter()
+        .find(|n| !stored.iter().any(|s| s.id == n.id))
+        .map(|n| format!("hole {:?} is in the new plan but not in the journal", n.id))
+}
+
+fn hole_state(tx: &Transaction<'_>, id: &str) -> Result<(HoleState, u32), JournalError> {
+    let row: Option<(String, u32)> = tx
+        .query_row(
+            "SELECT state, drill_count FROM holes WHERE id = ?1",
+            [id],
+            |r| Ok((r.get(0)?, r.get(1)?)),
+        )
+        .optional()?;
+    let (state, drill_count) = row.ok_or_else(|| JournalError::UnknownHole(id.to_owned()))?;
+    Ok((state.parse()?, drill_count))
+}
+
+fn step_log(tx: &Transaction<'_>, id: &str) -> Result<Vec<(Step, Phase)>, JournalError> {
+    let mut stmt =
+        tx.prepare_cached("SELECT step, phase FROM steps WHERE hole_id = ?1 ORDER BY id")?;
+    let mut rows = stmt.query([id])?;
+    let mut out = Vec::new();
+    while let Some(row) = rows.next()? {
+        let step: String = row.get(0)?;
+        let phase: String = row.get(1)?;
+        out.push((step.parse()?, phase.parse()?));
+    }
+    Ok(out)
+}
+
+fn insert_step(
+    tx: &Transaction<'_>,
+    id: &str,
+    step: Step,
+    phase: Phase,
+    detail: &str,
+) -> Result<(), JournalError> {
+    tx.execute(
+        &format!(
+            "INSERT INTO steps (hole_id, step, phase, at, detail) VALUES (?1, ?2, ?3, {NOW}, ?4)"
+        ),
+        params![id, step.as_str(), phase.as_str(), detail],
+    )?;
+    Ok(())
+}
+
+/// Checks that `step` is the open step of an in-progress hole; returns its
+/// drill count.
+fn check_open(
+    tx: &Transaction<'_>,
+    id: &str,
+    step: Step,
+    action: &str,
+) -> Result<u32, JournalError> {
+    let (state, drill_count) = hole_state(tx, id)?;
+    if state != HoleState::InProgress {
+        return Err(illegal(
+            id,
+            action,
+            format!("the hole is {state}, not in_progress"),
+        ));
+    }
+    match step_log(tx, id)?.last() {
+        Some(&(s, Phase::Begun)) if s == step => Ok(drill_count),
+        Some(&(s, Phase::Begun)) => Err(illegal(
+            id,
+            action,
+            format!("the open step is {s}, not {step}"),
+        )),
+        _ => Err(illegal(
+            id,
+            action,
+            format!("step {step} has not begun (no step is open)"),
+        )),
+    }
+}
+
+/// The step-order rules of [`Journal::begin_step`]; `Err` says why not.
+fn check_begin(step: Step, drill_count: u32, log: &[(Step, Phase)]) -> Result<(), String> {
+    if let Some((open, Phase::Begun)) = log.last() {
+        return Err(format!(
+            "step {open} is still open (begun, neither finished nor failed)"
+        ));
+    }
+    let has = |s: Step, p: Phase| log.iter().any(|&(x, y)| x == s && y == p);
+    let drilled = drill_count > 0;
+    if drilled && has(Step::Unclamp, Phase::Done) {
+        return Err("the hole was unclamped after drilling; only complete_hole may follow".into());
+    }
+    match step {
+        Step::Approach | Step::Reference | Step::Normal | Step::Clamp if drilled => Err(format!(
+            "drilling has begun on this hole; {step} may not follow it"
+        )),
+        Step::Drill if drilled => Err(format!(
+            "the hole has already been drilled (drill_count {drill_count}); a hole is never drilled twice"
+        )),
+        Step::Countersink | Step::Insert | Step::Rivet => {
+            if !has(Step::Drill, Phase::Done) {
+                return Err("the drill step is not done".into());
+            }
+            if let Some(&(later, _)) = log.iter().find(|&&(x, _)| x.is_irreversible() && x >= step)
+            {
+                return Err(format!(
+                    "{later} has already begun on this hole; {step} may not follow it"
+                ));
+            }
+            if step == Step::Rivet && !has(Step::Insert, Phase::Done) {
+                return Err("the insert step is not done".into());
+            }
+            Ok(())
+        }
+        _ => Ok(()),
+    }
+}
+
+/// The records as a JSON array of objects, one per hole, with every column.
+pub fn to_json(records: &[HoleRecord]) -> Value {
+    Value::Array(
+        records
+            .iter()
+            .map(|r| {
+                Value::Object(
+                    r.columns()
+                        .into_iter()
+                        .map(|(k, v)| (k.to_owned(), v))
+                        .collect(),
+                )
+            })
+            .collect(),
+    )
+}
+
+/// The records as CSV (RFC 4180): a header of every column, one line per
+/// hole; empty fields for NULL.
+pub fn to_csv(records: &[HoleRecord]) -> String {
+    let mut out = HOLE_COLUMNS.join(",");
+    out.push_str("\r\n");
+    for r in records {
+        let fields: Vec<String> = r
+            .columns()
+            .into_iter()
+            .map(|(_, v)| match v {
+                Value::Null => String::new(),
+                Value::String(s) => csv_field(&s),
+                other => csv_field(&other.to_string()),
+            })
+            .collect();
+        out.push_str(&fields.join(","));
+        out.push_str("\r\n");
+    }
+    out
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_owned()
+    }
+}

@@ -1,0 +1,310 @@
+//! The process geometry of one hole, as pure functions: referencing the panel
+//! from measured datum holes, correcting the tool orientation to the measured
+//! surface normal, and placing the slave from the master through the base
+//! calibration.
+//!
+//! Frames: `world` is the master robot's rail frame; poses are flange poses
+//! with KUKA's flange X axis pointing into the skin; the tool point (TCP) sits
+//! `tool_length_mm` along flange X. This module owns the math; commanding the
+//! robots and devices is the workflow's.
+
+use geom::register;
+use geom::{Point3, Vector3};
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion};
+
+/// Why a referencing or correction step refused to proceed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ProcessError {
+    /// Too few datum holes were measured.
+    #[error("referencing needs at least 3 measured datum holes, got {got}")]
+    TooFewReferences {
+        /// How many were measured.
+        got: usize,
+    },
+    /// The datum holes do not fit the nominal pattern within tolerance.
+    #[error(
+        "referencing residual {max_mm:.3} mm at {worst} exceeds the tolerance of {tolerance_mm} mm"
+    )]
+    ReferenceResidual {
+        /// The worst datum hole.
+        worst: String,
+        /// Its residual.
+        max_mm: f64,
+        /// The tolerance.
+        tolerance_mm: f64,
+    },
+    /// The geometry of the datum holes is degenerate.
+    #[error("referencing: {0}")]
+    Geometry(String),
+    /// The normal is still off after correction.
+    #[error("normal deviation {deviation_deg:.3} deg exceeds the limit of {limit_deg} deg")]
+    NormalDeviation {
+        /// Remaining deviation.
+        deviation_deg: f64,
+        /// The limit.
+        limit_deg: f64,
+    },
+}
+
+/// The result of referencing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Referencing {
+    /// The correction to apply to nominal hole positions: `measured = correction * nominal`.
+    pub measured_from_nominal: Isometry3<f64>,
+    /// Per datum hole: id and residual (mm).
+    pub residuals: Vec<(String, f64)>,
+    /// RMS residual (mm).
+    pub rms_mm: f64,
+    /// Largest residual (mm).
+    pub max_mm: f64,
+}
+
+/// Best-fits the nominal datum holes to the measured ones (both in the world
+/// frame), by the geometry crate's rigid registration. Refuses when a residual
+/// exceeds `tolerance_mm`.
+pub fn reference(
+    nominal: &[(String, Point3)],
+    measured: &[(String, Point3)],
+    tolerance_mm: f64,
+) -> Result<Referencing, ProcessError> {
+    let mut from = Vec::new();
+    let mut to = Vec::new();
+    let mut ids = Vec::new();
+    for (id, m) in measured {
+        if let Some((_, n)) = nominal.iter().find(|(i, _)| i == id) {
+            from.push(*n);
+            to.push(*m);
+            ids.push(id.clone());
+        }
+    }
+    if from.len() < 3 {
+        return Err(ProcessError::TooFewReferences { got: from.len() });
+    }
+    let t = register::horn(&from, &to).map_err(|e| ProcessError::Geometry(e.to_string()))?;
+    let res = register::residuals(&t, &from, &to);
+    let residuals: Vec<(String, f64)> = ids.into_iter().zip(res.iter().copied()).collect();
+    let rms_mm = geom::fit::rms(&res);
+    let (worst, max_mm) = residuals
+        .iter()
+        .fold((String::new(), 0.0f64), |(w, m), (id, r)| {
+            if *r > m { (id.clone(), *r) } else { (w, m) }
+        });
+    if max_mm > tolerance_mm {
+        return Err(ProcessError::ReferenceResidual {
+            worst,
+            max_mm,
+            tolerance_mm,
+        });
+    }
+    Ok(Referencing {
+        measured_from_nominal: t,
+        residuals,
+        rms_mm,
+        max_mm,
+    })
+}
+
+/// The flange pose that puts the tool point on `hole` (world) with flange X
+/// pointing into the skin (against `outward_normal`), `tool_length_mm` from
+/// the flange, keeping flange Z as close to `up` as the normal allows.
+pub fn tool_pose(
+    hole: &Point3,
+    outward_normal: &Unit<Vector3>,
+    tool_length_mm: f64,
+    up: &Vector3,
+) -> Isometry3<f64> {
+    let x = -outward_normal.into_inner();
+    let mut z = up - x * up.dot(&x);
+    if z.norm() < 1e-9 {
+        let alt = Vector3::y();
+        z = alt - x * alt.dot(&x);
+    }
+    let z = z.normalize();
+    let y = z.cross(&x);
+    let r = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
+    let flange = hole - x * tool_length_mm;
+    Isometry3::from_parts(
+        Translation3::from(flange.coords),
+        UnitQuaternion::from_rotation_matrix(&r),
+    )
+}
+
+/// Turns the flange about the tool point so that the tool axis (flange X)
+/// points along `-measured_normal_in_tool` (the normal expressed in the
+/// current tool frame, pointing back at the tool). Returns the corrected pose
+/// and the angle corrected (degrees).
+pub fn correct_normal(
+    flange_in_world: &Isometry3<f64>,
+    measured_normal_in_tool: &Unit<Vector3>,
+    tool_length_mm: f64,
+) -> (Isometry3<f64>, f64) {
+    let want_x_in_tool = -measured_normal_in_tool.into_inner();
+    let turn = UnitQuaternion::rotation_between(&Vector3::x(), &want_x_in_tool)
+        .unwrap_or_else(UnitQuaternion::identity);
+    let tcp_in_flange = Translation3::new(tool_length_mm, 0.0, 0.0);
+    // Rotate about the TCP: flange' = flange * tcp * turn * tcp^-1.
+    let corrected = flange_in_world * tcp_in_flange * turn * tcp_in_flange.inverse();
+    (corrected, turn.angle().to_degrees())
+}
+
+/// The slave's flange pose in its own base (BASE2) for a master tool pose in
+/// BASE1: on the same tool axis, on the other side of the skin stack, facing
+/// the master. `base2_from_base1` comes from the calibration file.
+pub fn slave_pose(
+    master_flange_in_base1: &Isometry3<f64>,
+    base2_from_base1: &Isometry3<f64>,
+    tool_length_mm: f64,
+    stack_mm: f64,
+) -> Isometry3<f64> {
+    // The master's TCP and tool axis in BASE1.
+    let axis = master_flange_in_base1.rotation * Vector3::x();
+    let tcp = master_flange_in_base1 * Point3::new(tool_length_mm, 0.0, 0.0);
+    // The slave's TCP is on the far face of the stack; its X points back along -axis.
+    let slave_tcp = tcp + axis * stack_mm;
+    let flip = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI);
+    let slave_rot = master_flange_in_base1.rotation * flip;
+    let slave_flange = slave_tcp + axis * tool_length_mm;
+    base2_from_base1 * Isometry3::from_parts(Translation3::from(slave_flange.coords), slave_rot)
+}
+
+/// The surface normal in the tool frame from the pressure foot's laser
+/// displacement sensors: each sensor sits at `offsets[i]` (tool frame) and
+/// measures `distances[i]` along the tool's +X axis to the surface; the
+/// least-squares plane through the four surface points gives the normal,
+/// pointing back at the tool (negative X component).
+pub fn normal_from_distances(
+    offsets: &[Point3],
+    distances: &[f64],
+) -> Result<Unit<Vector3>, ProcessError> {
+    if offsets.len() != distances.len() || offsets.len() < 3 {
+        return Err(ProcessError::Geometry(format!(
+            "{} sensor offsets and {} distances: need at least 3 of each, as many of one as of the other",
+            offsets.len(),
+            distances.len()
+        )));
+    }
+    if let Some(d) = distances.iter().find(|d| !d.is_finite()) {
+        return Err(ProcessError::Geometry(format!(
+            "sensor distance {d} is not a number"
+        )));
+    }
+    let points: Vec<Point3> = offsets
+        .iter()
+        .zip(distances)
+        .map(|(o, d)| o + Vector3::x() * *d)
+        .collect();
+    let fit = geom::fit::fit_plane(&points).map_err(|e| ProcessError::Geometry(e.to_string()))?;
+    let mut n = fit.plane.normal;
+    if n.x > 0.0 {
+        n = -n;
+    }
+    Ok(n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn normal_from_four_sensors() {
+        let offsets: Vec<Point3> = [
+            (0.0, 40.0, 0.0),
+            (0.0, -40.0, 0.0),
+            (0.0, 0.0, 40.0),
+            (0.0, 0.0, -40.0),
+        ]
+        .iter()
+        .map(|(x, y, z)| Point3::new(*x, *y, *z))
+        .collect();
+        // A surface tilted 1 deg about Z: distance grows with y.
+        let t = 1f64.to_radians().tan();
+        let d: Vec<f64> = offsets.iter().map(|o| 30.0 + o.y * t).collect();
+        let n = normal_from_distances(&offsets, &d).unwrap();
+        let expected = Unit::new_normalize(Vector3::new(-1.0, t, 0.0));
+        assert!(n.angle(&expected) < 1e-12);
+        assert!(normal_from_distances(&offsets[..2], &d[..2]).is_err());
+        assert!(normal_from_distances(&offsets, &[1.0, f64::NAN, 1.0, 1.0]).is_err());
+    }
+
+    #[test]
+    fn tool_pose_points_into_the_skin() {
+        let n = Unit::new_normalize(Vector3::new(-1.0, 0.0, 0.1));
+        let hole = Point3::new(2000.0, 15000.0, 1200.0);
+        let f = tool_pose(&hole, &n, 600.0, &Vector3::z());
+        let x = f.rotation * Vector3::x();
+        assert!((x + n.into_inner()).norm() < 1e-12);
+        assert!(((f * Point3::new(600.0, 0.0, 0.0)) - hole).norm() < 1e-9);
+    }
+
+    #[test]
+    fn normal_correction_keeps_the_tool_point() {
+        let n = Unit::new_normalize(Vector3::new(-1.0, 0.0, 0.0));
+        let hole = Point3::new(2000.0, 0.0, 1000.0);
+        let f = tool_pose(&hole, &n, 600.0, &Vector3::z());
+        // Measured normal 0.5 deg off in the tool frame.
+        let tilt = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.5f64.to_radians());
+        let measured = Unit::new_normalize(tilt * -Vector3::x());
+        let (c, angle) = correct_normal(&f, &measured, 600.0);
+        assert!((angle - 0.5).abs() < 1e-9);
+        assert!(((c * Point3::new(600.0, 0.0, 0.0)) - hole).norm() < 1e-9);
+        let x = c.rotation * Vector3::x();
+        let want = f.rotation * (-measured.into_inner());
+        assert!((x - want).norm() < 1e-12);
+    }
+
+    #[test]
+    fn slave_faces_the_master_across_the_stack() {
+        let n = Unit::new_normalize(Vector3::new(-1.0, 0.0, 0.0));
+        let master = tool_pose(&Point3::new(2000.0, 0.0, 1000.0), &n, 600.0, &Vector3::z());
+        let base2_from_base1 = Isometry3::from_parts(
+            Translation3::new(3983.6, 0.0, 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI),
+        )
+        .inverse();
+        let s = slave_pose(&master, &base2_from_base1, 600.0, 5.0);
+        let s_in_1 = base2_from_base1.inverse() * s;
+        let sx = s_in_1.rotation * Vector3::x();
+        let mx = master.rotation * Vector3::x();
+        assert!((sx + mx).norm() < 1e-12, "tool axes oppose");
+        let stcp = s_in_1 * Point3::new(600.0, 0.0, 0.0);
+        assert!((stcp - Point3::new(2005.0, 0.0, 1000.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn referencing_recovers_a_fixture_error_and_refuses_bad_fits() {
+        let nominal: Vec<(String, Point3)> = [
+            (0.0, 0.0, 0.0),
+            (0.0, 1000.0, 0.0),
+            (0.0, 0.0, 500.0),
+            (0.0, 1000.0, 500.0),
+        ]
+        .iter()
+        .enumerate()
+        .map(|(i, (x, y, z))| (format!("REF{}", i + 1), Point3::new(*x, *y, *z)))
+        .collect();
+        let err = Isometry3::new(
+            Vector3::new(1.2, -0.8, 0.5),
+            Vector3::new(0.0, 0.0005, 0.001),
+        );
+        let measured: Vec<(String, Point3)> =
+            nominal.iter().map(|(i, p)| (i.clone(), err * p)).collect();
+        let r = reference(&nominal, &measured, 0.1).unwrap();
+        assert!(
+            (r.measured_from_nominal.to_homogeneous() - err.to_homogeneous())
+                .abs()
+                .max()
+                < 1e-9
+        );
+        let mut bad = measured.clone();
+        bad[2].1.x += 1.0;
+        assert!(matches!(
+            reference(&nominal, &bad, 0.1),
+            Err(ProcessError::ReferenceResidual { .. })
+        ));
+        assert!(matches!(
+            reference(&nominal, &measured[..2], 0.1),
+            Err(ProcessError::TooFewReferences { got: 2 })
+        ));
+    }
+}
