@@ -19,6 +19,7 @@ mod bench;
 mod calib_cmd;
 mod cell_cmd;
 mod comm_cmd;
+mod demo;
 mod kin_cmd;
 mod plots;
 mod sim_cmd;
@@ -46,6 +47,8 @@ enum Command {
     /// The digital twin: simulated measurements with ground truth.
     #[command(subcommand)]
     Sim(sim_cmd::SimCommand),
+    /// The main job on the digital twin: calibrate, plan, drill and rivet, report.
+    Demo(demo::DemoArgs),
     /// Plan a hole program: rail positions, roles, sequence, cycle time.
     Plan(cell_cmd::PlanArgs),
     /// Print the hole journal.
@@ -119,6 +122,7 @@ fn main() -> ExitCode {
         Command::Calib(c) => calib_cmd::run(c),
         Command::Kin(k) => kin_cmd::run(k),
         Command::Sim(c) => sim_cmd::run(c),
+        Command::Demo(a) => demo::demo(a),
         Command::Plan(a) => cell_cmd::plan_cmd(a),
         Command::Journal(a) => cell_cmd::journal_cmd(a),
         Command::RobotSim(a) => comm_cmd::robot_sim(a),

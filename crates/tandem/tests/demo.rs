@@ -1,0 +1,126 @@
+//! `tandem demo` end to end on the twin, and its crash safety: the controller
+//! killed with SIGKILL at random moments and resumed from its journal, with no
+//! hole drilled twice and none lost.
+
+#![allow(clippy::unwrap_used)] // a failed unwrap in a test is a failed test
+
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use serde_json::Value;
+
+const BIN: &str = env!("CARGO_BIN_EXE_tandem");
+
+fn journal(dir: &std::path::Path) -> Vec<Value> {
+    let o = Command::new(BIN)
+        .args(["journal", "--json", "--db"])
+        .arg(dir.join("journal.sqlite"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice::<Value>(&o.stdout)
+        .unwrap()
+        .as_array()
+        .unwrap()
+        .clone()
+}
+
+#[test]
+fn demo_drills_every_hole_once_within_the_normal_limit() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(BIN)
+        .args(["demo", "--holes", "12", "--seed", "3", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["holes_total"], 12);
+    assert_eq!(report["holes_done"], 12);
+    assert_eq!(report["holes_needing_inspection"], 0);
+    assert!(report["role_switches"].as_u64().unwrap() >= 1);
+    let n = report["normal_error_deg"]["max"].as_f64().unwrap();
+    assert!(n < 0.5, "normal error {n} deg");
+    // The whole chain's position error against truth: see the README for
+    // why this is above the 0.25 mm budget (robot absolute accuracy beyond
+    // what rigid referencing can take out); here it must stay bounded.
+    let p = report["position_error_mm"]["max"].as_f64().unwrap();
+    assert!(p > 0.0 && p < 2.0, "position error {p} mm");
+    assert!(report["cycle_s_mean"].as_f64().unwrap() > 10.0);
+    for h in journal(&out) {
+        assert_eq!(h["state"], "done", "{h}");
+        assert_eq!(h["drill_count"], 1, "{h}");
+    }
+    assert!(out.join("calibration.json").is_file());
+    assert!(out.join("position_error.png").is_file());
+    // The same folder again without --resume is refused.
+    let o = Command::new(BIN)
+        .args(["demo", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--resume"));
+}
+
+#[test]
+fn killed_at_random_moments_and_resumed_no_hole_is_drilled_twice_or_lost() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let mut state = 0x5eedu64;
+    let mut kills = 0;
+    let mut attempts = 0;
+    while kills < 20 && attempts < 60 {
+        attempts += 1;
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let delay = Duration::from_millis(100 + (state >> 33) % 1900);
+        let mut cmd = Command::new(BIN);
+        // Moves at 40 times real time, so that a run lasts long enough to be
+        // interrupted anywhere: referencing, moves, device steps, journal writes.
+        cmd.args(["demo", "--speed", "40"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null());
+        if out.join("journal.sqlite").is_file() {
+            cmd.arg("--resume").arg(&out);
+        } else {
+            cmd.args(["--holes", "120", "--seed", "5", "--out"])
+                .arg(&out);
+        }
+        let mut child = cmd.spawn().unwrap();
+        std::thread::sleep(delay);
+        if child.try_wait().unwrap().is_none() {
+            child.kill().unwrap();
+            kills += 1;
+        }
+        let _ = child.wait();
+    }
+    // Finish the job.
+    let o = Command::new(BIN)
+        .arg("demo")
+        .arg("--resume")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let holes = journal(&out);
+    assert_eq!(holes.len(), 120, "no hole lost from the plan");
+    let mut inspection = 0;
+    for h in &holes {
+        let drills = h["drill_count"].as_u64().unwrap();
+        assert!(drills <= 1, "hole drilled twice: {h}");
+        match h["state"].as_str().unwrap() {
+            "done" => assert_eq!(drills, 1, "{h}"),
+            "needs_inspection" => inspection += 1,
+            other => panic!("hole left {other}: {h}"),
+        }
+    }
+    assert!(
+        inspection <= kills,
+        "{inspection} holes need inspection after {kills} kills"
+    );
+    assert!(kills >= 20, "only {kills} runs were killed mid-way");
+}
