@@ -47,11 +47,37 @@ pub enum ProcessError {
     },
 }
 
+/// A linear model of what the rigid fit leaves over the panel's surface:
+/// `residual(p) = b + du * bu + dv * bv`, with `du, dv` the nominal point's
+/// coordinates along the datum holes' two main in-plane directions. It takes
+/// out what a rigid fit cannot: a robot whose Cartesian space is slightly
+/// stretched or sheared over the pattern (its absolute accuracy varies
+/// smoothly), and a panel that is not quite the nominal size.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ResidualModel {
+    /// Centroid of the nominal datum holes.
+    pub centre: Point3,
+    /// First in-plane direction.
+    pub u: Vector3,
+    /// Second in-plane direction.
+    pub v: Vector3,
+    /// Residual at the centre (mm).
+    pub b: Vector3,
+    /// Change of the residual per mm along `u`.
+    pub bu: Vector3,
+    /// Change of the residual per mm along `v`.
+    pub bv: Vector3,
+}
+
 /// The result of referencing.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Referencing {
-    /// The correction to apply to nominal hole positions: `measured = correction * nominal`.
+    /// The rigid part of the correction: `measured ~ correction * nominal`.
     pub measured_from_nominal: Isometry3<f64>,
+    /// The in-plane linear model of the rigid fit's residuals (5 or more datum holes).
+    pub residual_model: Option<ResidualModel>,
+    /// RMS of what is left after the residual model (mm); the rigid RMS without one.
+    pub rms_after_model_mm: f64,
     /// Per datum hole: id and residual (mm).
     pub residuals: Vec<(String, f64)>,
     /// RMS residual (mm).
@@ -97,11 +123,75 @@ pub fn reference(
             tolerance_mm,
         });
     }
+    let residual_model = residual_model(&t, &from, &to);
+    let rms_after_model_mm = match &residual_model {
+        Some(m) => {
+            let left: Vec<f64> = from
+                .iter()
+                .zip(&to)
+                .map(|(f, m_)| (m_ - (t * f + m.at(f))).norm())
+                .collect();
+            geom::fit::rms(&left)
+        }
+        None => rms_mm,
+    };
     Ok(Referencing {
         measured_from_nominal: t,
+        residual_model,
+        rms_after_model_mm,
         residuals,
         rms_mm,
         max_mm,
+    })
+}
+
+impl ResidualModel {
+    /// The modelled residual at a nominal point.
+    pub fn at(&self, nominal: &Point3) -> Vector3 {
+        let d = nominal - self.centre;
+        self.b + self.bu * d.dot(&self.u) + self.bv * d.dot(&self.v)
+    }
+}
+
+impl Referencing {
+    /// A nominal point (world) corrected: the rigid fit plus the residual model.
+    pub fn correct(&self, nominal: &Point3) -> Point3 {
+        let p = self.measured_from_nominal * nominal;
+        match &self.residual_model {
+            Some(m) => p + m.at(nominal),
+            None => p,
+        }
+    }
+}
+
+/// Least squares of the rigid fit's residuals against the in-plane
+/// coordinates; needs 5 or more well-spread datum holes.
+fn residual_model(t: &Isometry3<f64>, from: &[Point3], to: &[Point3]) -> Option<ResidualModel> {
+    if from.len() < 5 {
+        return None;
+    }
+    let axes = geom::fit::principal_axes(from).ok()?;
+    if axes.spread_mm[1] < 1.0 {
+        return None;
+    }
+    let (u, v) = (axes.axes[0].into_inner(), axes.axes[1].into_inner());
+    let mut ata = nalgebra::Matrix3::zeros();
+    let mut atb = nalgebra::Matrix3::zeros();
+    for (f, m) in from.iter().zip(to) {
+        let d = f - axes.centroid;
+        let row = Vector3::new(1.0, d.dot(&u), d.dot(&v));
+        let r = m - t * f;
+        ata += row * row.transpose();
+        atb += row * r.transpose();
+    }
+    let coeffs = ata.cholesky()?.solve(&atb);
+    Some(ResidualModel {
+        centre: axes.centroid,
+        u,
+        v,
+        b: coeffs.row(0).transpose(),
+        bu: coeffs.row(1).transpose(),
+        bv: coeffs.row(2).transpose(),
     })
 }
 
@@ -269,6 +359,29 @@ mod tests {
         assert!((sx + mx).norm() < 1e-12, "tool axes oppose");
         let stcp = s_in_1 * Point3::new(600.0, 0.0, 0.0);
         assert!((stcp - Point3::new(2005.0, 0.0, 1000.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn the_residual_model_takes_out_a_stretch_along_the_panel() {
+        // Eight datum holes on a 1200 x 300 mm patch; the "measured" space is
+        // stretched by 2e-4 along Y (0.24 mm over the patch) and shifted.
+        let mut nominal = Vec::new();
+        for (i, y) in [-600.0, -200.0, 200.0, 600.0].iter().enumerate() {
+            for (j, z) in [-150.0, 150.0].iter().enumerate() {
+                nominal.push((format!("R{i}{j}"), Point3::new(0.0, *y, *z)));
+            }
+        }
+        let warp = |p: &Point3| Point3::new(p.x + 0.3, p.y * (1.0 + 2e-4) - 0.5, p.z + 0.2);
+        let measured: Vec<(String, Point3)> =
+            nominal.iter().map(|(i, p)| (i.clone(), warp(p))).collect();
+        let r = reference(&nominal, &measured, 1.0).unwrap();
+        assert!(r.residual_model.is_some());
+        assert!(r.rms_after_model_mm < 1e-9, "{}", r.rms_after_model_mm);
+        // A hole between the datum holes lands where the warped space puts it.
+        let hole = Point3::new(0.0, 450.0, 40.0);
+        assert!((r.correct(&hole) - warp(&hole)).norm() < 1e-9);
+        // The rigid fit alone would be off by about the stretch.
+        assert!((r.measured_from_nominal * hole - warp(&hole)).norm() > 0.05);
     }
 
     #[test]

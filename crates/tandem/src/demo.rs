@@ -210,14 +210,12 @@ impl Runner<'_> {
         Ok(modelled)
     }
 
-    /// The believed and true tool (TCP) frames of robot `k`, world.
-    fn tool(&self, k: usize) -> (Isometry3<f64>, Isometry3<f64>) {
+    /// The believed and true tool (TCP) frames of robot `k`, world. The true
+    /// one carries the robot's repeatability noise, drawn afresh each time.
+    fn tool(&mut self, k: usize) -> (Isometry3<f64>, Isometry3<f64>) {
         let tcp = Translation3::new(TOOL_MM, 0.0, 0.0);
-        let m = &self.twin.mirrors[k];
-        (
-            m.nominal_flange_in_world() * tcp,
-            m.flange_in_world_exact() * tcp,
-        )
+        let m = &mut self.twin.mirrors[k];
+        (m.nominal_flange_in_world() * tcp, m.flange_in_world() * tcp)
     }
 
     /// Referencing for master `k`: measure the datum holes with its line
@@ -226,7 +224,8 @@ impl Runner<'_> {
         &mut self,
         k: usize,
         program: &Program,
-    ) -> Result<(Isometry3<f64>, f64), Failure> {
+        batch_e1: f64,
+    ) -> Result<cell::process::Referencing, Failure> {
         let mut nominal = Vec::new();
         let mut measured = Vec::new();
         for h in program.reference_holes() {
@@ -255,7 +254,13 @@ impl Runner<'_> {
                         k + 1
                     ))
                 })?;
-            let e1 = choice.e1_mm;
+            // Measure from the batch's rail position when it reaches, so that
+            // the rail's own straightness error is the same as at the holes.
+            let e1 = if reaches(&self.twin, k, &t.master_in_world, batch_e1) {
+                batch_e1
+            } else {
+                choice.e1_mm
+            };
             let in_base = m.nominal_world_from_base_at(e1).inverse() * t.master_in_world;
             self.move_robots(&[(k, in_base, e1)]).await?;
             let (believed, truth) = self.tool(k);
@@ -267,9 +272,33 @@ impl Runner<'_> {
             nominal.push((h.id.clone(), t.point_in_world));
             measured.push((h.id.clone(), believed * reading));
         }
-        let r = reference(&nominal, &measured, 2.0).map_err(Failure::input)?;
-        Ok((r.measured_from_nominal, r.max_mm))
+        reference(&nominal, &measured, 2.0).map_err(Failure::input)
     }
+}
+
+/// Whether robot `k` reaches `flange_in_world` within its limits with its rail at `e1`.
+fn reaches(twin: &Twin, k: usize, flange_in_world: &Isometry3<f64>, e1: f64) -> bool {
+    let m = &twin.mirrors[k];
+    let in_base = m.nominal_world_from_base_at(e1).inverse() * flange_in_world;
+    twin.layout
+        .model
+        .inverse(&in_base)
+        .iter()
+        .any(|s| s.within_limits)
+}
+
+/// The master's rail position for the batch of step `i`: the median of the
+/// planned positions, so that datum holes and holes are reached from one place.
+fn batch_rail_position(plan: &Plan, i: usize) -> f64 {
+    let master = plan.steps[i].master;
+    let k = usize::from(master) - 1;
+    let batch = plan.batches.iter().find(|b| b.holes.contains(&i));
+    let mut e: Vec<f64> = match batch {
+        Some(b) => b.holes.iter().map(|&j| plan.steps[j].e1_mm[k]).collect(),
+        None => vec![plan.steps[i].e1_mm[k]],
+    };
+    e.sort_by(f64::total_cmp);
+    e[e.len() / 2]
 }
 
 /// `base2_from_base1` for the bases at rail positions `e1` (robot 1) and `e2` (robot 2).
@@ -303,14 +332,13 @@ fn build_twin(seed: u64, out: &Path) -> Result<Twin, Failure> {
     )?;
     s.calibration.write(&out.join("calibration.json"))?;
     let layout = CellLayout::twin().map_err(Failure::other)?;
-    let panel = SimPanel::new(
-        PanelSpec::default(),
-        layout.world_from_panel,
-        1.0,
-        0.05,
-        seed,
-    )
-    .map_err(Failure::other)?;
+    // Eight datum holes around the pattern (the most the panel model places).
+    let spec = PanelSpec {
+        reference_holes: 8,
+        ..PanelSpec::default()
+    };
+    let panel =
+        SimPanel::new(spec, layout.world_from_panel, 1.0, 0.05, seed).map_err(Failure::other)?;
     let mirrors = [0usize, 1].map(|k| {
         SimRobot::new(
             layout.model.clone(),
@@ -343,7 +371,8 @@ async fn run_hole(
     plan: &Plan,
     index: usize,
     program: &Program,
-    correction: &Isometry3<f64>,
+    correction: &cell::process::Referencing,
+    batch_e1: f64,
 ) -> Result<Option<HoleResult>, Failure> {
     let step = &plan.steps[index];
     let hole = program
@@ -355,14 +384,26 @@ async fn run_hole(
     let m = usize::from(step.master) - 1;
     let s = 1 - m;
     let modelled_before = run.modelled_s;
+    // The rigid part of the referencing moves the panel; the residual model
+    // shifts each hole by what the rigid fit left at the datum holes around it.
+    let nominal_point = run.twin.layout.world_from_panel * hole.position;
+    let shift = correction
+        .residual_model
+        .map(|r| r.at(&nominal_point))
+        .unwrap_or_else(Vector3::zeros);
     let mut layout = run.twin.layout.clone();
-    layout.world_from_panel = correction * layout.world_from_panel;
-    let t = flange_targets(hole, &layout).map_err(Failure::other)?;
+    layout.world_from_panel = correction.measured_from_nominal * layout.world_from_panel;
+    let mut t = flange_targets(hole, &layout).map_err(Failure::other)?;
+    t.master_in_world = Translation3::from(shift) * t.master_in_world;
 
     journal
         .begin_step(&hole.id, Step::Approach, &json!({"e1_mm": step.e1_mm}))
         .map_err(jerr)?;
-    let e1m = step.e1_mm[m];
+    let e1m = if reaches(&run.twin, m, &t.master_in_world, batch_e1) {
+        batch_e1
+    } else {
+        step.e1_mm[m]
+    };
     let master_base = run.twin.mirrors[m].nominal_world_from_base_at(e1m);
     run.move_robots(&[(m, master_base.inverse() * t.master_in_world, e1m)])
         .await?;
@@ -770,21 +811,42 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         );
         let mut results = Vec::new();
         let mut references = Vec::new();
+        let loop_started = Instant::now();
         let mut current_master = None;
-        let mut correction = Isometry3::identity();
+        let mut correction: Option<cell::process::Referencing> = None;
         for (i, st) in plan.steps.iter().enumerate() {
             let state = journal.hole(&st.id).map_err(Failure::other)?.state;
             if state != cell::journal::HoleState::Planned {
                 bar.inc(1);
                 continue;
             }
+            let batch_e1 = batch_rail_position(&plan, i);
             if current_master != Some(st.master) {
-                let (c, max) = run.reference(usize::from(st.master) - 1, &program).await?;
-                correction = c;
-                references.push(max);
+                let r = run
+                    .reference(usize::from(st.master) - 1, &program, batch_e1)
+                    .await?;
+                references.push(json!({
+                    "master": st.master,
+                    "rigid_max_mm": r.max_mm,
+                    "rms_after_model_mm": r.rms_after_model_mm,
+                }));
+                correction = Some(r);
                 current_master = Some(st.master);
             }
-            match run_hole(&mut run, &mut journal, &plan, i, &program, &correction).await? {
+            let Some(correction) = correction.as_ref() else {
+                return Err(Failure::other("no referencing before the first hole"));
+            };
+            match run_hole(
+                &mut run,
+                &mut journal,
+                &plan,
+                i,
+                &program,
+                correction,
+                batch_e1,
+            )
+            .await?
+            {
                 Some(r) => {
                     bar.set_message(format!("{} at {:.3} mm", st.id, r.position_error_mm));
                     results.push(r);
@@ -796,10 +858,16 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             bar.inc(1);
         }
         bar.finish_and_clear();
+        let loop_s = loop_started.elapsed().as_secs_f64();
         drop(children);
-        Ok::<_, Failure>((results, references, run.response_ms))
+        Ok::<_, Failure>((results, references, run.response_ms, loop_s))
     })?;
-    let (results, references, response_ms) = summary;
+    let (results, references, response_ms, loop_s) = summary;
+    let overhead_ms = if results.is_empty() {
+        0.0
+    } else {
+        loop_s * 1000.0 / results.len() as f64
+    };
     let records = journal.holes().map_err(Failure::other)?;
     let count = |s: cell::journal::HoleState| records.iter().filter(|r| r.state == s).count();
     let pos: Vec<f64> = results.iter().map(|r| r.position_error_mm).collect();
@@ -823,12 +891,13 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         "normal_error_deg": {"mean": mean(&nrm), "max": max(&nrm)},
         "cycle_s_mean": mean(&cycle),
         "role_switches": plan.role_switches,
-        "referencing_max_residual_mm": references,
+        "referencing": references,
         "response_ms": {"mean": resp.mean, "p50": resp.p50, "p99": resp.p99, "max": resp.max, "count": resp.count},
         "calibration": twin_calibration(&out)?,
         "resumed": recovery.as_ref().map(|r| json!({"needs_inspection": r.needs_inspection, "replanned": r.replanned})),
         "seed": seed,
         "wall_s": wall.elapsed().as_secs_f64(),
+        "controller_ms_per_hole": overhead_ms,
     });
     calib::calfile::write_atomic(
         &out.join("report.json"),
@@ -889,7 +958,28 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         resp.p99,
         resp.count
     );
-    outln!("  wall time {:.1} s", wall.elapsed().as_secs_f64());
+    let cal = &report["calibration"];
+    outln!(
+        "  base calibration: {} common points, RMS {:.4} mm; predicted error {:.4} mm at the points, {:.3} mm at the far end of the rail",
+        cal["points"],
+        cal["rms_mm"].as_f64().unwrap_or(f64::NAN),
+        cal["predicted_error_mm"]["centroid"]
+            .as_f64()
+            .unwrap_or(f64::NAN),
+        cal["predicted_error_mm"]["workspace_worst"]
+            .as_f64()
+            .unwrap_or(f64::NAN)
+    );
+    outln!(
+        "  wall time {:.1} s; controller time per hole {:.1} ms (moves {})",
+        wall.elapsed().as_secs_f64(),
+        overhead_ms,
+        if speed == "instant" {
+            "instant"
+        } else {
+            "in scaled real time"
+        }
+    );
     Ok(())
 }
 

@@ -43,11 +43,10 @@ fn demo_drills_every_hole_once_within_the_normal_limit() {
     assert!(report["role_switches"].as_u64().unwrap() >= 1);
     let n = report["normal_error_deg"]["max"].as_f64().unwrap();
     assert!(n < 0.5, "normal error {n} deg");
-    // The whole chain's position error against truth: see the README for
-    // why this is above the 0.25 mm budget (robot absolute accuracy beyond
-    // what rigid referencing can take out); here it must stay bounded.
+    // The whole chain's position error against the twin's truth
+    // (calibration, referencing, robot accuracy and repeatability).
     let p = report["position_error_mm"]["max"].as_f64().unwrap();
-    assert!(p > 0.0 && p < 2.0, "position error {p} mm");
+    assert!(p > 0.0 && p < 0.25, "position error {p} mm");
     assert!(report["cycle_s_mean"].as_f64().unwrap() > 10.0);
     for h in journal(&out) {
         assert_eq!(h["state"], "done", "{h}");
