@@ -25,7 +25,7 @@ use cell::plan::{CellLayout, Plan, PlanOptions, flange_targets, plan};
 use cell::process::{correct_normal, reference, slave_pose};
 use clap::Args;
 use comm::server::{Cell, CellEvent};
-use devices::{Backend, Devices, DrillParams, Fastener, SimBus, SimConfig, cell_layout};
+use devices::{Devices, DrillParams, Fastener, SimBus, SimConfig, cell_layout};
 use geom::Point3;
 use geom::frame::Kuka;
 use nalgebra::{Isometry3, Translation3, Unit, Vector3};
@@ -57,6 +57,38 @@ pub struct DemoArgs {
     /// Continue an interrupted demo from the journal in this folder.
     #[arg(long, conflicts_with = "holes")]
     resume: Option<PathBuf>,
+    /// Fault injection for tests: KIND@N with KIND spindle-jam, feeder-empty,
+    /// clamp-lost or robot-lost, before the N-th hole (0-based) of this run.
+    #[arg(long, hide = true)]
+    inject: Vec<String>,
+}
+
+/// A fault to inject before a hole (tests of the fault reactions).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Injection {
+    Device(devices::Fault),
+    RobotLost,
+}
+
+fn parse_injection(s: &str) -> Result<(usize, Injection), Failure> {
+    let (kind, at) = s
+        .split_once('@')
+        .ok_or_else(|| Failure::input(format!("--inject {s}: expected KIND@N")))?;
+    let at: usize = at
+        .parse()
+        .map_err(|_| Failure::input(format!("--inject {s}: \"{at}\" is not a hole number")))?;
+    let what = match kind {
+        "spindle-jam" => Injection::Device(devices::Fault::SpindleJam(devices::Robot::One)),
+        "feeder-empty" => Injection::Device(devices::Fault::FeederEmpty),
+        "clamp-lost" => Injection::Device(devices::Fault::ClampLost(devices::Robot::Two)),
+        "robot-lost" => Injection::RobotLost,
+        other => {
+            return Err(Failure::input(format!(
+                "--inject {s}: unknown fault \"{other}\""
+            )));
+        }
+    };
+    Ok((at, what))
 }
 
 const TOOL_MM: f64 = 600.0;
@@ -135,11 +167,39 @@ fn pose_of(iso: &Isometry3<f64>) -> (Pose, Isometry3<f64>) {
 struct Runner<'a> {
     cell: &'a Cell,
     twin: Twin,
-    devices: Devices,
+    devices: Devices<SimBus>,
     events: tokio::sync::broadcast::Receiver<CellEvent>,
     next_move: u32,
     response_ms: Vec<f64>,
     modelled_s: f64,
+    /// The journal step begun and not yet finished.
+    open: Option<Step>,
+}
+
+/// Begins a journal step and remembers it as the open one.
+fn begin(
+    open: &mut Option<Step>,
+    journal: &mut Journal,
+    id: &str,
+    step: Step,
+    detail: &serde_json::Value,
+) -> Result<(), cell::journal::JournalError> {
+    journal.begin_step(id, step, detail)?;
+    *open = Some(step);
+    Ok(())
+}
+
+/// Finishes the open journal step.
+fn finish(
+    open: &mut Option<Step>,
+    journal: &mut Journal,
+    id: &str,
+    step: Step,
+    m: &Measurements,
+) -> Result<(), cell::journal::JournalError> {
+    journal.finish_step(id, step, m)?;
+    *open = None;
+    Ok(())
 }
 
 impl Runner<'_> {
@@ -396,9 +456,14 @@ async fn run_hole(
     let mut t = flange_targets(hole, &layout).map_err(Failure::other)?;
     t.master_in_world = Translation3::from(shift) * t.master_in_world;
 
-    journal
-        .begin_step(&hole.id, Step::Approach, &json!({"e1_mm": step.e1_mm}))
-        .map_err(jerr)?;
+    begin(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Approach,
+        &json!({"e1_mm": step.e1_mm}),
+    )
+    .map_err(jerr)?;
     let e1m = if reaches(&run.twin, m, &t.master_in_world, batch_e1) {
         batch_e1
     } else {
@@ -407,14 +472,17 @@ async fn run_hole(
     let master_base = run.twin.mirrors[m].nominal_world_from_base_at(e1m);
     run.move_robots(&[(m, master_base.inverse() * t.master_in_world, e1m)])
         .await?;
-    journal
-        .finish_step(&hole.id, Step::Approach, &Measurements::default())
-        .map_err(jerr)?;
+    finish(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Approach,
+        &Measurements::default(),
+    )
+    .map_err(jerr)?;
 
     // Normal: measure, correct about the tool point, measure again.
-    journal
-        .begin_step(&hole.id, Step::Normal, &json!({}))
-        .map_err(jerr)?;
+    begin(&mut run.open, journal, &hole.id, Step::Normal, &json!({})).map_err(jerr)?;
     let mut deviation = 0.0;
     for attempt in 0..3 {
         let (_, truth) = run.tool(m);
@@ -449,22 +517,28 @@ async fn run_hole(
         t.normal_in_world.y,
         t.normal_in_world.z,
     );
-    journal
-        .finish_step(
-            &hole.id,
-            Step::Normal,
-            &Measurements {
-                normal: Some([normal_world.x, normal_world.y, normal_world.z]),
-                normal_deviation_deg: Some(deviation),
-                ..Measurements::default()
-            },
-        )
-        .map_err(jerr)?;
+    finish(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Normal,
+        &Measurements {
+            normal: Some([normal_world.x, normal_world.y, normal_world.z]),
+            normal_deviation_deg: Some(deviation),
+            ..Measurements::default()
+        },
+    )
+    .map_err(jerr)?;
 
     // The slave from the master's corrected pose, through the calibration.
-    journal
-        .begin_step(&hole.id, Step::Clamp, &json!({"force_n": CLAMP_N}))
-        .map_err(jerr)?;
+    begin(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Clamp,
+        &json!({"force_n": CLAMP_N}),
+    )
+    .map_err(jerr)?;
     let master_in_base = master_base.inverse() * run.twin.mirrors[m].nominal_flange_in_world();
     let e1s = step.e1_mm[s];
     let (e_r1, e_r2) = if m == 0 { (e1m, e1s) } else { (e1s, e1m) };
@@ -506,29 +580,31 @@ async fn run_hole(
         .ok()
         .flatten()
         .map(f64::from);
-    journal
-        .finish_step(
-            &hole.id,
-            Step::Clamp,
-            &Measurements {
-                clamp_force_robot1_n: Some(forces[0]),
-                clamp_force_robot2_n: Some(forces[1]),
-                stack_mm: stack,
-                e1_robot1_mm: Some(e_r1),
-                e1_robot2_mm: Some(e_r2),
-                ..Measurements::default()
-            },
-        )
-        .map_err(jerr)?;
+    finish(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Clamp,
+        &Measurements {
+            clamp_force_robot1_n: Some(forces[0]),
+            clamp_force_robot2_n: Some(forces[1]),
+            stack_mm: stack,
+            e1_robot1_mm: Some(e_r1),
+            e1_robot2_mm: Some(e_r2),
+            ..Measurements::default()
+        },
+    )
+    .map_err(jerr)?;
 
     // Drill (the irreversible step), countersink, insert, rivet, unclamp.
-    journal
-        .begin_step(
-            &hole.id,
-            Step::Drill,
-            &json!({"diameter_mm": hole.diameter_mm}),
-        )
-        .map_err(jerr)?;
+    begin(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Drill,
+        &json!({"diameter_mm": hole.diameter_mm}),
+    )
+    .map_err(jerr)?;
     let params = DrillParams {
         diameter_mm: hole.diameter_mm as f32,
         depth_mm: hole.stack_mm as f32 + 1.0,
@@ -549,20 +625,26 @@ async fn run_hole(
         .map_err(Failure::other)?;
     run.devices.cycle().map_err(Failure::other)?;
     let corrected = true_tool.translation.vector;
-    journal
-        .finish_step(
-            &hole.id,
-            Step::Drill,
-            &Measurements {
-                drill_depth_mm: depth,
-                corrected: Some([corrected.x, corrected.y, corrected.z]),
-                ..Measurements::default()
-            },
-        )
-        .map_err(jerr)?;
-    journal
-        .begin_step(&hole.id, Step::Countersink, &json!({"depth_mm": 0.8}))
-        .map_err(jerr)?;
+    finish(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Drill,
+        &Measurements {
+            drill_depth_mm: depth,
+            corrected: Some([corrected.x, corrected.y, corrected.z]),
+            ..Measurements::default()
+        },
+    )
+    .map_err(jerr)?;
+    begin(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Countersink,
+        &json!({"depth_mm": 0.8}),
+    )
+    .map_err(jerr)?;
     run.devices.spindle[m]
         .start_countersink(&mut run.devices.image, 0.8)
         .map_err(Failure::other)?;
@@ -576,19 +658,25 @@ async fn run_hole(
     run.devices.spindle[m]
         .finish(&mut run.devices.image)
         .map_err(Failure::other)?;
-    journal
-        .finish_step(
-            &hole.id,
-            Step::Countersink,
-            &Measurements {
-                countersink_depth_mm: csk,
-                ..Measurements::default()
-            },
-        )
-        .map_err(jerr)?;
-    journal
-        .begin_step(&hole.id, Step::Insert, &json!({"fastener": hole.fastener}))
-        .map_err(jerr)?;
+    finish(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Countersink,
+        &Measurements {
+            countersink_depth_mm: csk,
+            ..Measurements::default()
+        },
+    )
+    .map_err(jerr)?;
+    begin(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Insert,
+        &json!({"fastener": hole.fastener}),
+    )
+    .map_err(jerr)?;
     run.devices
         .feeder
         .request(
@@ -606,19 +694,25 @@ async fn run_hole(
         .feeder
         .finish(&mut run.devices.image)
         .map_err(Failure::other)?;
-    journal
-        .finish_step(
-            &hole.id,
-            Step::Insert,
-            &Measurements {
-                fastener: Some(hole.fastener.clone()),
-                ..Measurements::default()
-            },
-        )
-        .map_err(jerr)?;
-    journal
-        .begin_step(&hole.id, Step::Rivet, &json!({"energy_j": 2000.0}))
-        .map_err(jerr)?;
+    finish(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Insert,
+        &Measurements {
+            fastener: Some(hole.fastener.clone()),
+            ..Measurements::default()
+        },
+    )
+    .map_err(jerr)?;
+    begin(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Rivet,
+        &json!({"energy_j": 2000.0}),
+    )
+    .map_err(jerr)?;
     run.devices
         .cycle_until(100_000, "EMR ready", |d| {
             Ok(d.emr[0].status(&d.image)?.ready && d.emr[1].status(&d.image)?.ready)
@@ -643,28 +737,32 @@ async fn run_hole(
             .finish(&mut run.devices.image)
             .map_err(Failure::other)?;
     }
-    journal
-        .finish_step(
-            &hole.id,
-            Step::Rivet,
-            &Measurements {
-                rivet_energy_j: energy,
-                ..Measurements::default()
-            },
-        )
-        .map_err(jerr)?;
-    journal
-        .begin_step(&hole.id, Step::Unclamp, &json!({}))
-        .map_err(jerr)?;
+    finish(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Rivet,
+        &Measurements {
+            rivet_energy_j: energy,
+            ..Measurements::default()
+        },
+    )
+    .map_err(jerr)?;
+    begin(&mut run.open, journal, &hole.id, Step::Unclamp, &json!({})).map_err(jerr)?;
     for k in 0..2 {
         run.devices.foot[k]
             .release(&mut run.devices.image)
             .map_err(Failure::other)?;
     }
     run.devices.cycle().map_err(Failure::other)?;
-    journal
-        .finish_step(&hole.id, Step::Unclamp, &Measurements::default())
-        .map_err(jerr)?;
+    finish(
+        &mut run.open,
+        journal,
+        &hole.id,
+        Step::Unclamp,
+        &Measurements::default(),
+    )
+    .map_err(jerr)?;
     journal.complete_hole(&hole.id, "ok").map_err(jerr)?;
 
     // Score against the truth: where the master's tool point really was, and its axis.
@@ -740,6 +838,11 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             }
         },
     };
+    let injections: Vec<(usize, Injection)> = args
+        .inject
+        .iter()
+        .map(|s| parse_injection(s))
+        .collect::<Result<_, _>>()?;
     let wall = Instant::now();
     let twin = build_twin(seed, &out)?;
     let program = program_from_panel(&twin.panel, holes);
@@ -781,8 +884,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         .build()
         .map_err(Failure::other)?;
     let layout = cell_layout().map_err(Failure::other)?;
-    let bus: Box<dyn Backend> =
-        Box::new(SimBus::new(&layout, SimConfig::instant(), seed).map_err(Failure::other)?);
+    let bus = SimBus::new(&layout, SimConfig::instant(), seed).map_err(Failure::other)?;
     let devices = Devices::new(&layout, bus).map_err(Failure::other)?;
     let summary = rt.block_on(async {
         let (cell, children, _dir) = crate::comm_cmd::sim_cell(
@@ -795,6 +897,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         .await?;
         let events = cell.events();
         let mut run = Runner {
+            open: None,
             cell: &cell,
             twin,
             devices,
@@ -814,6 +917,20 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         let loop_started = Instant::now();
         let mut current_master = None;
         let mut correction: Option<cell::process::Referencing> = None;
+        let mut children = children;
+        let mut run_index = 0usize;
+        let mut held: Option<String> = None;
+        // The operator's Hold: an interrupt (Ctrl-C) stops the cell after the
+        // hole in progress, in the safe state, ready for --resume.
+        let operator_hold = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        {
+            let flag = operator_hold.clone();
+            tokio::spawn(async move {
+                if tokio::signal::ctrl_c().await.is_ok() {
+                    flag.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+            });
+        }
         for (i, st) in plan.steps.iter().enumerate() {
             let state = journal.hole(&st.id).map_err(Failure::other)?.state;
             if state != cell::journal::HoleState::Planned {
@@ -821,7 +938,30 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
                 continue;
             }
             let batch_e1 = batch_rail_position(&plan, i);
+            if operator_hold.load(std::sync::atomic::Ordering::Relaxed) {
+                held = Some("held by the operator (interrupt)".to_string());
+                break;
+            }
             if current_master != Some(st.master) {
+                // A master/slave switch changes the pressure feet at the tool
+                // magazine: tool 1 is the drilling foot, tool 2 the clamping one.
+                if current_master.is_some() {
+                    let tool = if st.master == 1 { 1 } else { 2 };
+                    run.devices
+                        .magazine
+                        .request(&mut run.devices.image, tool)
+                        .map_err(Failure::other)?;
+                    run.devices
+                        .cycle_until(100_000, "pressure-foot change", |d| {
+                            d.magazine.is_done(&d.image)
+                        })
+                        .map_err(Failure::other)?;
+                    run.devices
+                        .magazine
+                        .finish(&mut run.devices.image)
+                        .map_err(Failure::other)?;
+                    run.devices.cycle().map_err(Failure::other)?;
+                }
                 let r = run
                     .reference(usize::from(st.master) - 1, &program, batch_e1)
                     .await?;
@@ -836,7 +976,19 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             let Some(correction) = correction.as_ref() else {
                 return Err(Failure::other("no referencing before the first hole"));
             };
-            match run_hole(
+            for (_, what) in injections.iter().filter(|(at, _)| *at == run_index) {
+                match what {
+                    Injection::Device(f) => run.devices.backend_mut().inject(*f),
+                    Injection::RobotLost => {
+                        // The robot-sim process dies (as a controller crash would).
+                        if let Some(c) = children.get_mut(1) {
+                            let _ = c.start_kill();
+                        }
+                    }
+                }
+            }
+            run_index += 1;
+            let outcome = run_hole(
                 &mut run,
                 &mut journal,
                 &plan,
@@ -845,8 +997,41 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
                 correction,
                 batch_e1,
             )
-            .await?
-            {
+            .await;
+            let outcome = match outcome {
+                Ok(o) => o,
+                Err(f) => {
+                    // The defined safe state: robots stopped, every device output
+                    // off, the step that was running marked failed in the journal
+                    // (a hole whose drilling had begun becomes needs_inspection).
+                    let stop: Vec<Section> = run
+                        .cell
+                        .robots()
+                        .into_iter()
+                        .map(|a| Section {
+                            address: a,
+                            command: Command::Stop,
+                        })
+                        .collect();
+                    if !stop.is_empty() {
+                        let _ = run.cell.broadcast(stop, Duration::from_secs(1)).await;
+                    }
+                    run.devices.stop_all();
+                    let _ = run.devices.cycle();
+                    let step = run.open.take();
+                    if let Some(step) = step {
+                        let _ = journal.fail_step(&st.id, step, &f.message);
+                    }
+                    held = Some(format!(
+                        "held at hole {} during {}: {}",
+                        st.id,
+                        step.map(|s| s.as_str()).unwrap_or("approach"),
+                        f.message
+                    ));
+                    break;
+                }
+            };
+            match outcome {
                 Some(r) => {
                     bar.set_message(format!("{} at {:.3} mm", st.id, r.position_error_mm));
                     results.push(r);
@@ -860,9 +1045,9 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         bar.finish_and_clear();
         let loop_s = loop_started.elapsed().as_secs_f64();
         drop(children);
-        Ok::<_, Failure>((results, references, run.response_ms, loop_s))
+        Ok::<_, Failure>((results, references, run.response_ms, loop_s, held))
     })?;
-    let (results, references, response_ms, loop_s) = summary;
+    let (results, references, response_ms, loop_s, held) = summary;
     let overhead_ms = if results.is_empty() {
         0.0
     } else {
@@ -898,6 +1083,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         "seed": seed,
         "wall_s": wall.elapsed().as_secs_f64(),
         "controller_ms_per_hole": overhead_ms,
+        "held": held,
     });
     calib::calfile::write_atomic(
         &out.join("report.json"),
@@ -925,6 +1111,12 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             &limit,
         )
         .map_err(|e| Failure::other(format!("plot: {e}")))?;
+    }
+    if let Some(h) = &held {
+        return Err(Failure::other(format!(
+            "{h}; the cell is stopped with all outputs off; resume with `tandem demo --resume {}`",
+            out.display()
+        )));
     }
     outln!(
         "Tandem demo on the digital twin (seed {seed}), results in {}",

@@ -123,3 +123,160 @@ fn killed_at_random_moments_and_resumed_no_hole_is_drilled_twice_or_lost() {
     );
     assert!(kills >= 20, "only {kills} runs were killed mid-way");
 }
+
+/// Runs a demo with an injected fault: it must hold (exit 1, one line naming
+/// the hole and the cause), and a resume must finish the job.
+fn fault_then_resume(fault: &str, cause: &str) -> Vec<Value> {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(BIN)
+        .args([
+            "demo", "--holes", "8", "--seed", "7", "--inject", fault, "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{fault}: {}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    let last = err.trim().lines().last().unwrap_or_default().to_string();
+    assert!(
+        last.contains("held at hole") && last.contains(cause) && last.contains("--resume"),
+        "{fault}: {err}"
+    );
+    let report: Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert!(report["held"].as_str().unwrap().contains(cause));
+    let o = Command::new(BIN)
+        .args(["demo", "--resume"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "{fault}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let holes = journal(&out);
+    assert_eq!(holes.len(), 8);
+    for h in &holes {
+        assert!(h["drill_count"].as_u64().unwrap() <= 1, "{h}");
+        assert!(
+            h["state"] == "done" || h["state"] == "needs_inspection",
+            "{h}"
+        );
+    }
+    holes
+}
+
+fn count(holes: &[Value], state: &str) -> usize {
+    holes.iter().filter(|h| h["state"] == state).count()
+}
+
+#[test]
+fn a_spindle_jam_holds_the_cell_and_the_hole_needs_inspection() {
+    let holes = fault_then_resume("spindle-jam@2", "spindle");
+    assert_eq!(count(&holes, "needs_inspection"), 1);
+    assert_eq!(count(&holes, "done"), 7);
+}
+
+#[test]
+fn an_empty_feeder_after_drilling_sends_the_hole_to_inspection() {
+    let holes = fault_then_resume("feeder-empty@1", "feeder");
+    assert_eq!(count(&holes, "needs_inspection"), 1);
+}
+
+#[test]
+fn a_lost_clamp_before_drilling_leaves_the_hole_to_be_drilled_on_resume() {
+    let holes = fault_then_resume("clamp-lost@1", "clamp");
+    assert_eq!(count(&holes, "done"), 8);
+}
+
+#[test]
+fn a_robot_process_killed_mid_hole_holds_the_cell() {
+    let holes = fault_then_resume("robot-lost@3", "lost");
+    assert!(count(&holes, "done") >= 7);
+}
+
+#[test]
+fn a_bad_fault_spec_is_a_usage_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = Command::new(BIN)
+        .args(["demo", "--inject", "meteor@1", "--out"])
+        .arg(dir.path().join("x"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("meteor"));
+}
+
+#[test]
+fn an_operator_interrupt_holds_the_cell_between_holes_and_resume_finishes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let child = Command::new(BIN)
+        .args([
+            "demo", "--holes", "40", "--speed", "5", "--seed", "9", "--out",
+        ])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait for the first hole to be done, then interrupt (SIGINT, as Ctrl-C).
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    loop {
+        assert!(std::time::Instant::now() < deadline, "no hole done in time");
+        if out.join("journal.sqlite").is_file() {
+            let o = Command::new(BIN)
+                .args(["journal", "--json", "--db"])
+                .arg(out.join("journal.sqlite"))
+                .output()
+                .unwrap();
+            if o.status.success()
+                && serde_json::from_slice::<Value>(&o.stdout)
+                    .map(|v| {
+                        v.as_array()
+                            .is_some_and(|a| a.iter().any(|h| h["state"] == "done"))
+                    })
+                    .unwrap_or(false)
+            {
+                break;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let st = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("held by the operator") && err.contains("--resume"),
+        "{err}"
+    );
+    let holes = journal(&out);
+    assert!(
+        count(&holes, "planned") > 0,
+        "the interrupt came too late to test anything"
+    );
+    assert_eq!(
+        count(&holes, "needs_inspection"),
+        0,
+        "a hold between holes leaves nothing half done"
+    );
+    let o = Command::new(BIN)
+        .args(["demo", "--resume"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(count(&journal(&out), "done"), 40);
+}
