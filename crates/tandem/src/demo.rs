@@ -48,9 +48,10 @@ pub struct DemoArgs {
     /// Seed of the twin.
     #[arg(long, default_value_t = 2016)]
     seed: u64,
-    /// Folder for the journal, the report and the plots.
-    #[arg(long, default_value = "demo-out")]
-    out: PathBuf,
+    /// Folder for the journal, the report and the plots (default: a new
+    /// folder `demo-runs/<UTC time>` in the current directory).
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Simulated speed: a factor on real time, or "max" (moves take no wall time).
     #[arg(long, default_value = "max")]
     speed: String,
@@ -794,7 +795,16 @@ fn process_s(o: &PlanOptions) -> f64 {
 
 /// Runs `tandem demo`.
 pub fn demo(args: DemoArgs) -> Result<(), Failure> {
-    let out = args.resume.clone().unwrap_or_else(|| args.out.clone());
+    let out = match (&args.resume, &args.out) {
+        (Some(r), _) => r.clone(),
+        (None, Some(o)) => o.clone(),
+        (None, None) => {
+            let stamp = humantime::format_rfc3339_seconds(std::time::SystemTime::now())
+                .to_string()
+                .replace(':', "-");
+            PathBuf::from("demo-runs").join(stamp)
+        }
+    };
     std::fs::create_dir_all(&out).map_err(|e| Failure::other(format!("{}: {e}", out.display())))?;
     let db = out.join("journal.sqlite");
     let resuming = args.resume.is_some();
