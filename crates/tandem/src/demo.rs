@@ -12,9 +12,11 @@
 //! reached are scored against the twin's truth.
 //!
 //! The workflow lives here, in the binary, until the real-cell runner needs
-//! it in a library; the interlocks it enforces are the clamp force band and
-//! the 0.5 deg normal limit. Operator Hold/Resume/Abort and device-fault
-//! reactions beyond skipping the hole are not implemented yet.
+//! it in a library. Interlocks: the clamp force band and the 0.5 deg normal
+//! limit before drilling. Fault reactions: a lost robot, a device fault or an
+//! operator interrupt hold the cell in a safe state (robots stopped, device
+//! outputs off, the running step failed in the journal); `--resume` continues.
+//! There is no operator console yet (the HMI brings it).
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
