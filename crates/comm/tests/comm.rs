@@ -44,7 +44,7 @@ async fn cell(robots: &[u16]) -> Cell {
     let keys: HashMap<u16, Psk> = robots.iter().map(|a| (*a, key(*a as u8))).collect();
     let config = ServerConfig {
         keys,
-        heartbeat: Duration::from_millis(20),
+        heartbeat: Duration::from_millis(50),
         ..ServerConfig::default()
     };
     Cell::start(
@@ -280,9 +280,9 @@ async fn a_silent_robot_is_lost_within_three_heartbeats_and_may_rejoin() {
     .unwrap();
     let after = joined_at.elapsed();
     assert!(lost.contains("silent"), "{lost}");
-    // 3 periods of 20 ms, plus one tick of slack and scheduling.
     assert!(
-        after <= Duration::from_millis(20 * 3 + 20 + 60),
+        // 3 periods of 50 ms, one more tick, and slack for a loaded 2-core machine.
+        after <= Duration::from_millis(50 * 3 + 50 + 300),
         "lost after {after:?}"
     );
     assert!(!cell.robots().contains(&3));

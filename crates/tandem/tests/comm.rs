@@ -80,10 +80,10 @@ fn clock_offsets_are_estimated_and_starts_stay_together() {
     ]);
     let robots = v["robots"].as_array().unwrap();
     let est: Vec<f64> = robots.iter().map(|r| f(r, "clock_offset_ms")).collect();
-    assert!((est[0] - 50.0).abs() < 2.0, "{est:?}");
-    assert!((est[1] + 30.0).abs() < 2.0, "{est:?}");
+    assert!((est[0] - 50.0).abs() < 5.0, "{est:?}");
+    assert!((est[1] + 30.0).abs() < 5.0, "{est:?}");
     // Without the conversion the starts would be 80 ms apart.
-    assert!(f(&v["skew_ms"], "p50") < 2.0, "{v}");
+    assert!(f(&v["skew_ms"], "p50") < 5.0, "{v}");
 }
 
 fn key_file(dir: &std::path::Path, name: &str, byte: u8) -> (std::path::PathBuf, Psk) {

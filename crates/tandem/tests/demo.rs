@@ -86,7 +86,7 @@ fn killed_at_random_moments_and_resumed_no_hole_is_drilled_twice_or_lost() {
         if out.join("journal.sqlite").is_file() {
             cmd.arg("--resume").arg(&out);
         } else {
-            cmd.args(["--holes", "120", "--seed", "5", "--out"])
+            cmd.args(["--holes", "190", "--seed", "5", "--out"])
                 .arg(&out);
         }
         let mut child = cmd.spawn().unwrap();
@@ -106,7 +106,7 @@ fn killed_at_random_moments_and_resumed_no_hole_is_drilled_twice_or_lost() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let holes = journal(&out);
-    assert_eq!(holes.len(), 120, "no hole lost from the plan");
+    assert_eq!(holes.len(), 190, "no hole lost from the plan");
     let mut inspection = 0;
     for h in &holes {
         let drills = h["drill_count"].as_u64().unwrap();
