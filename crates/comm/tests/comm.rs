@@ -265,7 +265,9 @@ async fn a_silent_robot_is_lost_within_three_heartbeats_and_may_rejoin() {
     )
     .unwrap();
     s.write_all(&out).await.unwrap();
-    cell.wait_for_robots(&[3], Duration::from_secs(2))
+    // It sends no status report, so the server takes it in only after the
+    // handshake timeout (2 s) has passed without one.
+    cell.wait_for_robots(&[3], Duration::from_secs(10))
         .await
         .unwrap();
     let joined_at = std::time::Instant::now();
