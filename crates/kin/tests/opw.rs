@@ -243,3 +243,27 @@ fn bad_model_files_are_named() {
         }
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    /// The model-file decoder never panics: on arbitrary text, and on the
+    /// shipped file with a stretch of it replaced by arbitrary text.
+    #[test]
+    fn model_parser_never_panics(text in ".{0,400}", at in 0usize..1400, cut in 0usize..40, insert in ".{0,20}") {
+        let _ = RobotModel::parse("m.json", &text);
+        let s = KR500_R2830_JSON;
+        let mut start = at.min(s.len());
+        while !s.is_char_boundary(start) {
+            start -= 1;
+        }
+        let mut end = (start + cut).min(s.len());
+        while !s.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mutated = format!("{}{}{}", &s[..start], insert, &s[end..]);
+        if let Err(e) = RobotModel::parse("m.json", &mutated) {
+            prop_assert!(e.to_string().starts_with("m.json: "));
+        }
+    }
+}

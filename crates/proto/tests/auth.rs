@@ -446,3 +446,13 @@ fn a_full_handshake_works_end_to_end() {
     let (f, _) = robot.open(&seal(&mut server, &ack(1))).unwrap().unwrap();
     assert_eq!(f.message, ack(1));
 }
+
+proptest::proptest! {
+    /// The key-file decoder never panics, and every error is one line.
+    #[test]
+    fn key_file_parser_never_panics(text in "(?s).{0,200}") {
+        if let Err(e) = proto::auth::Psk::parse_key_file(&text) {
+            proptest::prop_assert!(!e.to_string().contains('\n'));
+        }
+    }
+}
