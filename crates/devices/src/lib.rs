@@ -15,9 +15,12 @@
 //!   backend.
 //! - [`sim`]: [`SimBus`], the simulated devices, with noise under a seed and
 //!   fault injection.
+//! - [`modbus`]: [`ModbusBackend`], the image as holding and input registers
+//!   of a Modbus TCP server, and its register map rule ([`register_map`]).
 //!
 //! The crate does not sequence a hole (the `cell` crate's workflow does),
-//! compute normals from laser distances, or open sockets itself.
+//! or compute normals from laser distances; the only sockets it opens are the
+//! Modbus backend's.
 //!
 //! ```
 //! use devices::{cell_layout, Devices, DrillParams, Robot, SimBus, SimConfig};
@@ -43,6 +46,7 @@
 pub mod backend;
 pub mod device;
 mod error;
+pub mod modbus;
 pub mod process_image;
 pub mod sim;
 
@@ -53,6 +57,10 @@ pub use device::{
     Robot, Spindle, SpindleStatus, ToolMagazine, cell_layout, fault_code,
 };
 pub use error::DeviceError;
+pub use modbus::{
+    ModbusBackend, ModbusConfig, ModbusError, RegisterEntry, RegisterTable, register_map,
+    register_map_markdown,
+};
 pub use process_image::{
     ByteOrder, Direction, ImageError, Layout, LayoutError, ProcessImage, Signal, SignalKind,
     SignalType, Value,
