@@ -463,6 +463,10 @@ fn random_unit(rng: &mut ChaCha8Rng) -> Unit<Vector3> {
 
 /// The exact first hit of a ray on the outer or inner skin of a panel placed
 /// at `world_from_panel`.
+/// Rays starting farther than this from the panel's origin (mm, 10 km) are
+/// reported as missing it.
+pub const MAX_RAY_ORIGIN_MM: f64 = 1e7;
+
 fn surface_hit(
     spec: &PanelSpec,
     world_from_panel: &Isometry3<f64>,
@@ -474,6 +478,11 @@ fn surface_hit(
         return None;
     }
     let o = world_from_panel.inverse_transform_point(origin_world);
+    // Beyond this distance from the panel a hit point cannot be computed to
+    // any useful precision in f64 (and no sensor or tool is that far away).
+    if o.coords.norm() > MAX_RAY_ORIGIN_MM {
+        return None;
+    }
     let d = world_from_panel.inverse_transform_vector(&(direction_world / len));
     let r_out = spec.radius_mm;
     let half_arc = spec.arc_deg.to_radians() / 2.0;
