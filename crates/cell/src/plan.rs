@@ -440,8 +440,9 @@ fn isometry_finite(iso: &Isometry3<f64>) -> bool {
 }
 
 /// The flange rotation with X along `x_axis` and Z as close to world Z as
-/// possible (world X for a vertical axis).
-fn flange_rotation(x_axis: &Vector3) -> Option<UnitQuaternion<f64>> {
+/// possible (world X for a vertical axis): the tool frame the cell uses for
+/// every hole.
+pub fn flange_rotation(x_axis: &Vector3) -> Option<UnitQuaternion<f64>> {
     let x = x_axis.try_normalize(1e-12)?;
     let mut z = Vector3::z() - x * x.z;
     if z.norm() < 1e-3 {

@@ -195,31 +195,6 @@ fn residual_model(t: &Isometry3<f64>, from: &[Point3], to: &[Point3]) -> Option<
     })
 }
 
-/// The flange pose that puts the tool point on `hole` (world) with flange X
-/// pointing into the skin (against `outward_normal`), `tool_length_mm` from
-/// the flange, keeping flange Z as close to `up` as the normal allows.
-pub fn tool_pose(
-    hole: &Point3,
-    outward_normal: &Unit<Vector3>,
-    tool_length_mm: f64,
-    up: &Vector3,
-) -> Isometry3<f64> {
-    let x = -outward_normal.into_inner();
-    let mut z = up - x * up.dot(&x);
-    if z.norm() < 1e-9 {
-        let alt = Vector3::y();
-        z = alt - x * alt.dot(&x);
-    }
-    let z = z.normalize();
-    let y = z.cross(&x);
-    let r = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
-    let flange = hole - x * tool_length_mm;
-    Isometry3::from_parts(
-        Translation3::from(flange.coords),
-        UnitQuaternion::from_rotation_matrix(&r),
-    )
-}
-
 /// Turns the flange about the tool point so that the tool axis (flange X)
 /// points along `-measured_normal_in_tool` (the normal expressed in the
 /// current tool frame, pointing back at the tool). Returns the corrected pose
@@ -317,21 +292,20 @@ mod tests {
         assert!(normal_from_distances(&offsets, &[1.0, f64::NAN, 1.0, 1.0]).is_err());
     }
 
-    #[test]
-    fn tool_pose_points_into_the_skin() {
-        let n = Unit::new_normalize(Vector3::new(-1.0, 0.0, 0.1));
-        let hole = Point3::new(2000.0, 15000.0, 1200.0);
-        let f = tool_pose(&hole, &n, 600.0, &Vector3::z());
-        let x = f.rotation * Vector3::x();
-        assert!((x + n.into_inner()).norm() < 1e-12);
-        assert!(((f * Point3::new(600.0, 0.0, 0.0)) - hole).norm() < 1e-9);
+    /// The master's flange for a hole (the planner's tool frame).
+    fn tool_pose(hole: &Point3, outward: &Unit<Vector3>, tool_mm: f64) -> Isometry3<f64> {
+        let r = crate::plan::flange_rotation(&-outward.into_inner()).unwrap();
+        Isometry3::from_parts(
+            Translation3::from((hole + outward.into_inner() * tool_mm).coords),
+            r,
+        )
     }
 
     #[test]
     fn normal_correction_keeps_the_tool_point() {
         let n = Unit::new_normalize(Vector3::new(-1.0, 0.0, 0.0));
         let hole = Point3::new(2000.0, 0.0, 1000.0);
-        let f = tool_pose(&hole, &n, 600.0, &Vector3::z());
+        let f = tool_pose(&hole, &n, 600.0);
         // Measured normal 0.5 deg off in the tool frame.
         let tilt = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.5f64.to_radians());
         let measured = Unit::new_normalize(tilt * -Vector3::x());
@@ -346,7 +320,7 @@ mod tests {
     #[test]
     fn slave_faces_the_master_across_the_stack() {
         let n = Unit::new_normalize(Vector3::new(-1.0, 0.0, 0.0));
-        let master = tool_pose(&Point3::new(2000.0, 0.0, 1000.0), &n, 600.0, &Vector3::z());
+        let master = tool_pose(&Point3::new(2000.0, 0.0, 1000.0), &n, 600.0);
         let base2_from_base1 = Isometry3::from_parts(
             Translation3::new(3983.6, 0.0, 0.0),
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI),

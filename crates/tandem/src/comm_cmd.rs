@@ -71,6 +71,30 @@ pub struct RobotSimArgs {
     echo: bool,
 }
 
+/// A KUKA frame as the protocol carries it.
+pub fn pose_from_kuka(k: &Kuka) -> Pose {
+    Pose {
+        x: k.x,
+        y: k.y,
+        z: k.z,
+        a: k.a,
+        b: k.b,
+        c: k.c,
+    }
+}
+
+/// A protocol pose as a KUKA frame.
+pub fn kuka_from_pose(p: &Pose) -> Kuka {
+    Kuka {
+        x: p.x,
+        y: p.y,
+        z: p.z,
+        a: p.a,
+        b: p.b,
+        c: p.c,
+    }
+}
+
 /// The digital twin's robot behind the link.
 struct TwinRobot {
     robot: SimRobot,
@@ -79,23 +103,11 @@ struct TwinRobot {
 
 impl Robot for TwinRobot {
     fn start_move(&mut self, m: &MoveCommand) -> Result<Duration, (u16, String)> {
-        let p = m.target;
-        let target_in_base = Kuka {
-            x: p.x,
-            y: p.y,
-            z: p.z,
-            a: p.a,
-            b: p.b,
-            c: p.c,
-        }
-        .to_isometry();
+        let target_in_base = kuka_from_pose(&m.target).to_isometry();
         let target = self.robot.nominal_world_from_base_at(m.e1_mm) * target_in_base;
         let speed = m.speed.clamp(0.01, 1.0);
         match self.robot.move_to(&target, Some(m.e1_mm)) {
-            Ok(t) if self.instant => {
-                let _ = t;
-                Ok(Duration::ZERO)
-            }
+            Ok(_) if self.instant => Ok(Duration::ZERO),
             Ok(t) => Ok(Duration::from_secs_f64((t / speed).max(0.0))),
             Err(e) => Err((1, e.to_string())),
         }
@@ -105,14 +117,7 @@ impl Robot for TwinRobot {
         let k = Kuka::from_isometry(&self.robot.nominal.forward(&self.robot.joints_deg()));
         Status {
             joints_deg: self.robot.joints_deg(),
-            pose: Pose {
-                x: k.x,
-                y: k.y,
-                z: k.z,
-                a: k.a,
-                b: k.b,
-                c: k.c,
-            },
+            pose: pose_from_kuka(&k),
             e1_mm: self.robot.e1_mm(),
             state: RobotState::Idle,
             error_code: 0,
