@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 use cell::hole::{Hole, Program};
 use cell::journal::{Journal, Measurements, PlannedRow, Step};
 use cell::plan::{CellLayout, Plan, PlanOptions, flange_targets, plan};
-use cell::process::{correct_normal, reference, slave_pose};
+use cell::process::{correct_normal, normal_from_distances, reference, slave_pose};
 use clap::Args;
 use comm::server::{Cell, CellEvent};
 use devices::{Devices, DrillParams, Fastener, SimBus, SimConfig, cell_layout};
@@ -154,17 +154,11 @@ fn program_from_panel(panel: &SimPanel, n: usize) -> Program {
     }
 }
 
+/// The pose as the protocol carries it, and the transform the robot will
+/// rebuild from it (so the mirror sees exactly what the robot does).
 fn pose_of(iso: &Isometry3<f64>) -> (Pose, Isometry3<f64>) {
     let k = Kuka::from_isometry(iso);
-    let p = Pose {
-        x: k.x,
-        y: k.y,
-        z: k.z,
-        a: k.a,
-        b: k.b,
-        c: k.c,
-    };
-    (p, k.to_isometry())
+    (crate::comm_cmd::pose_from_kuka(&k), k.to_isometry())
 }
 
 struct Runner<'a> {
@@ -301,28 +295,28 @@ impl Runner<'_> {
             let t = flange_targets(&seen_from, &self.twin.layout).map_err(Failure::other)?;
             let world_from_rail = self.twin.layout.world_from_rail[k];
             let m = &self.twin.mirrors[k];
-            let choice = self
-                .twin
-                .layout
-                .model
-                .choose_e1(
-                    &(world_from_rail.inverse() * t.master_in_world),
-                    Some((m.e1_mm(), m.joints_deg())),
-                    &kin::rail::E1Options::default(),
-                )
-                .ok_or_else(|| {
-                    Failure::other(format!(
-                        "datum hole {} is out of reach of robot {}",
-                        h.id,
-                        k + 1
-                    ))
-                })?;
             // Measure from the batch's rail position when it reaches, so that
-            // the rail's own straightness error is the same as at the holes.
+            // the rail's own straightness error is the same as at the holes;
+            // search the rail only when it does not.
             let e1 = if reaches(&self.twin, k, &t.master_in_world, batch_e1) {
                 batch_e1
             } else {
-                choice.e1_mm
+                self.twin
+                    .layout
+                    .model
+                    .choose_e1(
+                        &(world_from_rail.inverse() * t.master_in_world),
+                        Some((m.e1_mm(), m.joints_deg())),
+                        &kin::rail::E1Options::default(),
+                    )
+                    .ok_or_else(|| {
+                        Failure::other(format!(
+                            "datum hole {} is out of reach of robot {}",
+                            h.id,
+                            k + 1
+                        ))
+                    })?
+                    .e1_mm
             };
             let in_base = m.nominal_world_from_base_at(e1).inverse() * t.master_in_world;
             self.move_robots(&[(k, in_base, e1)]).await?;
@@ -494,7 +488,9 @@ async fn run_hole(
             .lasers
             .measure(&mut run.twin.rng, &truth, &run.twin.panel)
             .map_err(Failure::other)?;
-        let n = run.twin.lasers.surface_normal(&d).map_err(Failure::other)?;
+        // The controller's own normal from the four readings (the twin only
+        // produces the readings).
+        let n = normal_from_distances(&run.twin.lasers.offsets_mm, &d).map_err(Failure::other)?;
         deviation = n.angle(&Unit::new_normalize(-Vector3::x())).to_degrees();
         if deviation < 0.05 || attempt == 2 {
             break;
@@ -613,20 +609,10 @@ async fn run_hole(
         depth_mm: hole.stack_mm as f32 + 1.0,
         feed_mm_min: 200.0,
     };
-    run.devices.spindle[m]
-        .start_drill(&mut run.devices.image, params)
-        .map_err(Failure::other)?;
-    run.devices
-        .cycle_until(100_000, "drill", |d| d.spindle[m].is_done(&d.image))
-        .map_err(Failure::other)?;
-    let depth = run.devices.spindle[m]
-        .status(&run.devices.image)
-        .map(|s| f64::from(s.depth_mm))
-        .ok();
-    run.devices.spindle[m]
-        .finish(&mut run.devices.image)
-        .map_err(Failure::other)?;
-    run.devices.cycle().map_err(Failure::other)?;
+    let drilled = spindle_op(&mut run.devices, m, "drill", |s, img| {
+        s.start_drill(img, params)
+    })?;
+    let depth = Some(f64::from(drilled.depth_mm));
     let corrected = true_tool.translation.vector;
     finish(
         &mut run.open,
@@ -648,19 +634,10 @@ async fn run_hole(
         &json!({"depth_mm": 0.8}),
     )
     .map_err(jerr)?;
-    run.devices.spindle[m]
-        .start_countersink(&mut run.devices.image, 0.8)
-        .map_err(Failure::other)?;
-    run.devices
-        .cycle_until(100_000, "countersink", |d| d.spindle[m].is_done(&d.image))
-        .map_err(Failure::other)?;
-    let csk = run.devices.spindle[m]
-        .status(&run.devices.image)
-        .map(|s| f64::from(s.csk_mm))
-        .ok();
-    run.devices.spindle[m]
-        .finish(&mut run.devices.image)
-        .map_err(Failure::other)?;
+    let sunk = spindle_op(&mut run.devices, m, "countersink", |s, img| {
+        s.start_countersink(img, 0.8)
+    })?;
+    let csk = Some(f64::from(sunk.csk_mm));
     finish(
         &mut run.open,
         journal,
@@ -790,6 +767,31 @@ async fn run_hole(
     }))
 }
 
+/// Starts an operation on robot `m`'s spindle, cycles the bus until it is
+/// done, reads its final status and drops the command.
+fn spindle_op(
+    devices: &mut Devices<SimBus>,
+    m: usize,
+    what: &'static str,
+    start: impl FnOnce(
+        &devices::Spindle,
+        &mut devices::ProcessImage,
+    ) -> Result<(), devices::DeviceError>,
+) -> Result<devices::SpindleStatus, Failure> {
+    start(&devices.spindle[m], &mut devices.image).map_err(Failure::other)?;
+    devices
+        .cycle_until(100_000, what, |d| d.spindle[m].is_done(&d.image))
+        .map_err(Failure::other)?;
+    let status = devices.spindle[m]
+        .status(&devices.image)
+        .map_err(Failure::other)?;
+    devices.spindle[m]
+        .finish(&mut devices.image)
+        .map_err(Failure::other)?;
+    devices.cycle().map_err(Failure::other)?;
+    Ok(status)
+}
+
 /// The modelled process time of one hole (s), from the planner's figures.
 fn process_s(o: &PlanOptions) -> f64 {
     o.normal_measure_s + o.clamp_unclamp_s + o.drill_countersink_s + o.insert_s + o.rivet_s
@@ -823,21 +825,48 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             out.display()
         )));
     }
+    if !resuming {
+        // The demo's settings go into a new journal under a temporary name,
+        // which is renamed into place only once they are durable: a journal
+        // at `db` always knows how to resume, however early a run was killed.
+        let fresh = out.join("journal.sqlite.new");
+        for f in ["", "-wal", "-shm"] {
+            let _ = std::fs::remove_file(out.join(format!("journal.sqlite.new{f}")));
+        }
+        {
+            let mut j = Journal::open(&fresh).map_err(Failure::input)?;
+            let settings = json!({"seed": args.seed, "holes": args.holes}).to_string();
+            j.set_meta("demo", &settings).map_err(Failure::other)?;
+        }
+        for f in ["-wal", "-shm"] {
+            let side = out.join(format!("journal.sqlite.new{f}"));
+            if side.exists() {
+                std::fs::rename(&side, out.join(format!("journal.sqlite{f}")))
+                    .map_err(|e| Failure::other(format!("{}: {e}", side.display())))?;
+            }
+        }
+        std::fs::rename(&fresh, &db)
+            .map_err(|e| Failure::other(format!("{}: {e}", db.display())))?;
+    }
     let mut journal = Journal::open(&db).map_err(Failure::input)?;
-    let (seed, holes) = if resuming {
-        let seed = journal
-            .get_meta("demo.seed")
-            .map_err(Failure::other)?
-            .and_then(|s| s.parse().ok())
-            .ok_or_else(|| Failure::input("the journal has no demo seed"))?;
-        let holes = journal
-            .get_meta("demo.holes")
-            .map_err(Failure::other)?
-            .and_then(|s| s.parse().ok())
-            .ok_or_else(|| Failure::input("the journal has no hole count"))?;
-        (seed, holes)
-    } else {
-        (args.seed, args.holes)
+    let settings: serde_json::Value = journal
+        .get_meta("demo")
+        .map_err(Failure::other)?
+        .and_then(|s| serde_json::from_str(&s).ok())
+        .ok_or_else(|| {
+            Failure::input(format!(
+                "{}: not a demo journal (no demo settings)",
+                db.display()
+            ))
+        })?;
+    let (seed, holes) = match (settings["seed"].as_u64(), settings["holes"].as_u64()) {
+        (Some(s), Some(h)) => (s, h as usize),
+        _ => {
+            return Err(Failure::input(format!(
+                "{}: the demo settings are incomplete",
+                db.display()
+            )));
+        }
     };
     let speed = match args.speed.as_str() {
         "max" => "instant".to_string(),
@@ -864,29 +893,25 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         cell::program::to_csv(&program).as_bytes(),
     )?;
     let plan = plan(&program, &twin.layout, &PlanOptions::default()).map_err(Failure::input)?;
+    // Plan the holes into the journal: on a resume this is a no-op when the
+    // plan is already there (and completes it when a run died before).
+    let rows: Vec<PlannedRow> = plan
+        .steps
+        .iter()
+        .enumerate()
+        .map(|(i, st)| PlannedRow {
+            id: st.id.clone(),
+            seq: i as i64,
+            master: st.master,
+            e1_mm: st.e1_mm,
+            fastener: "NAS1097AD6".into(),
+            stack_mm: 4.0,
+        })
+        .collect();
+    journal.plan_holes(&rows).map_err(Failure::other)?;
     let recovery = if resuming {
         Some(journal.recover().map_err(Failure::other)?)
     } else {
-        let rows: Vec<PlannedRow> = plan
-            .steps
-            .iter()
-            .enumerate()
-            .map(|(i, st)| PlannedRow {
-                id: st.id.clone(),
-                seq: i as i64,
-                master: st.master,
-                e1_mm: st.e1_mm,
-                fastener: "NAS1097AD6".into(),
-                stack_mm: 4.0,
-            })
-            .collect();
-        journal.plan_holes(&rows).map_err(Failure::other)?;
-        journal
-            .set_meta("demo.seed", &seed.to_string())
-            .map_err(Failure::other)?;
-        journal
-            .set_meta("demo.holes", &holes.to_string())
-            .map_err(Failure::other)?;
         None
     };
 
