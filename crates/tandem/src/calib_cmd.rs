@@ -42,14 +42,8 @@ pub enum CalibCommand {
         /// The same points, by name, in BASE2.
         #[arg(long)]
         base2: PathBuf,
-        /// Reject outliers (least median of squares, then refit) and name them.
-        #[arg(long)]
-        robust: bool,
-        /// Box in BASE1 for the worst predicted error: xmin,ymin,zmin,xmax,ymax,zmax (mm).
-        #[arg(long, value_parser = parse_box)]
-        workspace: Option<Workspace>,
         #[command(flatten)]
-        noise: Noise,
+        fit: FitArgs,
         /// Also write a calibration file with this transform.
         #[arg(long = "out")]
         out_file: Option<PathBuf>,
@@ -82,14 +76,8 @@ pub enum CalibCommand {
     Session {
         /// The folder.
         dir: PathBuf,
-        /// Reject outliers among the common points.
-        #[arg(long)]
-        robust: bool,
-        /// Box in BASE1 for the worst predicted error: xmin,ymin,zmin,xmax,ymax,zmax (mm).
-        #[arg(long, value_parser = parse_box)]
-        workspace: Option<Workspace>,
         #[command(flatten)]
-        noise: Noise,
+        fit: FitArgs,
         /// Write the calibration file here.
         #[arg(long = "out")]
         out_file: Option<PathBuf>,
@@ -100,6 +88,35 @@ pub enum CalibCommand {
         #[arg(long = "plot-dir")]
         plot_dir: Option<PathBuf>,
     },
+}
+
+/// How the common points are fitted (shared by `pair` and `session`).
+#[derive(Debug, Args)]
+pub struct FitArgs {
+    /// Reject outliers among the common points (least median of squares,
+    /// then refit) and name them.
+    #[arg(long)]
+    robust: bool,
+    /// Box in BASE1 for the worst predicted error: xmin,ymin,zmin,xmax,ymax,zmax (mm).
+    #[arg(long, value_parser = parse_box)]
+    workspace: Option<Workspace>,
+    #[command(flatten)]
+    noise: Noise,
+}
+
+impl FitArgs {
+    /// The pair options and the instrument's name.
+    fn resolve(&self) -> Result<(PairOptions, String), Failure> {
+        let (sigma, instrument) = self.noise.resolve()?;
+        Ok((
+            PairOptions {
+                robust: self.robust,
+                point_sigma_mm: sigma,
+                workspace: self.workspace.unwrap_or_default(),
+            },
+            instrument,
+        ))
+    }
 }
 
 /// Report format options shared by the commands.
@@ -254,20 +271,14 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
         CalibCommand::Pair {
             base1,
             base2,
-            robust,
-            workspace,
-            noise,
+            fit,
             out_file,
             out,
         } => {
-            let (sigma, instrument) = noise.resolve()?;
+            let (options, instrument) = fit.resolve()?;
+            let sigma = options.point_sigma_mm;
             let (f1, p1) = read(&base1)?;
             let (f2, p2) = read(&base2)?;
-            let options = PairOptions {
-                robust,
-                point_sigma_mm: sigma,
-                workspace: workspace.unwrap_or_default(),
-            };
             let r = calibrate_pair(&f1, &p1, &f2, &p2, &options)?;
             if let Some(path) = &out.plot {
                 plots::pair(path, &r)?;
@@ -324,19 +335,12 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
         }
         CalibCommand::Session {
             dir,
-            robust,
-            workspace,
-            noise,
+            fit,
             out_file,
             json,
             plot_dir,
         } => {
-            let (sigma, instrument) = noise.resolve()?;
-            let options = PairOptions {
-                robust,
-                point_sigma_mm: sigma,
-                workspace: workspace.unwrap_or_default(),
-            };
+            let (options, instrument) = fit.resolve()?;
             let s = calibrate_session(&dir, &options, &instrument, &now_rfc3339())?;
             if let Some(d) = &plot_dir {
                 std::fs::create_dir_all(d)
