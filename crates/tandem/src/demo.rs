@@ -899,13 +899,16 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         .steps
         .iter()
         .enumerate()
-        .map(|(i, st)| PlannedRow {
-            id: st.id.clone(),
-            seq: i as i64,
-            master: st.master,
-            e1_mm: st.e1_mm,
-            fastener: "NAS1097AD6".into(),
-            stack_mm: 4.0,
+        .map(|(i, st)| {
+            let hole = program.holes.iter().find(|h| h.id == st.id);
+            PlannedRow {
+                id: st.id.clone(),
+                seq: i as i64,
+                master: st.master,
+                e1_mm: st.e1_mm,
+                fastener: hole.map(|h| h.fastener.clone()).unwrap_or_default(),
+                stack_mm: hole.map(|h| h.stack_mm).unwrap_or(f64::NAN),
+            }
         })
         .collect();
     journal.plan_holes(&rows).map_err(Failure::other)?;
