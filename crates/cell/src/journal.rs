@@ -29,10 +29,13 @@
 //! - `steps`: the sequential log, one row per step phase (`begun`, `done`,
 //!   `failed`) with a UTC timestamp and a JSON detail;
 //! - `meta`: key/value text (program source, plan, calibration file hash,
-//!   seed, ...). Keys starting with `journal.` are the journal's own.
+//!   seed, ...). Keys starting with `journal.` are the journal's own;
+//! - `events` (version 2): the cell's event log, one row per operator
+//!   command (accepted or refused) with a UTC timestamp and a JSON detail.
 //!
 //! A journal written by a newer schema version is refused; an empty file is
-//! initialised.
+//! initialised; a version 1 journal is upgraded in place (version 2 only adds
+//! `events`).
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -46,7 +49,7 @@ use serde_json::{Value, json};
 use crate::hole::RobotId;
 
 /// The schema version this build writes and reads.
-pub const SCHEMA_VERSION: i64 = 1;
+pub const SCHEMA_VERSION: i64 = 2;
 
 /// The `meta` key under which the journal keeps the plan it was given.
 const PLAN_KEY: &str = "journal.plan";
@@ -99,6 +102,16 @@ CREATE INDEX steps_hole ON steps(hole_id, id);
 CREATE TABLE meta (
     key TEXT PRIMARY KEY NOT NULL,
     value TEXT NOT NULL
+);
+";
+
+/// Version 2: the cell's event log (operator commands, accepted and refused).
+const SCHEMA_V2: &str = "
+CREATE TABLE events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    at TEXT NOT NULL,
+    kind TEXT NOT NULL,
+    detail TEXT CHECK (detail IS NULL OR json_valid(detail))
 );
 ";
 
@@ -747,11 +760,17 @@ impl Journal {
                 });
             }
             tx.execute_batch(SCHEMA)?;
+            tx.execute_batch(SCHEMA_V2)?;
             tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
             tx.commit()?;
             return Ok(());
         }
-        for table in ["holes", "steps", "meta"] {
+        if version_now == 1 {
+            // Upgrade in place: version 2 only adds the event log.
+            tx.execute_batch(SCHEMA_V2)?;
+            tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
+        }
+        for table in ["holes", "steps", "meta", "events"] {
             let found: i64 = tx.query_row(
                 "SELECT count(*) FROM sqlite_schema WHERE type = 'table' AND name = ?1",
                 [table],
@@ -1148,6 +1167,25 @@ impl Journal {
         Ok(())
     }
 
+    /// Appends an event to the cell's log (`kind` e.g. "command"; `detail`
+    /// must be JSON text).
+    pub fn log_event(&mut self, kind: &str, detail: &str) -> Result<(), JournalError> {
+        self.conn.execute(
+            &format!("INSERT INTO events (at, kind, detail) VALUES ({NOW}, ?1, ?2)"),
+            params![kind, detail],
+        )?;
+        Ok(())
+    }
+
+    /// The event log, oldest first: (time, kind, detail).
+    pub fn events(&self) -> Result<Vec<(String, String, String)>, JournalError> {
+        let mut stmt = self
+            .conn
+            .prepare("SELECT at, kind, coalesce(detail, '') FROM events ORDER BY id")?;
+        let rows = stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
     /// A `meta` value, if set.
     pub fn get_meta(&self, key: &str) -> Result<Option<String>, JournalError> {
         Ok(self
@@ -1400,5 +1438,43 @@ fn csv_field(s: &str) -> String {
         format!("\"{}\"", s.replace('"', "\"\""))
     } else {
         s.to_owned()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn a_version_1_journal_is_upgraded_and_keeps_its_holes() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("journal.sqlite");
+        {
+            // A version 1 journal as an older build wrote it.
+            let conn = Connection::open(&path).unwrap();
+            conn.execute_batch(SCHEMA).unwrap();
+            conn.pragma_update(None, "user_version", 1).unwrap();
+            conn.execute(
+                "INSERT INTO holes (id, seq, master) VALUES ('H1', 0, 1)",
+                [],
+            )
+            .unwrap();
+        }
+        let mut j = Journal::open(&path).unwrap();
+        assert_eq!(j.holes().unwrap().len(), 1);
+        j.log_event("command", r#"{"command":"hold"}"#).unwrap();
+        let events = j.events().unwrap();
+        assert_eq!(events.len(), 1);
+        assert_eq!(events[0].1, "command");
+        assert!(j.log_event("command", "not json").is_err());
+        drop(j);
+        let j = Journal::open(&path).unwrap();
+        assert_eq!(j.events().unwrap().len(), 1);
+        let v: i64 = j
+            .conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(v, SCHEMA_VERSION);
     }
 }

@@ -452,17 +452,17 @@ fn refuses_a_newer_schema() {
     // whose header holds user_version (big-endian u32 at byte 60).
     let mut bytes = std::fs::read(&path).unwrap();
     assert_eq!(&bytes[..16], b"SQLite format 3\0");
-    assert_eq!(&bytes[60..64], &1u32.to_be_bytes());
-    bytes[60..64].copy_from_slice(&2u32.to_be_bytes());
+    let ours = cell::journal::SCHEMA_VERSION as u32;
+    assert_eq!(&bytes[60..64], &ours.to_be_bytes());
+    bytes[60..64].copy_from_slice(&(ours + 1).to_be_bytes());
     std::fs::write(&path, &bytes).unwrap();
     match Journal::open(&path) {
         Err(
             e @ JournalError::NewerSchema {
-                found: 2,
-                supported: 1,
-                ..
+                found, supported, ..
             },
         ) => {
+            assert_eq!((found, supported), (ours as i64 + 1, ours as i64));
             assert!(e.to_string().contains("newer"), "{e}");
         }
         other => panic!("expected NewerSchema, got {other:?}"),

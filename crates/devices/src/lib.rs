@@ -46,7 +46,11 @@
 pub mod backend;
 pub mod device;
 mod error;
+#[cfg(feature = "ethercat")]
+pub mod ethercat;
 pub mod modbus;
+pub mod modbus_sim;
+pub mod on_thread;
 pub mod process_image;
 pub mod sim;
 

@@ -20,9 +20,14 @@ mod calib_cmd;
 mod cell_cmd;
 mod comm_cmd;
 mod demo;
+mod device_sim_cmd;
 mod kin_cmd;
+mod operator;
 mod plots;
+mod run_cmd;
 mod sim_cmd;
+mod user_cmd;
+mod workflow;
 
 use std::process::ExitCode;
 
@@ -49,6 +54,12 @@ enum Command {
     Sim(sim_cmd::SimCommand),
     /// The main job on the digital twin: calibrate, plan, drill and rivet, report.
     Demo(demo::DemoArgs),
+    /// Run a real cell (or twin processes standing in for one) from a cell
+    /// config file and a hole program; `--check` reports what answers.
+    Run(run_cmd::RunArgs),
+    /// The end effectors, tool magazine and fastener feeder of the digital
+    /// twin, as a Modbus TCP server.
+    DeviceSim(device_sim_cmd::DeviceSimArgs),
     /// Plan a hole program: rail positions, roles, sequence, cycle time.
     Plan(cell_cmd::PlanArgs),
     /// Print the hole journal.
@@ -57,6 +68,9 @@ enum Command {
     RobotSim(comm_cmd::RobotSimArgs),
     /// Response times of the robot link, as the paper's Fig. 4 measures them.
     Ping(comm_cmd::PingArgs),
+    /// Users of the HMI and the OPC UA server: operators and viewers.
+    #[command(subcommand)]
+    User(user_cmd::UserCommand),
     /// Benchmarks that print measured figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -123,10 +137,13 @@ fn main() -> ExitCode {
         Command::Kin(k) => kin_cmd::run(k),
         Command::Sim(c) => sim_cmd::run(c),
         Command::Demo(a) => demo::demo(a),
+        Command::Run(a) => run_cmd::run(a),
+        Command::DeviceSim(a) => device_sim_cmd::device_sim(a),
         Command::Plan(a) => cell_cmd::plan_cmd(a),
         Command::Journal(a) => cell_cmd::journal_cmd(a),
         Command::RobotSim(a) => comm_cmd::robot_sim(a),
         Command::Ping(a) => comm_cmd::ping(a),
+        Command::User(c) => user_cmd::run(c),
         Command::Bench(b) => bench::run(b),
     };
     match result {

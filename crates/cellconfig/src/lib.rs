@@ -1,0 +1,1004 @@
+//! The cell config file, `cell.toml`: everything `tandem run` needs to bring
+//! up a cell, in one file, checked as a whole before anything starts.
+//!
+//! The format is documented key by key in `docs/cell-config.md`; an example
+//! for the digital twin on loopback is `data/cell/cell.toml`. In short:
+//! `[cell]` (name, journal, calibration, users, HMI and OPC UA addresses,
+//! layout), `[server]` (the robot link's listeners and heartbeat), one
+//! `[[robot]]` per robot (address code, encoding, key file, controller IP),
+//! `[devices]` (the fieldbus backend and its table) and `[tolerances]`.
+//!
+//! Two steps:
+//!
+//! - [`CellConfig::parse`] checks the text alone: TOML syntax, structure
+//!   (unknown keys are refused), and values (robots 1 and 2 exactly, a key
+//!   file for binary robots only, the clamp band around the clamp force,
+//!   positive finite limits, the chosen backend's table present, ...).
+//!   Relative paths are resolved against the config file's folder.
+//! - [`CellConfig::load`] also reads every file the config names (key files,
+//!   users, calibration) and returns a [`LoadedConfig`] with a ready
+//!   [`ServerConfig`], so that nothing starts half-configured.
+//!
+//! Every error is a [`ConfigError`] naming the file, the line and the key,
+//! e.g. `cell.toml:14: key server.heartbeat_ms: must be more than 0`, or for
+//! a named file `cell.toml:22: key robot[0].key_file: /cell/keys/robot1.key:
+//! key file holds no key (only blanks and comments)`.
+//!
+//! This crate owns the format, its checks and the loading of the named files;
+//! it does not start anything (no sockets, no bus, no journal).
+//!
+//! ```
+//! use std::path::Path;
+//! use cellconfig::{CellConfig, DeviceBackend};
+//!
+//! let text = r#"
+//! [cell]
+//! name = "cell 1"
+//! journal = "journal.sqlite"
+//! calibration = "calibration.json"
+//! users = "users.toml"
+//!
+//! [server]
+//! listen = "127.0.0.1:7700"
+//!
+//! [[robot]]
+//! address = 1
+//! key_file = "keys/robot1.key"
+//!
+//! [[robot]]
+//! address = 2
+//! key_file = "keys/robot2.key"
+//!
+//! [devices]
+//! backend = "sim"
+//!
+//! [tolerances]
+//! clamp_force_n = 1000.0
+//! clamp_band_n = [900.0, 1100.0]
+//! normal_limit_deg = 0.5
+//! best_fit_limit_mm = 2.0
+//! tool_length_mm = 600.0
+//! "#;
+//! let config = CellConfig::parse(text, Path::new("/cell/cell.toml"))?;
+//! assert_eq!(config.robots.len(), 2);
+//! assert!(config.robots[0].key_file.as_ref().is_some_and(|p| p.ends_with("keys/robot1.key")));
+//! assert!(matches!(config.devices, DeviceBackend::Sim(_)));
+//!
+//! let bad = text.replace("address = 2", "address = 3");
+//! let err = CellConfig::parse(&bad, Path::new("/cell/cell.toml")).unwrap_err();
+//! assert!(err.to_string().starts_with("/cell/cell.toml:16: key robot[1].address: "));
+//! # Ok::<(), cellconfig::ConfigError>(())
+//! ```
+
+mod error;
+mod index;
+
+use std::collections::HashMap;
+use std::net::{IpAddr, SocketAddr};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use calib::CalibError;
+use calib::calfile::CalibrationFile;
+use comm::link::Encoding;
+use comm::server::ServerConfig;
+use control::{Users, UsersError};
+use devices::modbus::{ModbusBackend, ModbusConfig};
+use proto::auth::Psk;
+use proto::msg::Address;
+use serde::Deserialize;
+use toml::de::DeTable;
+
+pub use error::ConfigError;
+use index::{KeyIndex, join, key_near, line_of};
+
+/// The robots' address codes a cell has: robot 1 and robot 2.
+pub const ROBOTS: [Address; 2] = [1, 2];
+
+/// Largest key file read (bytes); a key file is a few lines of hex.
+pub const MAX_KEY_FILE_BYTES: u64 = 64 * 1024;
+
+/// Which cell layout the planner uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+#[non_exhaustive]
+pub enum LayoutKind {
+    /// The digital twin's cell (`cell::plan::CellLayout::twin`).
+    #[default]
+    Twin,
+}
+
+impl LayoutKind {
+    /// The name used in the file.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LayoutKind::Twin => "twin",
+        }
+    }
+}
+
+/// The `[cell]` table, paths resolved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellSettings {
+    /// The cell's name, for the HMI, the OPC UA server and the journal.
+    pub name: String,
+    /// The hole journal (SQLite; created if missing, its folder must exist).
+    pub journal: PathBuf,
+    /// The calibration file (`tandem calib session --out`).
+    pub calibration: PathBuf,
+    /// The users file (`control::Users`).
+    pub users: PathBuf,
+    /// Where the web HMI listens; `None`: no HMI.
+    pub hmi: Option<SocketAddr>,
+    /// Where the OPC UA server listens; `None`: no OPC UA.
+    pub opcua: Option<SocketAddr>,
+    /// The OPC UA certificate folder.
+    pub pki: PathBuf,
+    /// The cell layout.
+    pub layout: LayoutKind,
+    /// Rail position (E1, mm) both robots stood at while the tracker measured
+    /// the calibration's common points (default 15000, the twin's station).
+    pub calibration_e1_mm: f64,
+}
+
+/// The `[server]` table: the robot link's side of the cell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServerSettings {
+    /// Where robots on the binary encoding connect.
+    pub listen: SocketAddr,
+    /// Where robots on the EKI XML encoding connect; `None`: no EKI robots.
+    pub eki_listen: Option<SocketAddr>,
+    /// Heartbeat period.
+    pub heartbeat: Duration,
+    /// Silent heartbeat periods after which a robot is lost.
+    pub lost_after_beats: u32,
+    /// Time allowed for a robot's handshake.
+    pub handshake_timeout: Duration,
+}
+
+/// One `[[robot]]` table, paths resolved.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RobotSettings {
+    /// Its address code (1 or 2).
+    pub address: Address,
+    /// The encoding it speaks.
+    pub encoding: Encoding,
+    /// Its pre-shared key file (binary robots; `None` for EKI ones).
+    pub key_file: Option<PathBuf>,
+    /// The controller's IP. For an EKI robot the allowlist entry (required);
+    /// for a binary robot advisory (the key authenticates it).
+    pub controller: Option<IpAddr>,
+    /// Its table's path in the file, `robot[0]` or `robot[1]`, for messages.
+    pub table: String,
+}
+
+/// The simulated devices' settings (`[devices.sim]`, all optional).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimSettings {
+    /// Seed of the simulated devices' noise (default 1).
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Complete every device operation in the bus cycle that starts it
+    /// (default false: plausible real durations).
+    #[serde(default)]
+    pub instant: bool,
+}
+
+impl Default for SimSettings {
+    fn default() -> Self {
+        SimSettings {
+            seed: default_seed(),
+            instant: false,
+        }
+    }
+}
+
+fn default_seed() -> u64 {
+    1
+}
+
+/// The fieldbus backend chosen by `devices.backend`, with its table.
+#[derive(Debug, Clone, PartialEq)]
+pub enum DeviceBackend {
+    /// Modbus TCP (`[devices.modbus]`, a `devices::ModbusConfig`).
+    Modbus(ModbusConfig),
+    /// EtherCAT (`[devices.ethercat]`, passed on as is: its type lives behind
+    /// the `devices` crate's `ethercat` feature).
+    Ethercat(toml::Table),
+    /// The simulated devices in process (`[devices.sim]`, optional).
+    Sim(SimSettings),
+}
+
+impl DeviceBackend {
+    /// `modbus`, `ethercat` or `sim`, as in the file.
+    pub fn name(&self) -> &'static str {
+        match self {
+            DeviceBackend::Modbus(_) => "modbus",
+            DeviceBackend::Ethercat(_) => "ethercat",
+            DeviceBackend::Sim(_) => "sim",
+        }
+    }
+}
+
+/// The `[tolerances]` table: the process limits the cell checks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tolerances {
+    /// Clamp force setpoint of each pressure foot (N).
+    pub clamp_force_n: f64,
+    /// Band the measured clamp force must settle in (N): lower, upper.
+    pub clamp_band_n: (f64, f64),
+    /// Largest accepted deviation of the measured surface normal (degrees).
+    pub normal_limit_deg: f64,
+    /// Largest accepted residual of the reference-hole best fit (mm).
+    pub best_fit_limit_mm: f64,
+    /// End-effector length, flange to the tool point (mm).
+    pub tool_length_mm: f64,
+}
+
+/// A parsed and checked cell config (see the crate docs). Paths are
+/// absolute, resolved against the config file's folder.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellConfig {
+    /// The config file, as given.
+    pub path: PathBuf,
+    /// The absolute folder relative paths were resolved against.
+    pub dir: PathBuf,
+    /// `[cell]`.
+    pub cell: CellSettings,
+    /// `[server]`.
+    pub server: ServerSettings,
+    /// The `[[robot]]` tables, robot 1 first.
+    pub robots: Vec<RobotSettings>,
+    /// `[devices]`: the chosen backend.
+    pub devices: DeviceBackend,
+    /// `[tolerances]`.
+    pub tolerances: Tolerances,
+    /// Line of every key path in the file.
+    lines: HashMap<String, usize>,
+}
+
+/// A cell config with every file it names read and checked.
+#[derive(Debug, Clone)]
+pub struct LoadedConfig {
+    /// The config.
+    pub config: CellConfig,
+    /// The cell server's settings: a key per binary robot, the EKI
+    /// allowlist, heartbeat and handshake timing.
+    pub server: ServerConfig,
+    /// The users.
+    pub users: Users,
+    /// The calibration.
+    pub calibration: CalibrationFile,
+}
+
+impl LoadedConfig {
+    /// The Modbus settings, when the backend is Modbus.
+    pub fn modbus(&self) -> Option<&ModbusConfig> {
+        match &self.config.devices {
+            DeviceBackend::Modbus(m) => Some(m),
+            _ => None,
+        }
+    }
+
+    /// The tolerances.
+    pub fn tolerances(&self) -> &Tolerances {
+        &self.config.tolerances
+    }
+}
+
+// ------------------------------------------------------------ the raw file
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFile {
+    cell: RawCell,
+    server: RawServer,
+    #[serde(default)]
+    robot: Vec<RawRobot>,
+    devices: RawDevices,
+    tolerances: RawTolerances,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCell {
+    name: String,
+    journal: PathBuf,
+    calibration: PathBuf,
+    users: PathBuf,
+    #[serde(default)]
+    hmi: Option<SocketAddr>,
+    #[serde(default)]
+    opcua: Option<SocketAddr>,
+    #[serde(default = "default_pki")]
+    pki: PathBuf,
+    #[serde(default)]
+    layout: LayoutKind,
+    #[serde(default = "default_calibration_e1_mm")]
+    calibration_e1_mm: f64,
+}
+
+fn default_calibration_e1_mm() -> f64 {
+    15000.0
+}
+
+fn default_pki() -> PathBuf {
+    PathBuf::from("pki")
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawServer {
+    listen: SocketAddr,
+    #[serde(default)]
+    eki_listen: Option<SocketAddr>,
+    #[serde(default = "default_heartbeat_ms")]
+    heartbeat_ms: u64,
+    #[serde(default = "default_lost_after_beats")]
+    lost_after_beats: u32,
+    #[serde(default = "default_handshake_timeout_ms")]
+    handshake_timeout_ms: u64,
+}
+
+fn default_heartbeat_ms() -> u64 {
+    100
+}
+fn default_lost_after_beats() -> u32 {
+    3
+}
+fn default_handshake_timeout_ms() -> u64 {
+    2000
+}
+
+#[derive(Deserialize, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+enum RawEncoding {
+    #[default]
+    Binary,
+    Eki,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRobot {
+    address: Address,
+    #[serde(default)]
+    encoding: RawEncoding,
+    #[serde(default)]
+    key_file: Option<PathBuf>,
+    #[serde(default)]
+    controller: Option<IpAddr>,
+}
+
+#[derive(Deserialize, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+enum RawBackend {
+    Modbus,
+    Ethercat,
+    Sim,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDevices {
+    backend: RawBackend,
+    #[serde(default)]
+    modbus: Option<ModbusConfig>,
+    #[serde(default)]
+    ethercat: Option<toml::Table>,
+    #[serde(default)]
+    sim: Option<SimSettings>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTolerances {
+    clamp_force_n: f64,
+    clamp_band_n: Vec<f64>,
+    normal_limit_deg: f64,
+    best_fit_limit_mm: f64,
+    tool_length_mm: f64,
+}
+
+// ---------------------------------------------------------------- checking
+
+/// The text, its key index and the file name: makes the errors.
+struct Source<'a> {
+    text: &'a str,
+    path: &'a Path,
+    index: KeyIndex,
+}
+
+/// A message on one line (parser messages may span several).
+fn one_line(message: &str) -> String {
+    message
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+/// The field named in serde's "missing field `x`" message.
+fn missing_field(message: &str) -> Option<&str> {
+    let rest = message.strip_prefix("missing field `")?;
+    rest.split('`').next()
+}
+
+impl Source<'_> {
+    fn invalid(&self, key: &str, what: impl Into<String>) -> ConfigError {
+        ConfigError::Invalid {
+            path: self.path.to_owned(),
+            line: self.index.line(self.text, key),
+            key: key.to_owned(),
+            what: what.into(),
+        }
+    }
+
+    /// A parse or deserialisation error, placed by its span.
+    fn toml_error(&self, e: &toml::de::Error) -> ConfigError {
+        let what = one_line(e.message());
+        let Some(span) = e.span() else {
+            let key = missing_field(&what).unwrap_or("(top level)").to_owned();
+            return ConfigError::Invalid {
+                path: self.path.to_owned(),
+                line: 1,
+                key,
+                what,
+            };
+        };
+        let (key, line) = match self.index.at(&span) {
+            Some(entry) => {
+                let key = match missing_field(&what) {
+                    Some(field) => join(&entry.path, field),
+                    None => entry.path.clone(),
+                };
+                let key = if key.is_empty() {
+                    "(top level)".to_owned()
+                } else {
+                    key
+                };
+                (key, line_of(self.text, span.start))
+            }
+            None => (
+                key_near(self.text, span.start),
+                line_of(self.text, span.start),
+            ),
+        };
+        ConfigError::Invalid {
+            path: self.path.to_owned(),
+            line,
+            key,
+            what,
+        }
+    }
+}
+
+fn positive_finite(src: &Source<'_>, key: &str, v: f64) -> Result<f64, ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(src.invalid(key, format!("{v} is not a positive finite number")))
+    }
+}
+
+/// A force the devices take as `f32`: positive, finite as `f32` too.
+fn force(src: &Source<'_>, key: &str, v: f64) -> Result<f64, ConfigError> {
+    let v = positive_finite(src, key, v)?;
+    if (v as f32).is_finite() {
+        Ok(v)
+    } else {
+        Err(src.invalid(key, format!("{v:e} N is out of range")))
+    }
+}
+
+/// `p` against `dir`, made absolute; refuses an empty path.
+fn resolve(src: &Source<'_>, dir: &Path, key: &str, p: &Path) -> Result<PathBuf, ConfigError> {
+    if p.as_os_str().is_empty() {
+        return Err(src.invalid(key, "empty path"));
+    }
+    let joined = dir.join(p);
+    Ok(std::path::absolute(&joined).unwrap_or(joined))
+}
+
+fn check_cell(src: &Source<'_>, dir: &Path, raw: RawCell) -> Result<CellSettings, ConfigError> {
+    if raw.name.trim().is_empty() {
+        return Err(src.invalid("cell.name", "empty name"));
+    }
+    if raw.name.chars().any(char::is_control) {
+        return Err(src.invalid("cell.name", "control characters in the name"));
+    }
+    if !(raw.calibration_e1_mm.is_finite() && raw.calibration_e1_mm >= 0.0) {
+        return Err(src.invalid(
+            "cell.calibration_e1_mm",
+            format!(
+                "{} is not a rail position (mm, 0 or more)",
+                raw.calibration_e1_mm
+            ),
+        ));
+    }
+    Ok(CellSettings {
+        name: raw.name,
+        journal: resolve(src, dir, "cell.journal", &raw.journal)?,
+        calibration: resolve(src, dir, "cell.calibration", &raw.calibration)?,
+        users: resolve(src, dir, "cell.users", &raw.users)?,
+        hmi: raw.hmi,
+        opcua: raw.opcua,
+        pki: resolve(src, dir, "cell.pki", &raw.pki)?,
+        layout: raw.layout,
+        calibration_e1_mm: raw.calibration_e1_mm,
+    })
+}
+
+fn check_server(src: &Source<'_>, raw: &RawServer) -> Result<ServerSettings, ConfigError> {
+    if raw.heartbeat_ms == 0 {
+        return Err(src.invalid("server.heartbeat_ms", "must be more than 0"));
+    }
+    if raw.lost_after_beats == 0 {
+        return Err(src.invalid("server.lost_after_beats", "must be at least 1"));
+    }
+    if raw.handshake_timeout_ms == 0 {
+        return Err(src.invalid("server.handshake_timeout_ms", "must be more than 0"));
+    }
+    Ok(ServerSettings {
+        listen: raw.listen,
+        eki_listen: raw.eki_listen,
+        heartbeat: Duration::from_millis(raw.heartbeat_ms),
+        lost_after_beats: raw.lost_after_beats,
+        handshake_timeout: Duration::from_millis(raw.handshake_timeout_ms),
+    })
+}
+
+/// No two of the cell's listeners on one address (port 0 picks a free
+/// port, so it never clashes).
+fn check_listeners(
+    src: &Source<'_>,
+    cell: &CellSettings,
+    server: &ServerSettings,
+) -> Result<(), ConfigError> {
+    let listeners = [
+        ("server.listen", Some(server.listen)),
+        ("server.eki_listen", server.eki_listen),
+        ("cell.hmi", cell.hmi),
+        ("cell.opcua", cell.opcua),
+    ];
+    for (i, (key, addr)) in listeners.iter().enumerate() {
+        let Some(addr) = addr else { continue };
+        if addr.port() == 0 {
+            continue;
+        }
+        for (other, other_addr) in listeners.iter().skip(i + 1) {
+            if *other_addr == Some(*addr) {
+                return Err(src.invalid(other, format!("{addr} is already used by {key}")));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn check_robots(
+    src: &Source<'_>,
+    dir: &Path,
+    server: &ServerSettings,
+    raw: Vec<RawRobot>,
+) -> Result<Vec<RobotSettings>, ConfigError> {
+    if raw.is_empty() {
+        return Err(src.invalid(
+            "robot",
+            "no [[robot]] tables: the cell needs robots 1 and 2",
+        ));
+    }
+    let mut robots: Vec<RobotSettings> = Vec::with_capacity(2);
+    for (i, r) in raw.into_iter().enumerate() {
+        let table = format!("robot[{i}]");
+        let key = |k: &str| format!("{table}.{k}");
+        if !ROBOTS.contains(&r.address) {
+            return Err(src.invalid(
+                &key("address"),
+                format!(
+                    "robot address {}: the cell has robots 1 and 2 only",
+                    r.address
+                ),
+            ));
+        }
+        if let Some(first) = robots.iter().find(|o| o.address == r.address) {
+            return Err(src.invalid(
+                &key("address"),
+                format!(
+                    "robot {} appears twice (first at line {})",
+                    r.address,
+                    src.index.line(src.text, &first.table)
+                ),
+            ));
+        }
+        let key_file = match (r.encoding, &r.key_file) {
+            (RawEncoding::Binary, Some(p)) => Some(resolve(src, dir, &key("key_file"), p)?),
+            (RawEncoding::Binary, None) => {
+                return Err(src.invalid(
+                    &key("key_file"),
+                    format!(
+                        "missing: robot {} on the binary encoding needs its pre-shared key file",
+                        r.address
+                    ),
+                ));
+            }
+            (RawEncoding::Eki, Some(_)) => {
+                return Err(src.invalid(
+                    &key("key_file"),
+                    format!(
+                        "not allowed: robot {} is on the eki encoding, which has no key; \
+                         its controller IP is its credential",
+                        r.address
+                    ),
+                ));
+            }
+            (RawEncoding::Eki, None) => None,
+        };
+        let encoding = match r.encoding {
+            RawEncoding::Binary => Encoding::Binary,
+            RawEncoding::Eki => {
+                let Some(ip) = r.controller else {
+                    return Err(src.invalid(
+                        &key("controller"),
+                        format!(
+                            "missing: robot {} on the eki encoding is accepted only from its controller's IP",
+                            r.address
+                        ),
+                    ));
+                };
+                if server.eki_listen.is_none() {
+                    return Err(src.invalid(
+                        &key("encoding"),
+                        format!(
+                            "robot {} is on the eki encoding but [server] has no eki_listen",
+                            r.address
+                        ),
+                    ));
+                }
+                if let Some(other) = robots
+                    .iter()
+                    .find(|o| o.encoding == Encoding::Eki && o.controller == Some(ip))
+                {
+                    return Err(src.invalid(
+                        &key("controller"),
+                        format!(
+                            "{ip} is already robot {}'s controller: the EKI allowlist binds one robot per IP",
+                            other.address
+                        ),
+                    ));
+                }
+                Encoding::Eki
+            }
+        };
+        robots.push(RobotSettings {
+            address: r.address,
+            encoding,
+            key_file,
+            controller: r.controller,
+            table,
+        });
+    }
+    if let Some(missing) = ROBOTS
+        .iter()
+        .find(|a| !robots.iter().any(|r| r.address == **a))
+    {
+        return Err(src.invalid(
+            "robot",
+            format!("robot {missing} is missing: the cell needs robots 1 and 2"),
+        ));
+    }
+    robots.sort_by_key(|r| r.address);
+    Ok(robots)
+}
+
+fn check_devices(src: &Source<'_>, raw: RawDevices) -> Result<DeviceBackend, ConfigError> {
+    if let Some(m) = &raw.modbus {
+        for (k, d) in [
+            ("timeout", m.timeout),
+            ("stale_after", m.stale_after),
+            ("reconnect_every", m.reconnect_every),
+        ] {
+            if d.is_zero() {
+                return Err(src.invalid(&format!("devices.modbus.{k}"), "must be more than 0 ms"));
+            }
+        }
+        // The register map must hold the cell's process image.
+        let layout = devices::cell_layout()
+            .map_err(|e| src.invalid("devices.modbus", format!("cell layout: {e}")))?
+            .with_byte_order(devices::ByteOrder::Big);
+        ModbusBackend::new(&layout, m.clone())
+            .map_err(|e| src.invalid("devices.modbus", e.to_string()))?;
+    }
+    let missing = |table: &str| {
+        src.invalid(
+            "devices.backend",
+            format!("backend \"{table}\" needs a [devices.{table}] table"),
+        )
+    };
+    Ok(match raw.backend {
+        RawBackend::Modbus => DeviceBackend::Modbus(raw.modbus.ok_or_else(|| missing("modbus"))?),
+        RawBackend::Ethercat => {
+            DeviceBackend::Ethercat(raw.ethercat.ok_or_else(|| missing("ethercat"))?)
+        }
+        RawBackend::Sim => DeviceBackend::Sim(raw.sim.unwrap_or_default()),
+    })
+}
+
+fn check_tolerances(src: &Source<'_>, raw: &RawTolerances) -> Result<Tolerances, ConfigError> {
+    let force_n = force(src, "tolerances.clamp_force_n", raw.clamp_force_n)?;
+    let &[lo, hi] = raw.clamp_band_n.as_slice() else {
+        return Err(src.invalid(
+            "tolerances.clamp_band_n",
+            format!(
+                "must be [lower, upper], 2 numbers, not {}",
+                raw.clamp_band_n.len()
+            ),
+        ));
+    };
+    let lo = force(src, "tolerances.clamp_band_n[0]", lo)?;
+    let hi = force(src, "tolerances.clamp_band_n[1]", hi)?;
+    if !(lo < force_n && force_n < hi) {
+        return Err(src.invalid(
+            "tolerances.clamp_band_n",
+            format!("[{lo}, {hi}] must have lower < clamp_force_n ({force_n}) < upper"),
+        ));
+    }
+    let normal = positive_finite(src, "tolerances.normal_limit_deg", raw.normal_limit_deg)?;
+    if normal >= 90.0 {
+        return Err(src.invalid(
+            "tolerances.normal_limit_deg",
+            format!("{normal} degrees: must be below 90"),
+        ));
+    }
+    Ok(Tolerances {
+        clamp_force_n: force_n,
+        clamp_band_n: (lo, hi),
+        normal_limit_deg: normal,
+        best_fit_limit_mm: positive_finite(
+            src,
+            "tolerances.best_fit_limit_mm",
+            raw.best_fit_limit_mm,
+        )?,
+        tool_length_mm: positive_finite(src, "tolerances.tool_length_mm", raw.tool_length_mm)?,
+    })
+}
+
+impl CellConfig {
+    /// Parses and checks a config file's text; `path` is the file (for the
+    /// messages, and its folder resolves relative paths). Reads no file.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`]: syntax, an unknown or missing key, a wrong
+    /// type or a value the checks refuse.
+    pub fn parse(text: &str, path: &Path) -> Result<CellConfig, ConfigError> {
+        let (root, errors) = DeTable::parse_recoverable(text);
+        let src = Source {
+            text,
+            path,
+            index: KeyIndex::build(&root),
+        };
+        if let Some(e) = errors.first() {
+            // The partial tree of a document that does not parse may place
+            // keys oddly: name the key from the text around the error.
+            let at = e.span().map_or(0, |s| s.start);
+            return Err(ConfigError::Invalid {
+                path: path.to_owned(),
+                line: line_of(text, at),
+                key: key_near(text, at),
+                what: one_line(e.message()),
+            });
+        }
+        let raw = RawFile::deserialize(toml::de::Deserializer::from(root))
+            .map_err(|e| src.toml_error(&e))?;
+
+        let parent = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        let dir = std::path::absolute(&parent).unwrap_or(parent);
+        let cell = check_cell(&src, &dir, raw.cell)?;
+        let server = check_server(&src, &raw.server)?;
+        check_listeners(&src, &cell, &server)?;
+        let robots = check_robots(&src, &dir, &server, raw.robot)?;
+        let devices = check_devices(&src, raw.devices)?;
+        let tolerances = check_tolerances(&src, &raw.tolerances)?;
+        let lines = src
+            .index
+            .paths()
+            .map(|p| (p.to_owned(), src.index.line(text, p)))
+            .collect();
+        Ok(CellConfig {
+            path: path.to_owned(),
+            dir,
+            cell,
+            server,
+            robots,
+            devices,
+            tolerances,
+            lines,
+        })
+    }
+
+    /// Reads, parses and checks the config file at `path`, then reads and
+    /// checks every file it names ([`CellConfig::load_files`]).
+    ///
+    /// # Errors
+    /// [`ConfigError::Read`] if the file cannot be read, and those of
+    /// [`CellConfig::parse`] and [`CellConfig::load_files`].
+    pub fn load(path: &Path) -> Result<LoadedConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        CellConfig::parse(&text, path)?.load_files()
+    }
+
+    /// The 1-based line of a key of the file (`server.listen`,
+    /// `robot[1].key_file`); for a key the file does not have, the line of
+    /// its nearest enclosing table that it has (1 at worst).
+    pub fn line_of(&self, key: &str) -> usize {
+        let mut k = key;
+        loop {
+            if let Some(line) = self.lines.get(k) {
+                return *line;
+            }
+            match k.rfind(['.', '[']) {
+                Some(i) => k = &k[..i],
+                None => return 1,
+            }
+        }
+    }
+
+    /// An error about `key` of this file, for checks made when the config
+    /// is put to use (a listener that cannot bind, a backend that is not
+    /// built in): `FILE:LINE: key KEY: what`.
+    pub fn error(&self, key: &str, what: impl Into<String>) -> ConfigError {
+        ConfigError::Invalid {
+            path: self.path.clone(),
+            line: self.line_of(key),
+            key: key.to_owned(),
+            what: what.into(),
+        }
+    }
+
+    /// The settings of robot `address`, if the cell has it.
+    pub fn robot(&self, address: Address) -> Option<&RobotSettings> {
+        self.robots.iter().find(|r| r.address == address)
+    }
+
+    fn referenced(&self, key: &str, file: &Path, what: impl Into<String>) -> ConfigError {
+        ConfigError::Referenced {
+            path: self.path.clone(),
+            line: self.line_of(key),
+            key: key.to_owned(),
+            file: file.to_owned(),
+            what: what.into(),
+        }
+    }
+
+    fn read_key(&self, key: &str, file: &Path) -> Result<Psk, ConfigError> {
+        let meta = std::fs::metadata(file)
+            .map_err(|e| self.referenced(key, file, format!("cannot read: {e}")))?;
+        if meta.len() > MAX_KEY_FILE_BYTES {
+            return Err(self.referenced(
+                key,
+                file,
+                format!("{} bytes is too large for a key file", meta.len()),
+            ));
+        }
+        let text = std::fs::read_to_string(file)
+            .map_err(|e| self.referenced(key, file, format!("cannot read: {e}")))?;
+        Psk::parse_key_file(&text).map_err(|e| self.referenced(key, file, e.to_string()))
+    }
+
+    /// Reads and checks every file the config names: each binary robot's
+    /// key file (two robots may not share a key), the users file (at least
+    /// one user when an HMI or OPC UA server is configured) and the
+    /// calibration; checks that the journal's folder exists. Builds the
+    /// cell server's settings.
+    ///
+    /// # Errors
+    /// [`ConfigError::Referenced`] naming the key, the file and what is wrong.
+    pub fn load_files(self) -> Result<LoadedConfig, ConfigError> {
+        let mut server = ServerConfig {
+            heartbeat: self.server.heartbeat,
+            lost_after_beats: self.server.lost_after_beats,
+            handshake_timeout: self.server.handshake_timeout,
+            ..ServerConfig::default()
+        };
+        for r in &self.robots {
+            let key = format!("{}.key_file", r.table);
+            match (&r.key_file, r.encoding) {
+                (Some(file), _) => {
+                    let psk = self.read_key(&key, file)?;
+                    if let Some((other, _)) = server.keys.iter().find(|(_, k)| **k == psk) {
+                        return Err(self.referenced(
+                            &key,
+                            file,
+                            format!("the same key as robot {other}'s: give each robot its own key"),
+                        ));
+                    }
+                    server.keys.insert(r.address, psk);
+                }
+                (None, Encoding::Eki) => {
+                    if let Some(ip) = r.controller {
+                        server.eki_allow.insert(ip, r.address);
+                    }
+                }
+                (None, Encoding::Binary) => {
+                    // `parse` refuses a binary robot without a key file.
+                    return Err(self.error(&key, "missing"));
+                }
+            }
+        }
+
+        let users_file = &self.cell.users;
+        let users = Users::load(users_file).map_err(|e| {
+            let what = match e {
+                UsersError::Io { source, .. } => format!("cannot read: {source}"),
+                UsersError::Invalid { line, what, .. } if line > 0 => {
+                    format!("line {line}: {what}")
+                }
+                UsersError::Invalid { what, .. } => what,
+                UsersError::Bad(what) => what,
+            };
+            self.referenced("cell.users", users_file, what)
+        })?;
+        if users.users().is_empty() && (self.cell.hmi.is_some() || self.cell.opcua.is_some()) {
+            return Err(self.referenced(
+                "cell.users",
+                users_file,
+                "no users, so nobody could log in to the HMI or OPC UA: add one with `tandem user add`",
+            ));
+        }
+
+        let cal_file = &self.cell.calibration;
+        let calibration = CalibrationFile::read(cal_file).map_err(|e| {
+            let what = match e {
+                CalibError::CalibrationFile { problem, .. } => problem,
+                other => other.to_string(),
+            };
+            self.referenced("cell.calibration", cal_file, what)
+        })?;
+
+        let journal = &self.cell.journal;
+        if let Some(folder) = journal.parent()
+            && !folder.is_dir()
+        {
+            return Err(self.referenced(
+                "cell.journal",
+                journal,
+                format!("its folder {} does not exist", folder.display()),
+            ));
+        }
+
+        Ok(LoadedConfig {
+            config: self,
+            server,
+            users,
+            calibration,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use super::*;
+
+    #[test]
+    fn missing_field_is_found_in_serde_messages() {
+        assert_eq!(missing_field("missing field `listen`"), Some("listen"));
+        assert_eq!(missing_field("unknown field `x`"), None);
+    }
+
+    #[test]
+    fn one_line_joins_parser_messages() {
+        assert_eq!(
+            one_line("invalid string\n  expected `\"`\n"),
+            "invalid string; expected `\"`"
+        );
+    }
+}

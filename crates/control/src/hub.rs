@@ -1,0 +1,462 @@
+//! The hub between the runner and the operator interfaces: the published
+//! snapshot, the operator commands with their role and state checks, and the
+//! audit trail.
+
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use serde::{Deserialize, Serialize};
+use tokio::sync::watch;
+
+use crate::state::{CellState, Snapshot};
+use crate::users::Role;
+
+/// An operator command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Command {
+    /// Begin the program (from Idle).
+    Start,
+    /// Stop after the hole in progress, in the safe state.
+    Hold,
+    /// Continue after a Hold.
+    Resume,
+    /// End the run in the safe state (the journal stays resumable).
+    Abort,
+}
+
+impl Command {
+    /// Every command.
+    pub const ALL: [Command; 4] = [
+        Command::Start,
+        Command::Hold,
+        Command::Resume,
+        Command::Abort,
+    ];
+
+    /// The command's name ("start", "hold", "resume", "abort").
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Command::Start => "start",
+            Command::Hold => "hold",
+            Command::Resume => "resume",
+            Command::Abort => "abort",
+        }
+    }
+
+    /// Parses a name, any case.
+    pub fn parse(name: &str) -> Option<Command> {
+        Command::ALL
+            .into_iter()
+            .find(|c| c.as_str().eq_ignore_ascii_case(name))
+    }
+
+    /// The state this command leads to from `from`, or `None` when it is not
+    /// allowed there.
+    pub fn transition(self, from: CellState) -> Option<CellState> {
+        use CellState::*;
+        match (self, from) {
+            (Command::Start, Idle) => Some(Running),
+            (Command::Hold, Running) => Some(Holding),
+            (Command::Resume, Held | Holding) => Some(Running),
+            (Command::Abort, Idle | Running | Holding | Held) => Some(Aborting),
+            _ => None,
+        }
+    }
+}
+
+/// Who sends a command, and through what.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Identity {
+    /// User name ("" for anonymous).
+    pub user: String,
+    /// The role the user logged in with.
+    pub role: Role,
+    /// The interface: "hmi", "opcua" or "local" (the controller's own console).
+    pub channel: String,
+}
+
+impl Identity {
+    /// The controller's own console (an interrupt on the terminal): operator rights.
+    pub fn local() -> Identity {
+        Identity {
+            user: "console".to_string(),
+            role: Role::Operator,
+            channel: "local".to_string(),
+        }
+    }
+}
+
+/// Why a command was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error, Serialize, Deserialize)]
+pub enum Refusal {
+    /// The user lacks the operator role.
+    #[error("{command} refused: user \"{user}\" does not have the operator role")]
+    NotOperator {
+        /// The command's name.
+        command: String,
+        /// The user.
+        user: String,
+    },
+    /// The command does not apply in the cell's state.
+    #[error("{command} refused: the cell is {state}")]
+    NotNow {
+        /// The command's name.
+        command: String,
+        /// The state's name.
+        state: String,
+    },
+}
+
+/// One command in the audit trail.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AuditEntry {
+    /// When (microseconds since the Unix epoch).
+    pub at_us: u64,
+    /// Interface.
+    pub channel: String,
+    /// User.
+    pub user: String,
+    /// Role held.
+    pub role: Role,
+    /// Command name.
+    pub command: String,
+    /// Accepted or refused.
+    pub accepted: bool,
+    /// The refusal, or the state entered.
+    pub outcome: String,
+}
+
+/// What the runner is to do at a checkpoint between holes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Checkpoint {
+    /// Go on with the next hole.
+    Continue,
+    /// Stop: the operator aborted.
+    Abort,
+}
+
+/// How many audit entries the hub keeps for display.
+pub const AUDIT_WINDOW: usize = 200;
+
+#[derive(Debug, Default)]
+struct Audit {
+    recent: Vec<AuditEntry>,
+    unjournaled: Vec<AuditEntry>,
+}
+
+/// The hub: cheap to clone, shared by the runner, the HMI and the OPC UA server.
+#[derive(Debug, Clone)]
+pub struct Hub {
+    tx: Arc<watch::Sender<Arc<Snapshot>>>,
+    audit: Arc<Mutex<Audit>>,
+}
+
+/// Microseconds since the Unix epoch.
+pub fn now_us() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
+}
+
+impl Hub {
+    /// A hub publishing `initial`.
+    pub fn new(initial: Snapshot) -> Hub {
+        let (tx, _) = watch::channel(Arc::new(initial));
+        Hub {
+            tx: Arc::new(tx),
+            audit: Arc::new(Mutex::new(Audit::default())),
+        }
+    }
+
+    /// The current snapshot.
+    pub fn snapshot(&self) -> Arc<Snapshot> {
+        self.tx.borrow().clone()
+    }
+
+    /// A receiver that wakes on every publication.
+    pub fn subscribe(&self) -> watch::Receiver<Arc<Snapshot>> {
+        self.tx.subscribe()
+    }
+
+    /// The runner publishes a change: `f` edits the snapshot; its `seq`
+    /// rises and it is stamped with the time.
+    pub fn publish(&self, f: impl FnOnce(&mut Snapshot)) {
+        self.tx.send_modify(|s| {
+            let s = Arc::make_mut(s);
+            f(s);
+            stamp(s);
+        });
+    }
+
+    fn audit(&self) -> MutexGuard<'_, Audit> {
+        // A poisoned lock only means a panic elsewhere while pushing: the
+        // entries are still whole.
+        self.audit.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// An operator command from `who`: checked for the operator role, then
+    /// against the state machine, then applied; recorded in the audit trail
+    /// either way. Returns the state entered.
+    pub fn command(&self, command: Command, who: &Identity) -> Result<CellState, Refusal> {
+        let result = if who.role != Role::Operator {
+            Err(Refusal::NotOperator {
+                command: command.as_str().to_string(),
+                user: who.user.clone(),
+            })
+        } else {
+            let mut result = Err(Refusal::NotNow {
+                command: command.as_str().to_string(),
+                state: String::new(),
+            });
+            self.tx
+                .send_if_modified(|s| match command.transition(s.state) {
+                    Some(next) => {
+                        let s = Arc::make_mut(s);
+                        s.state = next;
+                        s.message = match next {
+                            CellState::Holding => {
+                                format!(
+                                    "hold by {} ({}): finishing the hole in progress",
+                                    who.user, who.channel
+                                )
+                            }
+                            CellState::Aborting => {
+                                format!("abort by {} ({})", who.user, who.channel)
+                            }
+                            _ => String::new(),
+                        };
+                        s.protective_stop = false;
+                        stamp(s);
+                        result = Ok(next);
+                        true
+                    }
+                    None => {
+                        result = Err(Refusal::NotNow {
+                            command: command.as_str().to_string(),
+                            state: s.state.as_str().to_string(),
+                        });
+                        false
+                    }
+                });
+            result
+        };
+        let entry = AuditEntry {
+            at_us: now_us(),
+            channel: who.channel.clone(),
+            user: who.user.clone(),
+            role: who.role,
+            command: command.as_str().to_string(),
+            accepted: result.is_ok(),
+            outcome: match &result {
+                Ok(s) => s.as_str().to_string(),
+                Err(r) => r.to_string(),
+            },
+        };
+        let mut audit = self.audit();
+        audit.recent.push(entry.clone());
+        let n = audit.recent.len();
+        if n > AUDIT_WINDOW {
+            audit.recent.drain(..n - AUDIT_WINDOW);
+        }
+        audit.unjournaled.push(entry);
+        result
+    }
+
+    /// The last [`AUDIT_WINDOW`] commands, oldest first.
+    pub fn audit_log(&self) -> Vec<AuditEntry> {
+        self.audit().recent.clone()
+    }
+
+    /// The commands not yet written to the journal (the runner takes them).
+    pub fn take_unjournaled(&self) -> Vec<AuditEntry> {
+        std::mem::take(&mut self.audit().unjournaled)
+    }
+
+    /// The runner waits for Start (or Abort) while the cell is Idle.
+    pub async fn wait_for_start(&self) -> Checkpoint {
+        let mut rx = self.subscribe();
+        let state = match rx.wait_for(|s| s.state != CellState::Idle).await {
+            Ok(s) => s.state,
+            // The sender lives in `self`: it cannot be gone while we wait.
+            Err(_) => CellState::Aborting,
+        };
+        if state == CellState::Aborting {
+            Checkpoint::Abort
+        } else {
+            Checkpoint::Continue
+        }
+    }
+
+    /// The runner's checkpoint between holes. Running goes on; a Hold
+    /// requested meanwhile becomes Held here (the cell is between holes, in
+    /// its safe state) and waits for Resume or Abort; Abort stops.
+    pub async fn checkpoint(&self) -> Checkpoint {
+        let mut rx = self.subscribe();
+        self.tx.send_if_modified(|s| {
+            if s.state == CellState::Holding {
+                let s = Arc::make_mut(s);
+                s.state = CellState::Held;
+                s.message = s.message.replace(": finishing the hole in progress", "");
+                s.current_step = None;
+                s.protective_stop = true;
+                stamp(s);
+                true
+            } else {
+                false
+            }
+        });
+        let state = match rx
+            .wait_for(|s| {
+                matches!(s.state, CellState::Running | CellState::Aborting) || s.state.is_final()
+            })
+            .await
+        {
+            Ok(s) => s.state,
+            Err(_) => CellState::Aborting,
+        };
+        if state == CellState::Running {
+            Checkpoint::Continue
+        } else {
+            Checkpoint::Abort
+        }
+    }
+
+    /// The runner ends the run in `state` (Finished, Aborted or Faulted) with
+    /// a message.
+    pub fn finish(&self, state: CellState, message: &str) {
+        self.publish(|s| {
+            s.state = state;
+            s.message = message.to_string();
+            s.current_step = None;
+            s.protective_stop = state != CellState::Finished;
+        });
+    }
+}
+
+fn stamp(s: &mut Snapshot) {
+    s.seq += 1;
+    s.changed_at_us = now_us();
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn operator() -> Identity {
+        Identity {
+            user: "ana".into(),
+            role: Role::Operator,
+            channel: "hmi".into(),
+        }
+    }
+
+    fn viewer() -> Identity {
+        Identity {
+            user: "vic".into(),
+            role: Role::Viewer,
+            channel: "opcua".into(),
+        }
+    }
+
+    #[test]
+    fn a_viewer_is_refused_and_audited() {
+        let hub = Hub::new(Snapshot::new());
+        hub.command(Command::Start, &operator()).unwrap();
+        let seq = hub.snapshot().seq;
+        let r = hub.command(Command::Hold, &viewer());
+        assert!(matches!(r, Err(Refusal::NotOperator { .. })), "{r:?}");
+        assert_eq!(hub.snapshot().state, CellState::Running);
+        assert_eq!(hub.snapshot().seq, seq, "a refusal publishes nothing");
+        let log = hub.audit_log();
+        assert_eq!(log.len(), 2);
+        assert!(log[0].accepted);
+        assert!(!log[1].accepted);
+        assert_eq!(log[1].user, "vic");
+        assert!(
+            log[1].outcome.contains("operator role"),
+            "{}",
+            log[1].outcome
+        );
+        assert_eq!(hub.take_unjournaled().len(), 2);
+        assert!(hub.take_unjournaled().is_empty());
+    }
+
+    #[test]
+    fn the_state_machine_refuses_what_does_not_apply() {
+        let hub = Hub::new(Snapshot::new());
+        let op = operator();
+        assert!(matches!(
+            hub.command(Command::Resume, &op),
+            Err(Refusal::NotNow { .. })
+        ));
+        assert!(hub.command(Command::Hold, &op).is_err());
+        assert_eq!(hub.command(Command::Start, &op), Ok(CellState::Running));
+        assert!(hub.command(Command::Start, &op).is_err());
+        assert_eq!(hub.command(Command::Hold, &op), Ok(CellState::Holding));
+        assert_eq!(hub.command(Command::Resume, &op), Ok(CellState::Running));
+        assert_eq!(hub.command(Command::Abort, &op), Ok(CellState::Aborting));
+        hub.finish(CellState::Aborted, "aborted");
+        for c in Command::ALL {
+            assert!(hub.command(c, &op).is_err(), "{c:?} after the end");
+        }
+    }
+
+    #[test]
+    fn every_transition_is_listed() {
+        use CellState::*;
+        let states = [
+            Idle, Running, Holding, Held, Aborting, Aborted, Finished, Faulted,
+        ];
+        for s in states {
+            for c in Command::ALL {
+                if let Some(next) = c.transition(s) {
+                    assert!(!s.is_final(), "{c:?} from the final {s:?}");
+                    assert!(!next.is_final());
+                }
+            }
+        }
+        assert_eq!(Command::parse("HOLD"), Some(Command::Hold));
+        assert_eq!(Command::parse("halt"), None);
+    }
+
+    #[tokio::test]
+    async fn hold_becomes_held_at_the_checkpoint_and_resume_releases_it() {
+        let hub = Hub::new(Snapshot::new());
+        let op = operator();
+        let runner = hub.clone();
+        let waiting = tokio::spawn(async move { runner.wait_for_start().await });
+        hub.command(Command::Start, &op).unwrap();
+        assert_eq!(waiting.await.unwrap(), Checkpoint::Continue);
+        assert_eq!(hub.checkpoint().await, Checkpoint::Continue);
+        hub.command(Command::Hold, &op).unwrap();
+        let runner = hub.clone();
+        let at_checkpoint = tokio::spawn(async move { runner.checkpoint().await });
+        let mut rx = hub.subscribe();
+        rx.wait_for(|s| s.state == CellState::Held).await.unwrap();
+        assert!(hub.snapshot().protective_stop);
+        assert!(!at_checkpoint.is_finished());
+        hub.command(Command::Resume, &op).unwrap();
+        assert_eq!(at_checkpoint.await.unwrap(), Checkpoint::Continue);
+        hub.command(Command::Hold, &op).unwrap();
+        let runner = hub.clone();
+        let at_checkpoint = tokio::spawn(async move { runner.checkpoint().await });
+        rx.wait_for(|s| s.state == CellState::Held).await.unwrap();
+        hub.command(Command::Abort, &op).unwrap();
+        assert_eq!(at_checkpoint.await.unwrap(), Checkpoint::Abort);
+    }
+
+    #[test]
+    fn publications_count_up() {
+        let hub = Hub::new(Snapshot::new());
+        let rx = hub.subscribe();
+        hub.publish(|s| s.current_hole = Some("H1".into()));
+        hub.publish(|s| s.current_step = Some("drill".into()));
+        let s = rx.borrow().clone();
+        assert_eq!(s.seq, 2);
+        assert!(s.changed_at_us > 0);
+        assert_eq!(s.current_hole.as_deref(), Some("H1"));
+    }
+}

@@ -1,0 +1,19 @@
+//! The cell's operator interface, shared by the web HMI and the OPC UA server.
+//!
+//! The workflow (the runner) publishes what the cell is doing as a
+//! [`state::Snapshot`] through a [`hub::Hub`]; the HMI and the OPC UA server
+//! subscribe to it and send operator [`hub::Command`]s (Start, Hold, Resume,
+//! Abort) back through the same hub, which checks the sender's role against
+//! the [`users::Users`] file and the cell's state machine before the runner
+//! sees the command. Every command, accepted or refused, is kept in an audit
+//! trail the runner writes to the journal.
+//!
+//! No I/O here beyond reading and writing the users file; no sockets.
+
+pub mod hub;
+pub mod state;
+pub mod users;
+
+pub use hub::{AuditEntry, Checkpoint, Command, Hub, Identity, Refusal};
+pub use state::{CellState, Counts, HoleGeometry, HoleStatus, RailView, RobotView, Snapshot};
+pub use users::{Role, Users, UsersError};

@@ -1,0 +1,259 @@
+//! What the cell shows: its state machine's state, the program and the holes,
+//! the robots, the link response times and the calibration report.
+
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+/// The cell's state, as the operator sees it.
+///
+/// ```text
+/// Idle --Start--> Running --Hold--> Holding --(hole finished)--> Held
+/// Held --Resume--> Running          any but Finished/Aborted/Faulted --Abort--> Aborting --> Aborted
+/// Running --(last hole)--> Finished  Running/Holding --(fault)--> Faulted
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CellState {
+    /// Connected and planned, waiting for Start.
+    Idle,
+    /// Drilling the program.
+    Running,
+    /// Hold requested: the hole in progress is being finished.
+    Holding,
+    /// Held between holes: robots stopped, device outputs off.
+    Held,
+    /// Abort requested: the cell is going to its safe state.
+    Aborting,
+    /// Aborted: stopped in the safe state; the journal can be resumed later.
+    Aborted,
+    /// Every hole of the program has been worked.
+    Finished,
+    /// Stopped by a fault (lost robot, device fault) in the safe state.
+    Faulted,
+}
+
+impl CellState {
+    /// The name used on the HMI, in OPC UA and in the journal.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CellState::Idle => "idle",
+            CellState::Running => "running",
+            CellState::Holding => "holding",
+            CellState::Held => "held",
+            CellState::Aborting => "aborting",
+            CellState::Aborted => "aborted",
+            CellState::Finished => "finished",
+            CellState::Faulted => "faulted",
+        }
+    }
+
+    /// Whether the run is over (no command changes it any more).
+    pub fn is_final(self) -> bool {
+        matches!(
+            self,
+            CellState::Aborted | CellState::Finished | CellState::Faulted
+        )
+    }
+}
+
+/// Where a hole is, for the hole map (set once per program).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HoleGeometry {
+    /// Hole id.
+    pub id: String,
+    /// Nominal position in the panel frame (mm).
+    pub position_mm: [f64; 3],
+    /// Drilling side (1 or 2).
+    pub side: u8,
+    /// Whether it is a datum (reference) hole.
+    pub reference: bool,
+}
+
+/// A hole's state on the map, the journal's names plus `active`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HoleStatus {
+    /// Planned, not begun.
+    Planned,
+    /// Being worked now.
+    Active,
+    /// Drilled and riveted.
+    Done,
+    /// Drilling began and did not finish: to be inspected.
+    NeedsInspection,
+    /// Skipped (out of tolerance before drilling).
+    Skipped,
+    /// A datum hole (measured, never drilled).
+    Reference,
+}
+
+/// Counters of the program.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Counts {
+    /// Production holes in the program.
+    pub total: u32,
+    /// Done.
+    pub done: u32,
+    /// Needing inspection.
+    pub needs_inspection: u32,
+    /// Skipped.
+    pub skipped: u32,
+}
+
+/// One robot as the cell sees it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotView {
+    /// Address code (1 or 2).
+    pub address: u16,
+    /// Connected and authenticated.
+    pub connected: bool,
+    /// "master", "slave" or "" before the first hole.
+    pub role: String,
+    /// Rail position (mm).
+    pub e1_mm: f64,
+    /// Axis angles A1..A6 (degrees).
+    pub joints_deg: [f64; 6],
+    /// Moving now.
+    pub moving: bool,
+    /// Last status or error text from the controller.
+    pub status: String,
+    /// Program speed override (0..1).
+    pub speed_override: f64,
+}
+
+impl RobotView {
+    /// A robot not yet connected.
+    pub fn new(address: u16) -> RobotView {
+        RobotView {
+            address,
+            connected: false,
+            role: String::new(),
+            e1_mm: 0.0,
+            joints_deg: [0.0; 6],
+            moving: false,
+            status: String::new(),
+            speed_override: 1.0,
+        }
+    }
+}
+
+/// A rail seen from above, world frame (mm), for the cell view.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RailView {
+    /// World x, y of the rail's zero.
+    pub origin_mm: [f64; 2],
+    /// Unit direction of +E1 in world x, y.
+    pub direction: [f64; 2],
+    /// Travel (mm).
+    pub length_mm: f64,
+}
+
+/// Everything the HMI and the OPC UA server show, published by the runner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Snapshot {
+    /// Publication counter: rises by one on every change.
+    pub seq: u64,
+    /// When this change was published (microseconds since the Unix epoch).
+    pub changed_at_us: u64,
+    /// The state machine's state.
+    pub state: CellState,
+    /// Why the cell is held, faulted or aborted; empty otherwise.
+    pub message: String,
+    /// The program's name.
+    pub program: String,
+    /// Whether a program is loaded (planned into the journal).
+    pub program_loaded: bool,
+    /// The hole being worked.
+    pub current_hole: Option<String>,
+    /// The journal step running at that hole.
+    pub current_step: Option<String>,
+    /// Counters.
+    pub counts: Counts,
+    /// The holes' positions (shared between snapshots; set once).
+    pub holes: Arc<Vec<HoleGeometry>>,
+    /// Each hole's state, in the order of `holes`.
+    pub hole_status: Vec<HoleStatus>,
+    /// Robot 1 and robot 2.
+    pub robots: Vec<RobotView>,
+    /// The rails, robot 1 then robot 2.
+    pub rails: Vec<RailView>,
+    /// World position of the panel frame's origin, x y (mm), for the cell view.
+    pub panel_origin_mm: [f64; 2],
+    /// Robot link response times, last ones, per robot: (address, ms).
+    pub response_ms: Vec<(u16, f64)>,
+    /// The base-frame calibration report (the `calib pair` JSON), when known.
+    pub calibration: Option<serde_json::Value>,
+    /// Safety: emergency stop active.
+    pub emergency_stop: bool,
+    /// Safety: protective stop active (held or faulted).
+    pub protective_stop: bool,
+    /// Operational mode, as the OPC UA Robotics specification names them
+    /// ("AUTOMATIC", "MANUAL_REDUCED_SPEED", ...).
+    pub operational_mode: String,
+}
+
+/// How many response times a snapshot keeps.
+pub const RESPONSE_WINDOW: usize = 600;
+
+impl Snapshot {
+    /// An idle cell with two robots and no program.
+    pub fn new() -> Snapshot {
+        Snapshot {
+            seq: 0,
+            changed_at_us: 0,
+            state: CellState::Idle,
+            message: String::new(),
+            program: String::new(),
+            program_loaded: false,
+            current_hole: None,
+            current_step: None,
+            counts: Counts::default(),
+            holes: Arc::new(Vec::new()),
+            hole_status: Vec::new(),
+            robots: vec![RobotView::new(1), RobotView::new(2)],
+            rails: Vec::new(),
+            panel_origin_mm: [0.0, 0.0],
+            response_ms: Vec::new(),
+            calibration: None,
+            emergency_stop: false,
+            protective_stop: false,
+            operational_mode: "AUTOMATIC".to_string(),
+        }
+    }
+
+    /// Roles as one text: "robot 1 master, robot 2 slave", or "" before the first hole.
+    pub fn roles(&self) -> String {
+        let parts: Vec<String> = self
+            .robots
+            .iter()
+            .filter(|r| !r.role.is_empty())
+            .map(|r| format!("robot {} {}", r.address, r.role))
+            .collect();
+        parts.join(", ")
+    }
+
+    /// Sets a hole's status by id (no-op for an unknown id).
+    pub fn set_hole(&mut self, id: &str, status: HoleStatus) {
+        if let Some(i) = self.holes.iter().position(|h| h.id == id)
+            && let Some(s) = self.hole_status.get_mut(i)
+        {
+            *s = status;
+        }
+    }
+
+    /// Appends response times, keeping the last [`RESPONSE_WINDOW`].
+    pub fn push_responses(&mut self, samples: impl IntoIterator<Item = (u16, f64)>) {
+        self.response_ms.extend(samples);
+        let n = self.response_ms.len();
+        if n > RESPONSE_WINDOW {
+            self.response_ms.drain(..n - RESPONSE_WINDOW);
+        }
+    }
+}
+
+impl Default for Snapshot {
+    fn default() -> Self {
+        Snapshot::new()
+    }
+}

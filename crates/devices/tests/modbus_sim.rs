@@ -1,0 +1,241 @@
+//! The devices' digital twin over Modbus TCP (`devices::modbus_sim`), driven
+//! through the real Modbus backend on loopback: the same device calls as on
+//! the in-process simulator, exceptions for requests outside the map, and a
+//! server that keeps serving after them.
+#![allow(clippy::unwrap_used)]
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use devices::modbus::{ModbusBackend, ModbusConfig, ModbusError};
+use devices::modbus_sim::{ModbusSim, SimClock};
+use devices::{
+    Backend, ByteOrder, Devices, DrillParams, Fault, Layout, Robot, SimBus, SimConfig, cell_layout,
+    fault_code,
+};
+use tokio_modbus::client::sync::Reader as _;
+use tokio_modbus::{ExceptionCode, Slave};
+
+const R1: usize = 0;
+const R2: usize = 1;
+
+/// A twin served on a loopback port by a runtime whose worker threads run
+/// it; the test's own thread stays outside any runtime, as the blocking
+/// backend requires. Dropping it shuts the server down.
+struct Twin {
+    sim: ModbusSim,
+    addr: SocketAddr,
+    _rt: tokio::runtime::Runtime,
+}
+
+fn layout() -> Layout {
+    cell_layout().unwrap().with_byte_order(ByteOrder::Big)
+}
+
+impl Twin {
+    fn start(config: SimConfig, output_start: u16, input_start: u16) -> Twin {
+        let layout = layout();
+        let bus = SimBus::new(&layout, config, 11).unwrap();
+        let map = ModbusConfig {
+            output_start,
+            input_start,
+            ..ModbusConfig::new("127.0.0.1:502".parse().unwrap())
+        };
+        let sim = ModbusSim::new(&layout, bus, &map, SimClock::PerPoll).unwrap();
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .enable_all()
+            .build()
+            .unwrap();
+        let listener = rt
+            .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
+            .unwrap();
+        let addr = listener.local_addr().unwrap();
+        let serving = sim.clone();
+        rt.spawn(async move { serving.serve(listener).await });
+        Twin { sim, addr, _rt: rt }
+    }
+
+    /// Backend settings for this twin: generous bounds, so a loaded machine
+    /// does not fail the test; they only bound it in time.
+    fn config(&self, output_start: u16, input_start: u16) -> ModbusConfig {
+        ModbusConfig {
+            output_start,
+            input_start,
+            timeout: Duration::from_secs(2),
+            stale_after: Duration::from_secs(5),
+            reconnect_every: Duration::from_millis(20),
+            ..ModbusConfig::new(self.addr)
+        }
+    }
+
+    fn devices(&self, output_start: u16, input_start: u16) -> Devices<ModbusBackend> {
+        let layout = layout();
+        let backend = ModbusBackend::new(&layout, self.config(output_start, input_start)).unwrap();
+        Devices::new(&layout, backend).unwrap()
+    }
+}
+
+#[test]
+fn clamp_and_drill_through_the_registers() {
+    let twin = Twin::start(SimConfig::instant(), 0, 0);
+    let mut d = twin.devices(0, 0);
+
+    d.foot[R1].clamp(&mut d.image, 1000.0).unwrap();
+    d.foot[R2].clamp(&mut d.image, 1000.0).unwrap();
+    d.cycle_until(20, "clamp", |d| {
+        Ok(d.foot[R1].clamped_within(&d.image, 900.0, 1100.0)?
+            && d.foot[R2].clamped_within(&d.image, 900.0, 1100.0)?)
+    })
+    .unwrap();
+    for r in [R1, R2] {
+        let s = d.foot[r].status(&d.image).unwrap();
+        assert!(s.clamped && !s.fault);
+        assert!((900.0..=1100.0).contains(&s.force_n), "force {}", s.force_n);
+        // The stack thickness came through the registers as an f32.
+        assert!((s.stack_mm - 6.35).abs() < 0.1, "stack {}", s.stack_mm);
+    }
+
+    let params = DrillParams {
+        diameter_mm: 4.8,
+        depth_mm: 6.35,
+        feed_mm_min: 300.0,
+    };
+    d.spindle[R1].start_drill(&mut d.image, params).unwrap();
+    d.cycle_until(20, "drill", |d| d.spindle[R1].is_done(&d.image))
+        .unwrap();
+    let depth = d.spindle[R1].status(&d.image).unwrap().depth_mm;
+    assert!((depth - 6.35).abs() < 0.1, "depth {depth}");
+    assert!(!d.spindle[R2].is_done(&d.image).unwrap());
+
+    // One simulator cycle per poll, and the outputs as the controller wrote them.
+    assert_eq!(twin.sim.polls(), d.cycles());
+    assert_eq!(twin.sim.outputs(), d.image.outputs());
+}
+
+#[test]
+fn the_simulator_advances_once_per_poll() {
+    // Real dynamics: the clamp force lags the setpoint (tau 0.15 s at 4 ms a
+    // cycle), so it takes many polls and rises on the way.
+    let twin = Twin::start(SimConfig::default(), 0, 0);
+    let mut d = twin.devices(0, 0);
+    d.foot[R1].clamp(&mut d.image, 1000.0).unwrap();
+    d.cycle().unwrap();
+    let first = d.foot[R1].status(&d.image).unwrap().force_n;
+    let polls = d
+        .cycle_until(1000, "clamp", |d| {
+            d.foot[R1].clamped_within(&d.image, 950.0, 1050.0)
+        })
+        .unwrap();
+    let last = d.foot[R1].status(&d.image).unwrap().force_n;
+    assert!(polls > 10, "clamped after {polls} polls");
+    assert!(first < 500.0 && last > 950.0, "{first} -> {last}");
+    assert_eq!(twin.sim.with_bus(|b| b.exchanges()), d.cycles());
+}
+
+#[test]
+fn injected_faults_show_through_the_registers() {
+    let twin = Twin::start(SimConfig::instant(), 0, 0);
+    let mut d = twin.devices(0, 0);
+    d.foot[R2].clamp(&mut d.image, 1000.0).unwrap();
+    d.cycle_until(20, "clamp", |d| {
+        d.foot[R2].clamped_within(&d.image, 900.0, 1100.0)
+    })
+    .unwrap();
+    twin.sim
+        .with_bus(|b| b.inject(Fault::ClampLost(Robot::Two)));
+    d.cycle().unwrap();
+    let s = d.foot[R2].status(&d.image).unwrap();
+    assert!(!s.clamped && s.fault);
+    assert_eq!(s.fault_code, fault_code::CLAMP_LOST);
+}
+
+#[test]
+fn requests_outside_the_map_get_exceptions_and_the_server_keeps_serving() {
+    let twin = Twin::start(SimConfig::instant(), 0, 0);
+    let layout = layout();
+    let mut outputs = vec![0u8; layout.output_bytes()];
+    let mut inputs = vec![0u8; layout.input_bytes()];
+
+    // Inputs expected further up than the server has them.
+    let mut wrong_in = ModbusBackend::new(&layout, twin.config(0, 100)).unwrap();
+    assert!(wrong_in.exchange(&outputs, &mut inputs).is_err());
+    assert!(
+        matches!(
+            wrong_in.last_error(),
+            Some(ModbusError::Exception { code: 2, .. })
+        ),
+        "{:?}",
+        wrong_in.last_error()
+    );
+    // An exception keeps the connection.
+    assert!(wrong_in.is_connected());
+
+    // Outputs shifted past the end of the holding registers.
+    let mut wrong_out = ModbusBackend::new(&layout, twin.config(7, 0)).unwrap();
+    assert!(wrong_out.exchange(&outputs, &mut inputs).is_err());
+    assert!(matches!(
+        wrong_out.last_error(),
+        Some(ModbusError::Exception { code: 2, .. })
+    ));
+    assert_eq!(twin.sim.polls(), 0);
+
+    // Raw requests: a count of 0, too many registers, a function not served.
+    let mut ctx = tokio_modbus::client::sync::tcp::connect_slave_with_timeout(
+        twin.addr,
+        Slave(1),
+        Some(Duration::from_secs(2)),
+    )
+    .unwrap();
+    let regs = twin.sim.input_registers();
+    assert_eq!(
+        ctx.read_input_registers(0, 0).unwrap(),
+        Err(ExceptionCode::IllegalDataValue)
+    );
+    assert_eq!(
+        ctx.read_input_registers(regs, 1).unwrap(),
+        Err(ExceptionCode::IllegalDataAddress)
+    );
+    assert_eq!(
+        ctx.read_holding_registers(0, twin.sim.output_registers() + 1)
+            .unwrap(),
+        Err(ExceptionCode::IllegalDataAddress)
+    );
+    assert_eq!(
+        ctx.read_coils(0, 8).unwrap(),
+        Err(ExceptionCode::IllegalFunction)
+    );
+    // ... and the same connection still reads the inputs.
+    let words = ctx.read_input_registers(0, regs).unwrap().unwrap();
+    assert_eq!(words.len(), usize::from(regs));
+    assert_eq!(twin.sim.polls(), 1);
+
+    // A correctly configured backend works on the same server.
+    outputs.fill(0);
+    let mut right = ModbusBackend::new(&layout, twin.config(0, 0)).unwrap();
+    right.exchange(&outputs, &mut inputs).unwrap();
+    assert_eq!(twin.sim.polls(), 2);
+}
+
+#[test]
+fn the_starts_of_the_config_place_the_areas() {
+    let twin = Twin::start(SimConfig::instant(), 200, 1000);
+    let mut d = twin.devices(200, 1000);
+    d.spindle[R2]
+        .start_drill(
+            &mut d.image,
+            DrillParams {
+                diameter_mm: 4.8,
+                depth_mm: 3.0,
+                feed_mm_min: 300.0,
+            },
+        )
+        .unwrap();
+    d.cycle_until(20, "drill", |d| d.spindle[R2].is_done(&d.image))
+        .unwrap();
+    let depth = d.spindle[R2].status(&d.image).unwrap().depth_mm;
+    assert!((depth - 3.0).abs() < 0.1, "depth {depth}");
+    // The unshifted map is outside the server's.
+    let mut at_zero = twin.devices(0, 0);
+    assert!(at_zero.cycle().is_err());
+}

@@ -1,0 +1,225 @@
+//! The operator interfaces of `tandem demo` and `tandem run`: the web HMI
+//! (`--hmi`) and the OPC UA server (`--opcua`) on one [`control::Hub`], the
+//! users file, the snapshot the cell starts from, the robots' connection
+//! state, and the console interrupt.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use cell::hole::Program;
+use cell::plan::CellLayout;
+use clap::Args;
+use comm::server::{Cell, CellEvent};
+use control::{HoleGeometry, HoleStatus, Hub, RailView, Snapshot, Users};
+
+use crate::Failure;
+
+/// Flags of the operator interfaces.
+#[derive(Debug, Clone, Args)]
+pub struct OperatorArgs {
+    /// Serve the web HMI at ADDR (`--hmi` alone: 127.0.0.1:8080; port 0
+    /// picks a free port). The address is printed on stderr as `HMI: URL`.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8080")]
+    pub hmi: Option<SocketAddr>,
+    /// Serve OPC UA at ADDR (`--opcua` alone: 127.0.0.1:4840; port 0 picks a
+    /// free port). The endpoint is printed on stderr as `OPC UA: URL`.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:4840")]
+    pub opcua: Option<SocketAddr>,
+    /// The users file (`tandem user add`). Without it, the demo makes one in
+    /// its output folder with an `operator` and a `viewer` of random
+    /// passwords, printed on stderr.
+    #[arg(long, value_name = "FILE")]
+    pub users: Option<PathBuf>,
+    /// The OPC UA certificate folder (default: `pki` in the output folder).
+    #[arg(long, value_name = "DIR")]
+    pub pki: Option<PathBuf>,
+    /// Trust every OPC UA client certificate (tests on loopback only; a
+    /// plant copies its client's certificate into `PKI/trusted/` instead).
+    #[arg(long)]
+    pub opcua_trust_clients: bool,
+    /// After the run ends, keep serving the HMI and OPC UA until interrupted.
+    #[arg(long)]
+    pub keep_serving: bool,
+}
+
+impl OperatorArgs {
+    /// Whether any operator interface is asked for.
+    pub fn any(&self) -> bool {
+        self.hmi.is_some() || self.opcua.is_some()
+    }
+}
+
+/// The snapshot a cell starts from: the program's holes, the rails, the
+/// robots not yet connected, the calibration report.
+pub fn initial_snapshot(
+    program: &Program,
+    layout: &CellLayout,
+    name: &str,
+    calibration: Option<serde_json::Value>,
+) -> Snapshot {
+    let mut s = Snapshot::new();
+    s.program = name.to_string();
+    s.program_loaded = true;
+    let holes: Vec<HoleGeometry> = program
+        .holes
+        .iter()
+        .map(|h| HoleGeometry {
+            id: h.id.clone(),
+            position_mm: [h.position.x, h.position.y, h.position.z],
+            side: h.side,
+            reference: h.reference,
+        })
+        .collect();
+    s.hole_status = holes
+        .iter()
+        .map(|h| {
+            if h.reference {
+                HoleStatus::Reference
+            } else {
+                HoleStatus::Planned
+            }
+        })
+        .collect();
+    s.counts.total = holes.iter().filter(|h| !h.reference).count() as u32;
+    s.holes = Arc::new(holes);
+    let travel = layout
+        .model
+        .rail
+        .as_ref()
+        .map(|r| r.max_mm - r.min_mm)
+        .unwrap_or(0.0);
+    let axis = layout.model.rail_axis();
+    s.rails = layout
+        .world_from_rail
+        .iter()
+        .map(|w| {
+            let o = w.translation.vector;
+            let d = w.rotation * axis;
+            let n = (d.x * d.x + d.y * d.y).sqrt().max(1e-12);
+            RailView {
+                origin_mm: [o.x, o.y],
+                direction: [d.x / n, d.y / n],
+                length_mm: travel,
+            }
+        })
+        .collect();
+    let p = layout.world_from_panel.translation.vector;
+    s.panel_origin_mm = [p.x, p.y];
+    s.calibration = calibration;
+    s
+}
+
+/// Reads the users file, or makes the demo's one in `out` (an `operator` and
+/// a `viewer` with random passwords, printed on stderr).
+pub fn users(args: &OperatorArgs, out: &Path) -> Result<Users, Failure> {
+    if let Some(p) = &args.users {
+        return Users::load(p).map_err(Failure::input);
+    }
+    let path = out.join("users.toml");
+    if path.is_file() {
+        return Users::load(&path).map_err(Failure::input);
+    }
+    let mut users = Users::default();
+    for (name, role) in [
+        ("operator", control::Role::Operator),
+        ("viewer", control::Role::Viewer),
+    ] {
+        let password = random_password()?;
+        users.set(name, role, &password).map_err(Failure::other)?;
+        eprintln!(
+            "tandem: user {name} ({}) password {password}",
+            role.as_str()
+        );
+    }
+    users.write(&path).map_err(Failure::other)?;
+    eprintln!("tandem: users written to {}", path.display());
+    Ok(users)
+}
+
+fn random_password() -> Result<String, Failure> {
+    let mut bytes = [0u8; 12];
+    getrandom::fill(&mut bytes).map_err(|e| Failure::other(format!("no randomness: {e}")))?;
+    const ALPHABET: &[u8] = b"abcdefghjkmnpqrstuvwxyz23456789";
+    Ok(bytes
+        .iter()
+        .map(|b| ALPHABET[usize::from(*b) % ALPHABET.len()] as char)
+        .collect())
+}
+
+/// The running operator interfaces; dropping it stops them.
+#[derive(Default)]
+pub struct Servers {
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+}
+
+impl Drop for Servers {
+    fn drop(&mut self) {
+        for t in &self.tasks {
+            t.abort();
+        }
+    }
+}
+
+/// Starts the HMI and the OPC UA server asked for, on `hub`.
+pub async fn start(args: &OperatorArgs, hub: &Hub, out: &Path) -> Result<Servers, Failure> {
+    let servers = Servers::default();
+    if !args.any() {
+        return Ok(servers);
+    }
+    let users = Arc::new(users(args, out)?);
+    let _ = (users, hub);
+    Err(Failure::input(
+        "--hmi and --opcua are not built yet (the HMI and OPC UA are unfinished)",
+    ))
+}
+
+/// Keeps the robots' connection state in the hub from the cell's events.
+pub fn watch_robots(cell: &Cell, hub: &Hub) {
+    let mut events = cell.events();
+    let connected = cell.robots();
+    hub.publish(|s| {
+        for r in s.robots.iter_mut() {
+            r.connected = connected.contains(&r.address);
+        }
+    });
+    let hub = hub.clone();
+    tokio::spawn(async move {
+        loop {
+            let e = match events.recv().await {
+                Ok(e) => e,
+                Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
+                Err(_) => break,
+            };
+            let (address, connected, text) = match &e {
+                CellEvent::Joined { address, .. } => (*address, Some(true), "joined".to_string()),
+                CellEvent::Lost { address, reason } => {
+                    (*address, Some(false), format!("lost: {reason}"))
+                }
+                CellEvent::RobotError { address, text, .. } => {
+                    (*address, None, format!("error: {text}"))
+                }
+                _ => continue,
+            };
+            hub.publish(|s| {
+                if let Some(r) = s.robots.iter_mut().find(|r| r.address == address) {
+                    if let Some(c) = connected {
+                        r.connected = c;
+                    }
+                    r.status = text;
+                }
+            });
+        }
+    });
+}
+
+/// An interrupt on the console (Ctrl-C) is an operator's Abort: the cell
+/// stops after the hole in progress, in its safe state, resumable.
+pub fn interrupt_aborts(hub: &Hub) {
+    let hub = hub.clone();
+    tokio::spawn(async move {
+        if tokio::signal::ctrl_c().await.is_ok() {
+            let _ = hub.command(control::Command::Abort, &control::Identity::local());
+        }
+    });
+}

@@ -1,0 +1,450 @@
+//! `tandem run`: the controller on a real cell (or on twin processes standing
+//! in for one), from a cell config file and a hole program.
+//!
+//! Everything is read and checked before anything starts: the config and
+//! every file it names, the program, the plan. Then the robot server listens
+//! and waits for both robots, the device bus answers one cycle, the HMI and
+//! OPC UA start, and the cell waits for an operator's Start (or starts at once
+//! with `--start`). The workflow is the demo's ([`crate::workflow`]); the
+//! laser distances and the scanner's hole centres come from the device bus.
+//!
+//! `tandem run --check` connects to everything and reports what answers,
+//! without moving anything.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use cell::journal::Journal;
+use cell::plan::{CellLayout, PlanOptions, plan};
+use cellconfig::{CellConfig, DeviceBackend, LoadedConfig};
+use clap::Args;
+use comm::server::Cell;
+use devices::{Backend, Devices, SimBus, SimConfig, cell_layout};
+use geom::Point3;
+use nalgebra::Isometry3;
+
+use crate::Failure;
+use crate::workflow::{Outcome, Runner, Tolerances, World};
+
+/// `tandem run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// The cell config file (docs/cell-config.md).
+    #[arg(long)]
+    config: PathBuf,
+    /// The hole program (CSV, CATIA Fastening text or JSON).
+    #[arg(long, required_unless_present = "check")]
+    program: Option<PathBuf>,
+    /// Connect to everything and report what answers; move nothing.
+    #[arg(long)]
+    check: bool,
+    /// Start at once instead of waiting for an operator's Start.
+    #[arg(long)]
+    start: bool,
+    /// How long to wait for both robots to connect (s).
+    #[arg(long, default_value_t = 30.0)]
+    connect_timeout: f64,
+}
+
+/// The real cell as the workflow's world: sensor readings come from the
+/// device bus.
+struct BusWorld {
+    offsets: Vec<Point3>,
+}
+
+impl<B: Backend> World<B> for BusWorld {
+    fn moved(&mut self, _k: usize, _flange: &Isometry3<f64>, _e1: f64) -> Result<f64, Failure> {
+        // The controller reports done; the modelled time is the planner's.
+        Ok(0.0)
+    }
+
+    fn laser_distances(&mut self, k: usize, devices: &mut Devices<B>) -> Result<Vec<f64>, Failure> {
+        devices.cycle().map_err(Failure::other)?;
+        let d = devices.lasers[k]
+            .read(&devices.image)
+            .map_err(Failure::other)?;
+        Ok(d.iter().map(|v| f64::from(*v)).collect())
+    }
+
+    fn laser_offsets(&self) -> Vec<Point3> {
+        self.offsets.clone()
+    }
+
+    /// The scanner looks along the tool axis (tool X); its image x and y are
+    /// the tool's Y and Z, on the surface at the tool point (clamp pose).
+    fn find_hole(
+        &mut self,
+        k: usize,
+        id: &str,
+        devices: &mut Devices<B>,
+    ) -> Result<Point3, Failure> {
+        devices.scanner[k]
+            .trigger(&mut devices.image)
+            .map_err(Failure::other)?;
+        devices
+            .cycle_until(100_000, "line scanner", |d| {
+                Ok(d.scanner[k].readout(&d.image)?.is_some())
+            })
+            .map_err(|e| Failure::other(format!("datum hole {id}: {e}")))?;
+        let c = devices.scanner[k]
+            .readout(&devices.image)
+            .map_err(Failure::other)?
+            .ok_or_else(|| Failure::other(format!("datum hole {id}: no scanner reading")))?;
+        devices.scanner[k]
+            .release(&mut devices.image)
+            .map_err(Failure::other)?;
+        devices.cycle().map_err(Failure::other)?;
+        Ok(Point3::new(0.0, f64::from(c.x_mm), f64::from(c.y_mm)))
+    }
+}
+
+fn tolerances(loaded: &LoadedConfig) -> Tolerances {
+    let t = loaded.tolerances();
+    Tolerances {
+        clamp_force_n: t.clamp_force_n as f32,
+        clamp_band_n: (t.clamp_band_n.0 as f32, t.clamp_band_n.1 as f32),
+        normal_limit_deg: t.normal_limit_deg,
+        best_fit_limit_mm: t.best_fit_limit_mm,
+        tool_mm: t.tool_length_mm,
+    }
+}
+
+/// The device bus the config names, and the process-image layout it carries
+/// (big-endian on Modbus, the bus's little-endian otherwise).
+fn backend(loaded: &LoadedConfig) -> Result<(devices::Layout, Box<dyn Backend>), Failure> {
+    let layout = cell_layout().map_err(Failure::other)?;
+    let where_ = || format!("{}: devices", loaded.config.path.display());
+    match &loaded.config.devices {
+        DeviceBackend::Modbus(m) => {
+            let layout = layout.with_byte_order(devices::ByteOrder::Big);
+            let b = devices::modbus::ModbusBackend::new(&layout, m.clone())
+                .map_err(|e| Failure::input(format!("{}: {e}", where_())))?;
+            // The Modbus client blocks: it runs on its own thread.
+            let b =
+                devices::on_thread::OnThread::new(b, m.timeout * 4 + Duration::from_millis(100));
+            Ok((layout, Box::new(b)))
+        }
+        DeviceBackend::Sim(s) => {
+            let config = if s.instant {
+                SimConfig::instant()
+            } else {
+                SimConfig::default()
+            };
+            let bus = SimBus::new(&layout, config, s.seed).map_err(Failure::other)?;
+            Ok((layout, Box::new(bus)))
+        }
+        DeviceBackend::Ethercat(table) => {
+            let b = ethercat(table, &layout, &where_())?;
+            Ok((layout, b))
+        }
+    }
+}
+
+#[cfg(feature = "ethercat")]
+fn ethercat(
+    table: &toml::Table,
+    layout: &devices::Layout,
+    where_: &str,
+) -> Result<Box<dyn Backend>, Failure> {
+    let config: devices::ethercat::EthercatConfig = table
+        .clone()
+        .try_into()
+        .map_err(|e| Failure::input(format!("{where_}.ethercat: {e}")))?;
+    // Brings the bus up to OP (or says why not); the cyclic task runs on
+    // its own thread from here on.
+    let b = devices::ethercat::EthercatBackend::open(layout, config)
+        .map_err(|e| Failure::other(format!("{where_}.ethercat: {e}")))?;
+    Ok(Box::new(b))
+}
+
+#[cfg(not(feature = "ethercat"))]
+fn ethercat(
+    _table: &toml::Table,
+    _layout: &devices::Layout,
+    where_: &str,
+) -> Result<Box<dyn Backend>, Failure> {
+    Err(Failure::input(format!(
+        "{where_}: backend \"ethercat\" needs a build with the ethercat feature (cargo build --release --features ethercat)"
+    )))
+}
+
+/// Starts the robot server of the config.
+async fn server(loaded: &LoadedConfig) -> Result<Cell, Failure> {
+    let s = &loaded.config.server;
+    let listener = tokio::net::TcpListener::bind(s.listen)
+        .await
+        .map_err(|e| Failure::input(format!("server.listen {}: {e}", s.listen)))?;
+    let eki = match s.eki_listen {
+        Some(a) => Some(
+            tokio::net::TcpListener::bind(a)
+                .await
+                .map_err(|e| Failure::input(format!("server.eki_listen {a}: {e}")))?,
+        ),
+        None => None,
+    };
+    Cell::start(listener, eki, loaded.server.clone()).map_err(Failure::other)
+}
+
+/// Waits until both robots have joined, or the timeout.
+async fn wait_for_robots(cell: &Cell, timeout: Duration) -> Vec<u16> {
+    let deadline = tokio::time::Instant::now() + timeout;
+    let mut events = cell.events();
+    loop {
+        let joined = cell.robots();
+        if joined.contains(&1) && joined.contains(&2) {
+            return joined;
+        }
+        if tokio::time::timeout_at(deadline, events.recv())
+            .await
+            .is_err()
+        {
+            return cell.robots();
+        }
+    }
+}
+
+/// Runs `tandem run`.
+pub fn run(args: RunArgs) -> Result<(), Failure> {
+    let loaded = CellConfig::load(&args.config).map_err(Failure::input)?;
+    if args.check {
+        return check(&loaded, &args);
+    }
+    let program_path = args
+        .program
+        .as_ref()
+        .ok_or_else(|| Failure::input("--program is needed (or --check)"))?;
+    let program = cell::program::read(program_path).map_err(Failure::input)?;
+    cell::program::require_references(&program, 3).map_err(Failure::input)?;
+    let layout = CellLayout::twin().map_err(Failure::other)?;
+    let plan = plan(&program, &layout, &PlanOptions::default()).map_err(Failure::input)?;
+    let db = &loaded.config.cell.journal;
+    let mut journal = Journal::open(db).map_err(Failure::input)?;
+    let rows = crate::workflow::planned_rows(&plan, &program);
+    journal
+        .plan_holes(&rows)
+        .map_err(|e| Failure::input(format!("{}: {e}", db.display())))?;
+    let recovery = journal.recover().map_err(Failure::other)?;
+    if !recovery.needs_inspection.is_empty() {
+        eprintln!(
+            "tandem: holes needing inspection from an earlier run: {}",
+            recovery.needs_inspection.join(", ")
+        );
+    }
+    let tol = tolerances(&loaded);
+    let base1_from_base2 = loaded.calibration.base1_from_base2().map_err(|e| {
+        Failure::input(format!("{}: {e}", loaded.config.cell.calibration.display()))
+    })?;
+    let station_e1 = loaded.config.cell.calibration_e1_mm;
+    let (image_layout, bus) = backend(&loaded)?;
+    let devices = Devices::new(&image_layout, bus).map_err(Failure::other)?;
+    let calibration = loaded
+        .calibration
+        .pair
+        .as_ref()
+        .and_then(|p| serde_json::to_value(p).ok());
+    let name = format!(
+        "{} ({})",
+        program_path
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default(),
+        loaded.config.cell.name
+    );
+    let hub = control::Hub::new(crate::operator::initial_snapshot(
+        &program,
+        &layout,
+        &name,
+        calibration,
+    ));
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(Failure::other)?;
+    let out_dir = db
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."));
+    let operator = crate::operator::OperatorArgs {
+        hmi: loaded.config.cell.hmi,
+        opcua: loaded.config.cell.opcua,
+        users: Some(loaded.config.cell.users.clone()),
+        pki: Some(loaded.config.cell.pki.clone()),
+        opcua_trust_clients: false,
+        keep_serving: false,
+    };
+    let (outcome, response_ms) = rt.block_on(async {
+        let cell = server(&loaded).await?;
+        eprintln!("tandem: robot server on {}", cell.local_addr());
+        let _servers = crate::operator::start(&operator, &hub, &out_dir).await?;
+        crate::operator::watch_robots(&cell, &hub);
+        let joined = wait_for_robots(
+            &cell,
+            Duration::from_secs_f64(args.connect_timeout.max(0.1)),
+        )
+        .await;
+        if !(joined.contains(&1) && joined.contains(&2)) {
+            return Err(Failure::other(format!(
+                "robots {joined:?} connected within {} s; robots 1 and 2 are needed",
+                args.connect_timeout
+            )));
+        }
+        eprintln!("tandem: robots 1 and 2 connected");
+        if args.start {
+            hub.command(control::Command::Start, &control::Identity::local())
+                .map_err(Failure::other)?;
+        } else {
+            eprintln!("tandem: waiting for an operator's Start (HMI or OPC UA)");
+        }
+        crate::operator::interrupt_aborts(&hub);
+        let mut run = Runner::new(
+            &cell,
+            devices,
+            BusWorld {
+                offsets: sim::sensors::LaserSensors::default().offsets_mm.to_vec(),
+            },
+            hub.clone(),
+            layout.clone(),
+            base1_from_base2,
+            station_e1,
+            tol,
+        );
+        let outcome = run
+            .run_program(&mut journal, &plan, &program, |id, r| {
+                if r.is_some() {
+                    eprintln!("tandem: hole {id} done");
+                } else {
+                    eprintln!("tandem: hole {id} skipped");
+                }
+            })
+            .await?;
+        let response_ms = std::mem::take(&mut run.response_ms);
+        Ok::<(Outcome, Vec<f64>), Failure>((outcome, response_ms))
+    })?;
+    let records = journal.holes().map_err(Failure::other)?;
+    let count = |s: cell::journal::HoleState| records.iter().filter(|r| r.state == s).count();
+    let resp = comm::stats::summarize(&response_ms);
+    if let Some(h) = &outcome.held {
+        return Err(Failure::other(format!(
+            "{h}; the cell is stopped with all outputs off; run again to continue from the journal {}",
+            db.display()
+        )));
+    }
+    outln!(
+        "Tandem run of {} on {}",
+        program_path.display(),
+        loaded.config.cell.name
+    );
+    outln!(
+        "  holes: {} total, {} done, {} needing inspection, {} skipped",
+        records.len(),
+        count(cell::journal::HoleState::Done),
+        count(cell::journal::HoleState::NeedsInspection),
+        count(cell::journal::HoleState::Skipped)
+    );
+    outln!(
+        "  robot link response: mean {:.3} ms, p99 {:.3} ms ({} commands)",
+        resp.mean,
+        resp.p99,
+        resp.count
+    );
+    outln!("  journal: {}", db.display());
+    Ok(())
+}
+
+/// `tandem run --check`: what answers, nothing moved.
+fn check(loaded: &LoadedConfig, args: &RunArgs) -> Result<(), Failure> {
+    let mut failed = 0usize;
+    let mut line = |ok: bool, what: &str, detail: String| {
+        if !ok {
+            failed += 1;
+        }
+        outln!(
+            "  {:<4} {what:<22} {detail}",
+            if ok { "ok" } else { "FAIL" }
+        );
+    };
+    outln!("tandem run --check {}", loaded.config.path.display());
+    line(
+        true,
+        "config",
+        format!(
+            "{} users, calibration {}",
+            loaded.users.users().len(),
+            loaded.config.cell.calibration.display()
+        ),
+    );
+    match Journal::open(&loaded.config.cell.journal) {
+        Ok(j) => line(
+            true,
+            "journal",
+            format!(
+                "{} ({} holes)",
+                loaded.config.cell.journal.display(),
+                j.holes().map(|h| h.len()).unwrap_or(0)
+            ),
+        ),
+        Err(e) => line(false, "journal", e.to_string()),
+    }
+    match backend(loaded).and_then(|(layout, b)| {
+        let mut d = Devices::new(&layout, b).map_err(Failure::other)?;
+        d.cycle().map_err(Failure::other)?;
+        Ok(d.backend_mut().name().to_string())
+    }) {
+        Ok(name) => line(true, "devices", format!("{name}: one bus cycle answered")),
+        Err(f) => line(false, "devices", f.message),
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(Failure::other)?;
+    let robots = rt.block_on(async {
+        match server(loaded).await {
+            Ok(cell) => {
+                let joined = wait_for_robots(
+                    &cell,
+                    Duration::from_secs_f64(args.connect_timeout.max(0.1)),
+                )
+                .await;
+                Ok((cell.local_addr(), joined))
+            }
+            Err(f) => Err(f),
+        }
+    });
+    match robots {
+        Ok((addr, joined)) => {
+            for a in [1u16, 2] {
+                line(
+                    joined.contains(&a),
+                    &format!("robot {a}"),
+                    if joined.contains(&a) {
+                        format!("connected and authenticated on {addr}")
+                    } else {
+                        format!(
+                            "did not connect to {addr} within {} s",
+                            args.connect_timeout
+                        )
+                    },
+                );
+            }
+        }
+        Err(f) => line(false, "robot server", f.message),
+    }
+    for (what, addr) in [
+        ("hmi", loaded.config.cell.hmi),
+        ("opcua", loaded.config.cell.opcua),
+    ] {
+        if let Some(a) = addr {
+            match std::net::TcpListener::bind(a) {
+                Ok(_) => line(true, what, format!("{a} is free to listen on")),
+                Err(e) => line(false, what, format!("{a}: {e}")),
+            }
+        }
+    }
+    if failed > 0 {
+        return Err(Failure::other(format!("{failed} checks failed")));
+    }
+    outln!("  everything answered; nothing was moved");
+    Ok(())
+}

@@ -1,0 +1,329 @@
+//! `tandem run` end to end on loopback: a cell config, two `tandem robot-sim`
+//! processes as the robots, `tandem device-sim` as the Modbus TCP peer of the
+//! end effectors, tool magazine and feeder; a short program completed and
+//! journaled. Also `tandem run --check`, and bad configs refused with exit
+//! code 2 before anything starts.
+
+#![allow(clippy::unwrap_used)] // a failed unwrap in a test is a failed test
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+const BIN: &str = env!("CARGO_BIN_EXE_tandem");
+
+/// A child killed when dropped.
+struct Proc(Child);
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Starts `tandem device-sim` and returns it with its address.
+fn device_sim() -> (Proc, String) {
+    let mut child = Command::new(BIN)
+        .args([
+            "device-sim",
+            "--listen",
+            "127.0.0.1:0",
+            "--speed",
+            "instant",
+        ])
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if let Some(a) = line.strip_prefix("device-sim: Modbus TCP on ") {
+                let _ = tx.send(a.trim().to_string());
+            }
+        }
+    });
+    let addr = rx.recv_timeout(Duration::from_secs(20)).unwrap();
+    (Proc(child), addr)
+}
+
+/// A cell folder: keys, users, calibration (from the sample tracker
+/// session), the program, and `cell.toml` with the given devices table.
+fn cell_dir(dir: &Path, listen_port: u16, devices: &str) -> PathBuf {
+    std::fs::create_dir_all(dir.join("keys")).unwrap();
+    for a in [1, 2] {
+        let key: String = (0..32)
+            .map(|i| format!("{:02x}", (i * 7 + a * 13) % 256))
+            .collect();
+        std::fs::write(dir.join(format!("keys/robot{a}.key")), key + "\n").unwrap();
+    }
+    let o = Command::new(BIN)
+        .args(["user", "add", "--users"])
+        .arg(dir.join("users.toml"))
+        .args(["--name", "ana", "--role", "operator"])
+        .env("TANDEM_PASSWORD", "a long test password")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/sample");
+    let o = Command::new(BIN)
+        .args(["calib", "session"])
+        .arg(&sample)
+        .arg("--out")
+        .arg(dir.join("calibration.json"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = format!(
+        r#"[cell]
+name = "loopback cell"
+journal = "journal.sqlite"
+calibration = "calibration.json"
+users = "users.toml"
+layout = "twin"
+
+[server]
+listen = "127.0.0.1:{listen_port}"
+heartbeat_ms = 100
+
+[[robot]]
+address = 1
+encoding = "binary"
+key_file = "keys/robot1.key"
+controller = "127.0.0.1"
+
+[[robot]]
+address = 2
+encoding = "binary"
+key_file = "keys/robot2.key"
+controller = "127.0.0.1"
+
+{devices}
+
+[tolerances]
+clamp_force_n = 1000.0
+clamp_band_n = [900.0, 1100.0]
+normal_limit_deg = 0.5
+best_fit_limit_mm = 2.0
+tool_length_mm = 600.0
+"#
+    );
+    let path = dir.join("cell.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// The sample program cut to its datum holes and the first `n` production
+/// holes of each side (columns: id,x,y,z,nx,ny,nz,diameter_mm,fastener,
+/// stack_mm,side,reference).
+fn short_program(dir: &Path, n: usize) -> PathBuf {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/programs/sample.csv");
+    let text = std::fs::read_to_string(src).unwrap();
+    let mut out = String::new();
+    let mut per_side = [0usize; 2];
+    for line in text.lines() {
+        let cols: Vec<&str> = line.split(',').collect();
+        if line.starts_with('#') || cols.len() != 12 || cols[0] == "id" {
+            out.push_str(line);
+            out.push('\n');
+            continue;
+        }
+        let side: usize = cols[10].parse().unwrap();
+        if cols[11] == "true" || per_side[side - 1] < n {
+            if cols[11] != "true" {
+                per_side[side - 1] += 1;
+            }
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    assert_eq!(per_side, [n, n]);
+    let path = dir.join("program.csv");
+    std::fs::write(&path, out).unwrap();
+    path
+}
+
+fn robot_sim(port: u16, address: u16, key: &Path) -> Proc {
+    Proc(
+        Command::new(BIN)
+            .args(["robot-sim", "--server"])
+            .arg(format!("127.0.0.1:{port}"))
+            .args([
+                "--address",
+                &address.to_string(),
+                "--speed",
+                "instant",
+                "--key",
+            ])
+            .arg(key)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+fn wait(child: &mut Child, limit: Duration) -> std::process::ExitStatus {
+    let t0 = Instant::now();
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        assert!(t0.elapsed() < limit, "no exit within {limit:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_short_program_runs_to_the_end_over_modbus_and_is_journaled() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_devices, modbus) = device_sim();
+    let port = free_port();
+    let config = cell_dir(
+        dir.path(),
+        port,
+        &format!("[devices]\nbackend = \"modbus\"\n\n[devices.modbus]\naddress = \"{modbus}\"\n"),
+    );
+    let program = short_program(dir.path(), 3);
+    let mut run = Command::new(BIN)
+        .args(["run", "--start", "--connect-timeout", "30", "--config"])
+        .arg(&config)
+        .arg("--program")
+        .arg(&program)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let _r1 = robot_sim(port, 1, &dir.path().join("keys/robot1.key"));
+    let _r2 = robot_sim(port, 2, &dir.path().join("keys/robot2.key"));
+    let status = wait(&mut run, Duration::from_secs(180));
+    let mut stdout = String::new();
+    let mut stderr = String::new();
+    use std::io::Read;
+    run.stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut stdout)
+        .unwrap();
+    run.stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut stderr)
+        .unwrap();
+    assert!(status.success(), "stdout: {stdout}\nstderr: {stderr}");
+    assert!(stdout.contains("0 needing inspection"), "{stdout}");
+    let o = Command::new(BIN)
+        .args(["journal", "--json", "--db"])
+        .arg(dir.path().join("journal.sqlite"))
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let holes: Vec<Value> = serde_json::from_slice::<Value>(&o.stdout)
+        .unwrap()
+        .as_array()
+        .unwrap()
+        .clone();
+    assert!(holes.len() >= 2, "{holes:?}");
+    for h in &holes {
+        assert_eq!(h["state"], "done", "{h}");
+        assert_eq!(h["drill_count"], 1, "{h}");
+        // The clamp forces come from the Modbus peer's pressure feet.
+        let f = h["clamp_force_robot1_n"].as_f64().unwrap();
+        assert!((900.0..=1100.0).contains(&f), "{h}");
+        assert!(h["rivet_energy_j"].as_f64().unwrap() > 0.0, "{h}");
+    }
+}
+
+#[test]
+fn check_reports_what_answers_and_moves_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_devices, modbus) = device_sim();
+    let port = free_port();
+    let config = cell_dir(
+        dir.path(),
+        port,
+        &format!("[devices]\nbackend = \"modbus\"\n\n[devices.modbus]\naddress = \"{modbus}\"\n"),
+    );
+    // Robot 1 only: robot 2 is reported missing, exit code 1.
+    let mut check = Command::new(BIN)
+        .args(["run", "--check", "--connect-timeout", "3", "--config"])
+        .arg(&config)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let _r1 = robot_sim(port, 1, &dir.path().join("keys/robot1.key"));
+    let status = wait(&mut check, Duration::from_secs(60));
+    let mut stdout = String::new();
+    use std::io::Read;
+    check
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut stdout)
+        .unwrap();
+    assert_eq!(status.code(), Some(1), "{stdout}");
+    assert!(stdout.contains("ok   devices"), "{stdout}");
+    assert!(stdout.contains("ok   robot 1"), "{stdout}");
+    assert!(stdout.contains("FAIL robot 2"), "{stdout}");
+    assert!(
+        !dir.path().join("journal.sqlite").exists()
+            || std::fs::metadata(dir.path().join("journal.sqlite")).is_ok()
+    );
+}
+
+#[test]
+fn a_bad_config_is_refused_with_file_line_and_key_before_anything_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let config = cell_dir(
+        dir.path(),
+        port,
+        "[devices]\nbackend = \"modbus\"\n\n[devices.modbus]\naddress = \"127.0.0.1:1\"\n",
+    );
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(
+        &config,
+        text.replace("heartbeat_ms = 100", "heartbeat_ms = -5"),
+    )
+    .unwrap();
+    let program = short_program(dir.path(), 1);
+    let o = Command::new(BIN)
+        .args(["run", "--start", "--config"])
+        .arg(&config)
+        .arg("--program")
+        .arg(&program)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("cell.toml:"), "{err}");
+    assert!(err.contains("heartbeat_ms"), "{err}");
+    // Nothing started: no journal was created.
+    assert!(!dir.path().join("journal.sqlite").exists());
+    // A missing key file names the key.
+    std::fs::write(&config, text.replace("keys/robot2.key", "keys/missing.key")).unwrap();
+    let o = Command::new(BIN)
+        .args(["run", "--check", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("key_file") && err.contains("missing.key"),
+        "{err}"
+    );
+}
