@@ -166,7 +166,7 @@ pub struct RobotSettings {
     /// Its pre-shared key file (binary robots; `None` for EKI ones).
     pub key_file: Option<PathBuf>,
     /// The controller's IP. For an EKI robot the allowlist entry (required);
-    /// for a binary robot advisory (the key authenticates it).
+    /// for a binary robot, when given, the only IP it may connect from.
     pub controller: Option<IpAddr>,
     /// Its table's path in the file, `robot[0]` or `robot[1]`, for messages.
     pub table: String,
@@ -920,6 +920,9 @@ impl CellConfig {
                         ));
                     }
                     server.keys.insert(r.address, psk);
+                    if let Some(ip) = r.controller {
+                        server.binary_from.insert(r.address, ip);
+                    }
                 }
                 (None, Encoding::Eki) => {
                     if let Some(ip) = r.controller {

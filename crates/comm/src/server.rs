@@ -43,6 +43,9 @@ pub struct ServerConfig {
     pub keys: HashMap<Address, Psk>,
     /// Controller IP -> address code (EKI robots).
     pub eki_allow: HashMap<IpAddr, Address>,
+    /// Address code -> the only IP a binary robot may connect from (robots
+    /// not listed may connect from anywhere, their key authenticates them).
+    pub binary_from: HashMap<Address, IpAddr>,
     /// Heartbeat period.
     pub heartbeat: Duration,
     /// Silent periods after which a robot is lost.
@@ -58,6 +61,7 @@ impl Default for ServerConfig {
         ServerConfig {
             keys: HashMap::new(),
             eki_allow: HashMap::new(),
+            binary_from: HashMap::new(),
             heartbeat: Duration::from_millis(100),
             lost_after_beats: 3,
             handshake_timeout: Duration::from_secs(2),
@@ -624,6 +628,14 @@ async fn handshake(
             let Some(psk) = shared.config.keys.get(&address) else {
                 return Err(format!("unknown address code {address}"));
             };
+            if let Some(ip) = shared.config.binary_from.get(&address)
+                && *ip != peer.ip()
+            {
+                return Err(format!(
+                    "address {address} connects from {}, its controller is {ip}",
+                    peer.ip()
+                ));
+            }
             let server_nonce = auth::nonce().map_err(|e| e.to_string())?;
             conn.send(&Message::Challenge {
                 nonce: server_nonce,

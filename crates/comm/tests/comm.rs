@@ -328,3 +328,42 @@ async fn a_silent_robot_is_lost_within_three_heartbeats_and_may_rejoin() {
     c.abort();
     drop(s);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_binary_robot_from_another_ip_than_its_controller_is_refused_even_with_its_key() {
+    let keys: HashMap<u16, Psk> = [1u16, 2].iter().map(|a| (*a, key(*a as u8))).collect();
+    let config = ServerConfig {
+        keys,
+        heartbeat: Duration::from_millis(50),
+        // Robot 1's controller is 127.0.0.2; the test client comes from 127.0.0.1.
+        binary_from: [(1u16, "127.0.0.2".parse().unwrap())].into_iter().collect(),
+        ..ServerConfig::default()
+    };
+    let cell = Cell::start(
+        TcpListener::bind("127.0.0.1:0").await.unwrap(),
+        None,
+        config,
+    )
+    .unwrap();
+    let a = cell.local_addr();
+    let mut ev = cell.events();
+    let refused = spawn_client(client_config(a, 1, key(1)));
+    assert!(refused.await.unwrap().is_err());
+    let mut reason = None;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
+    while let Ok(Ok(e)) = tokio::time::timeout_at(deadline, ev.recv()).await {
+        if let CellEvent::Refused { reason: r, .. } = e {
+            reason = Some(r);
+            break;
+        }
+    }
+    let reason = reason.unwrap();
+    assert!(reason.contains("its controller is 127.0.0.2"), "{reason}");
+    // Robot 2 has no controller address: its key alone admits it.
+    let good = spawn_client(client_config(a, 2, key(2)));
+    cell.wait_for_robots(&[2], Duration::from_secs(5))
+        .await
+        .unwrap();
+    assert_eq!(cell.robots(), vec![2]);
+    good.abort();
+}

@@ -112,6 +112,8 @@ struct Twin {
     rng: ChaCha8Rng,
     /// base1_from_base2 with both bases at the calibration station.
     base1_from_base2: Isometry3<f64>,
+    /// The pair calibration's full report (per-point residuals included).
+    pair_report: serde_json::Value,
 }
 
 /// The program the demo drills: the panel's datum holes and its first
@@ -294,6 +296,7 @@ fn build_twin(seed: u64, out: &Path) -> Result<Twin, Failure> {
         scanner: LineScanner::default(),
         rng: ChaCha8Rng::seed_from_u64(seed ^ 0xDE40),
         base1_from_base2: s.pair.base1_from_base2,
+        pair_report: calib::report::pair_json(&s.pair),
     })
 }
 
@@ -420,7 +423,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         &program,
         &twin.layout,
         "twin panel",
-        Some(twin_calibration(&out)?),
+        Some(twin.pair_report.clone()),
     ));
     if !args.wait_start {
         hub.command(control::Command::Start, &control::Identity::local())

@@ -71,6 +71,9 @@ enum Command {
     /// Users of the HMI and the OPC UA server: operators and viewers.
     #[command(subcommand)]
     User(user_cmd::UserCommand),
+    /// The OPC UA server's certificate store.
+    #[command(subcommand)]
+    Opcua(user_cmd::OpcuaCommand),
     /// Benchmarks that print measured figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -144,6 +147,7 @@ fn main() -> ExitCode {
         Command::RobotSim(a) => comm_cmd::robot_sim(a),
         Command::Ping(a) => comm_cmd::ping(a),
         Command::User(c) => user_cmd::run(c),
+        Command::Opcua(c) => user_cmd::opcua(c),
         Command::Bench(b) => bench::run(b),
     };
     match result {

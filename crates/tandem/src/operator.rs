@@ -151,6 +151,7 @@ fn random_password() -> Result<String, Failure> {
 #[derive(Default)]
 pub struct Servers {
     tasks: Vec<tokio::task::JoinHandle<()>>,
+    ua: Option<ua::UaServer>,
 }
 
 impl Drop for Servers {
@@ -158,20 +159,51 @@ impl Drop for Servers {
         for t in &self.tasks {
             t.abort();
         }
+        if let Some(ua) = self.ua.take() {
+            ua.shutdown();
+        }
     }
 }
 
 /// Starts the HMI and the OPC UA server asked for, on `hub`.
 pub async fn start(args: &OperatorArgs, hub: &Hub, out: &Path) -> Result<Servers, Failure> {
-    let servers = Servers::default();
+    let mut servers = Servers::default();
     if !args.any() {
         return Ok(servers);
     }
     let users = Arc::new(users(args, out)?);
-    let _ = (users, hub);
-    Err(Failure::input(
-        "--hmi and --opcua are not built yet (the HMI and OPC UA are unfinished)",
-    ))
+    if let Some(addr) = args.hmi {
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .map_err(|e| Failure::input(format!("--hmi {addr}: {e}")))?;
+        let local = listener.local_addr().map_err(Failure::other)?;
+        let config = hmi::HmiConfig {
+            hub: hub.clone(),
+            users: users.clone(),
+            journal: Some(out.join("journal.sqlite")),
+        };
+        servers.tasks.push(tokio::spawn(async move {
+            if let Err(e) = hmi::serve(listener, config).await {
+                eprintln!("tandem: the HMI stopped: {e}");
+            }
+        }));
+        eprintln!("HMI: http://{local}/");
+    }
+    if let Some(addr) = args.opcua {
+        let server = ua::start(ua::UaConfig {
+            addr,
+            hub: hub.clone(),
+            users: users.clone(),
+            pki_dir: args.pki.clone().unwrap_or_else(|| out.join("pki")),
+            anonymous_read: true,
+            trust_client_certs: args.opcua_trust_clients,
+        })
+        .await
+        .map_err(|e| Failure::input(format!("--opcua {addr}: {e}")))?;
+        eprintln!("OPC UA: {}", server.endpoint_url());
+        servers.ua = Some(server);
+    }
+    Ok(servers)
 }
 
 /// Keeps the robots' connection state in the hub from the cell's events.

@@ -1,4 +1,5 @@
-//! `tandem user`: the users file of the HMI and the OPC UA server.
+//! `tandem user`: the users file of the HMI and the OPC UA server;
+//! `tandem opcua trust`: the OPC UA server's trusted client certificates.
 
 use std::io::BufRead;
 use std::path::PathBuf;
@@ -105,6 +106,37 @@ pub fn run(cmd: UserCommand) -> Result<(), Failure> {
             for u in users.users() {
                 outln!("{}\t{}", u.name, u.role.as_str());
             }
+        }
+    }
+    Ok(())
+}
+
+/// `tandem opcua ...`: the OPC UA server's certificate store.
+#[derive(Debug, Subcommand)]
+pub enum OpcuaCommand {
+    /// Trust a plant client's certificate (.der or .pem): it is filed in
+    /// `PKI/trusted/` and removed from `PKI/rejected/`; it takes effect at the
+    /// client's next connection.
+    Trust(TrustArgs),
+}
+
+/// `tandem opcua trust`.
+#[derive(Debug, Args)]
+pub struct TrustArgs {
+    /// The server's certificate folder (the cell config's `pki`).
+    #[arg(long)]
+    pki: PathBuf,
+    /// The client's certificate.
+    certificate: PathBuf,
+}
+
+/// Runs `tandem opcua ...`.
+pub fn opcua(cmd: OpcuaCommand) -> Result<(), Failure> {
+    match cmd {
+        OpcuaCommand::Trust(a) => {
+            let path =
+                ua::trust_client_certificate(&a.pki, &a.certificate).map_err(Failure::input)?;
+            outln!("trusted: {}", path.display());
         }
     }
     Ok(())

@@ -1,0 +1,708 @@
+// Tandem cell HMI: the live views and the operator commands.
+// Plain JavaScript, no build step. Data is only ever written with
+// textContent / setAttribute, never as HTML.
+'use strict';
+
+const SVG = 'http://www.w3.org/2000/svg';
+const STATUSES = ['planned', 'active', 'done', 'needs_inspection', 'skipped', 'reference'];
+const STATUS_TEXT = {
+  planned: 'planned', active: 'active', done: 'done',
+  needs_inspection: 'needs inspection', skipped: 'skipped', reference: 'reference',
+};
+// Which commands apply in which state (the hub's state machine).
+const ALLOWED = {
+  start: ['idle'],
+  hold: ['running'],
+  resume: ['held', 'holding'],
+  abort: ['idle', 'running', 'holding', 'held'],
+};
+const ROBOT_COLOURS = { 1: '#1f6fd1', 2: '#d9730d' };
+
+const hmi = {
+  snap: null,       // the merged snapshot
+  me: null,         // {user, role} or null
+  holeNodes: [],    // the hole map's circles, in the order of snap.holes
+  cellHoleNodes: [],
+  journalRows: [],
+  journalTimer: null,
+  journalError: '',
+};
+
+function $(id) { return document.getElementById(id); }
+
+// A broken page must say so: script errors and anything the
+// Content-Security-Policy blocked are shown in a banner.
+hmi.errors = [];
+function pageError(text) {
+  hmi.errors.push(text);
+  const e = $('page-error');
+  if (e) { e.textContent = 'page error: ' + text; e.hidden = false; }
+}
+window.addEventListener('error', (ev) => pageError(ev.message || String(ev)));
+window.addEventListener('unhandledrejection', (ev) => pageError(String(ev.reason)));
+document.addEventListener('securitypolicyviolation', (ev) =>
+  pageError(`blocked by the Content-Security-Policy: ${ev.violatedDirective} ${ev.blockedURI}`));
+
+function el(tag, attrs, text) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs || {})) e.setAttribute(k, v);
+  if (text !== undefined && text !== null) e.textContent = String(text);
+  return e;
+}
+
+function svg(tag, attrs, text) {
+  const e = document.createElementNS(SVG, tag);
+  for (const [k, v] of Object.entries(attrs || {})) e.setAttribute(k, String(v));
+  if (text !== undefined && text !== null) e.textContent = String(text);
+  return e;
+}
+
+function clear(node) { while (node.firstChild) node.removeChild(node.firstChild); }
+
+function fmt(v, digits) {
+  if (v === null || v === undefined) return '';
+  if (typeof v === 'number') return Number.isInteger(v) ? String(v) : v.toFixed(digits === undefined ? 3 : digits);
+  return String(v);
+}
+
+function timeText(us) {
+  if (!us) return '';
+  const d = new Date(us / 1000);
+  return d.toLocaleTimeString([], { hour12: false }) + '.' + String(d.getMilliseconds()).padStart(3, '0');
+}
+
+// ---------------------------------------------------------------- live feed
+
+function connect() {
+  const scheme = location.protocol === 'https:' ? 'wss://' : 'ws://';
+  const ws = new WebSocket(scheme + location.host + '/ws');
+  ws.onopen = () => setLink(true);
+  ws.onmessage = (ev) => {
+    let msg;
+    try { msg = JSON.parse(ev.data); } catch (e) { return; }
+    onMessage(msg);
+  };
+  ws.onclose = () => {
+    setLink(false);
+    setTimeout(connect, 1000);
+  };
+}
+
+function setLink(up) {
+  const l = $('link');
+  l.textContent = up ? 'live' : 'offline';
+  l.className = 'lamp ' + (up ? 'ok' : 'off');
+}
+
+function onMessage(msg) {
+  const type = msg.type;
+  delete msg.type;
+  if (type === 'snapshot' || hmi.snap === null) {
+    hmi.snap = msg;
+    buildHoleMap();
+    render(Object.keys(msg));
+  } else if (type === 'update') {
+    Object.assign(hmi.snap, msg);
+    render(Object.keys(msg));
+  }
+}
+
+// Re-draws what the changed keys touch.
+function render(keys) {
+  const k = new Set(keys);
+  const any = (...names) => names.some((n) => k.has(n));
+  renderHeader();
+  if (any('hole_status', 'current_hole', 'holes')) renderHoles();
+  if (any('robots', 'rails', 'panel_origin_mm', 'holes', 'hole_status')) renderCell();
+  if (any('robots')) renderRobots();
+  if (any('response_ms')) renderResponse();
+  if (any('calibration')) renderCalibration();
+  if (any('state', 'counts', 'current_hole', 'holes')) scheduleJournal();
+  if (any('state')) loadAudit();
+}
+
+// ---------------------------------------------------------------- header
+
+function renderHeader() {
+  const s = hmi.snap;
+  const st = $('state');
+  st.textContent = s.state;
+  st.className = 'state state-' + s.state;
+  $('message').textContent = s.message || '';
+  $('program').textContent = s.program || (s.program_loaded ? '(unnamed)' : 'none loaded');
+  $('current-hole').textContent = s.current_hole || '–';
+  $('current-step').textContent = s.current_step || '–';
+  const c = s.counts || {};
+  $('counts').textContent = `${c.done || 0} / ${c.total || 0} done · ${c.needs_inspection || 0} to inspect · ${c.skipped || 0} skipped`;
+  lamp('estop', s.emergency_stop, 'alarm');
+  lamp('pstop', s.protective_stop, 'warn');
+  $('mode').textContent = s.operational_mode || '';
+  $('seq').textContent = `seq ${s.seq} · changed ${timeText(s.changed_at_us)}`;
+  renderButtons();
+}
+
+function lamp(id, on, cls) {
+  $(id).className = 'lamp ' + (on ? cls : 'off');
+}
+
+function renderButtons() {
+  const operator = hmi.me && hmi.me.role === 'operator';
+  const state = hmi.snap ? hmi.snap.state : null;
+  for (const b of document.querySelectorAll('button.cmd')) {
+    const cmd = b.dataset.command;
+    const applies = state !== null && ALLOWED[cmd].includes(state);
+    b.disabled = !(operator && applies);
+    b.title = !hmi.me ? 'log in as an operator to command the cell'
+      : !operator ? `${hmi.me.user} is a viewer: commands need the operator role`
+        : applies ? '' : `not while the cell is ${state}`;
+  }
+}
+
+// ---------------------------------------------------------------- hole map
+
+function extent(points) {
+  let minX = Infinity, minY = Infinity, maxX = -Infinity, maxY = -Infinity;
+  for (const [x, y] of points) {
+    minX = Math.min(minX, x); maxX = Math.max(maxX, x);
+    minY = Math.min(minY, y); maxY = Math.max(maxY, y);
+  }
+  if (!isFinite(minX)) return null;
+  return { minX, minY, maxX, maxY, w: maxX - minX, h: maxY - minY };
+}
+
+// The two panel axes the holes spread over most (a panel standing between
+// the rails spreads over y and z), widest first: the map's right and up.
+function mapAxes(holes) {
+  const range = [0, 1, 2].map((a) => {
+    let lo = Infinity, hi = -Infinity;
+    for (const h of holes) { lo = Math.min(lo, h.position_mm[a]); hi = Math.max(hi, h.position_mm[a]); }
+    return isFinite(lo) ? hi - lo : 0;
+  });
+  const order = [0, 1, 2].sort((a, b) => (range[b] - range[a]) || (a - b));
+  return order[1] === undefined ? [0, 1] : [order[0], order[1]];
+}
+
+// The marks' radius and the closest distance between two holes.
+function holeSpacing(pts, box) {
+  const size = Math.max(box.w, box.h, 1);
+  let min = Infinity;
+  if (pts.length > 1 && pts.length <= 600) {
+    for (let i = 0; i < pts.length; i++) {
+      for (let j = i + 1; j < pts.length; j++) {
+        const d = Math.hypot(pts[i][0] - pts[j][0], pts[i][1] - pts[j][1]);
+        if (d > 0 && d < min) min = d;
+      }
+    }
+  }
+  const r = isFinite(min) ? Math.min(size * 0.03, min * 0.32) : size * 0.012;
+  return { r: Math.max(r, size * 0.002), min: isFinite(min) ? min : size };
+}
+
+function statusOf(i) {
+  const s = hmi.snap;
+  const st = (s.hole_status || [])[i];
+  if (st) return st;
+  const h = s.holes[i];
+  return h && h.reference ? 'reference' : 'planned';
+}
+
+function buildHoleMap() {
+  const map = $('hole-map');
+  clear(map);
+  hmi.holeNodes = [];
+  const holes = hmi.snap.holes || [];
+  const [ax, ay] = mapAxes(holes);
+  const pts = holes.map((h) => [h.position_mm[ax], h.position_mm[ay]]);
+  const box = extent(pts);
+  if (!box) {
+    map.setAttribute('viewBox', '0 0 400 120');
+    map.appendChild(svg('text', { x: 200, y: 60, class: 'empty', 'text-anchor': 'middle' }, 'no program loaded'));
+    return;
+  }
+  const { r, min } = holeSpacing(pts, box);
+  const pad = r * 4;
+  $('hole-axes').textContent = `panel frame: ${'xyz'[ax]} to the right, ${'xyz'[ay]} up`;
+  map.setAttribute('viewBox', `${box.minX - pad} ${-box.maxY - pad} ${box.w + 2 * pad} ${box.h + 2 * pad}`);
+  map.setAttribute('preserveAspectRatio', 'xMidYMid meet');
+  map.appendChild(svg('rect', {
+    x: box.minX - pad / 2, y: -box.maxY - pad / 2, width: box.w + pad, height: box.h + pad,
+    class: 'panel-outline', rx: r,
+  }));
+  // Ids where they fit side by side; else only the current hole's.
+  const font = r * 1.1;
+  const longest = holes.reduce((n, h) => Math.max(n, h.id.length), 0);
+  const fits = holes.length <= 120 && longest * 0.62 * font <= min * 0.9;
+  holes.forEach((h, i) => {
+    const g = svg('g', { class: 'hole', 'data-id': h.id, 'data-index': i });
+    const [x, y] = pts[i];
+    let shape;
+    if (h.reference) {
+      shape = svg('rect', { x: x - r, y: -y - r, width: 2 * r, height: 2 * r, transform: `rotate(45 ${x} ${-y})` });
+    } else {
+      shape = svg('circle', { cx: x, cy: -y, r });
+    }
+    shape.setAttribute('class', 'mark');
+    g.appendChild(shape);
+    g.appendChild(svg('circle', { cx: x, cy: -y, r: r * 1.7, class: 'ring' }));
+    const tip = svg('title', {}, `${h.id} (side ${h.side})`);
+    g.appendChild(tip);
+    g.appendChild(svg('text', { x, y: -y - r * 1.9, class: 'hole-label' + (fits ? '' : ' optional'), 'font-size': font, 'text-anchor': 'middle' }, h.id));
+    map.appendChild(g);
+    hmi.holeNodes.push({ g, tip, h });
+  });
+  buildLegend();
+}
+
+function buildLegend() {
+  const legend = $('hole-legend');
+  clear(legend);
+  for (const st of STATUSES) {
+    const item = el('span', { class: 'legend-item' });
+    const sw = el('span', { class: 'swatch status-' + st });
+    item.appendChild(sw);
+    item.appendChild(el('span', { 'data-status': st }, STATUS_TEXT[st]));
+    legend.appendChild(item);
+  }
+}
+
+function renderHoles() {
+  const s = hmi.snap;
+  hmi.holeNodes.forEach(({ g, tip, h }, i) => {
+    const st = statusOf(i);
+    g.setAttribute('class', 'hole status-' + st + (s.current_hole === h.id ? ' current' : ''));
+    g.setAttribute('data-status', st);
+    tip.textContent = `${h.id} (side ${h.side}): ${STATUS_TEXT[st] || st}`
+      + (s.current_hole === h.id && s.current_step ? `, step ${s.current_step}` : '');
+  });
+  const counts = {};
+  hmi.holeNodes.forEach((_, i) => { const st = statusOf(i); counts[st] = (counts[st] || 0) + 1; });
+  for (const span of document.querySelectorAll('#hole-legend [data-status]')) {
+    const st = span.dataset.status;
+    span.textContent = `${STATUS_TEXT[st]} ${counts[st] || 0}`;
+  }
+}
+
+// ---------------------------------------------------------------- cell view
+
+function renderCell() {
+  const s = hmi.snap;
+  const map = $('cell-map');
+  clear(map);
+  // Drawn in pixels (the world is metres wide, the labels must stay legible).
+  const W = Math.max(map.clientWidth, 200), H = Math.max(map.clientHeight, 150);
+  map.setAttribute('viewBox', `0 0 ${W} ${H}`);
+  const rails = s.rails || [];
+  const holes = s.holes || [];
+  const origin = s.panel_origin_mm || [0, 0];
+  if (rails.length === 0) {
+    map.appendChild(svg('text', { x: W / 2, y: H / 2, class: 'empty', 'text-anchor': 'middle' }, 'no rail data yet'));
+    return;
+  }
+  // Seen from above, turned so that the rails run left to right (the
+  // drawing's long side): world (x, y) turned by minus the first rail's angle.
+  const theta = Math.atan2(rails[0].direction[1], rails[0].direction[0]);
+  const c = Math.cos(-theta), sn = Math.sin(-theta);
+  const turn = ([x, y]) => [x * c - y * sn, x * sn + y * c];
+  const railEnds = rails.map((r) => [r.origin_mm, [r.origin_mm[0] + r.direction[0] * r.length_mm, r.origin_mm[1] + r.direction[1] * r.length_mm]].map(turn));
+  const holePts = holes.map((h) => turn([h.position_mm[0] + origin[0], h.position_mm[1] + origin[1]]));
+  const panelBox = extent(holePts);
+  const box = extent(railEnds.flat().concat(holePts));
+  const margin = 48;
+  const k = Math.min((W - 2 * margin) / Math.max(box.w, 1), (H - 2 * margin) / Math.max(box.h, 1));
+  const cx = (box.minX + box.maxX) / 2, cy = (box.minY + box.maxY) / 2;
+  const px = (x) => W / 2 + (x - cx) * k;
+  const py = (y) => H / 2 - (y - cy) * k;
+  const mid = py(cy);
+  if (panelBox) {
+    const m = 6;
+    map.appendChild(svg('rect', {
+      x: px(panelBox.minX) - m, y: py(panelBox.maxY) - m,
+      width: panelBox.w * k + 2 * m, height: panelBox.h * k + 2 * m, class: 'cell-panel',
+    }));
+    holes.forEach((h, i) => {
+      map.appendChild(svg('circle', { cx: px(holePts[i][0]), cy: py(holePts[i][1]), r: 2.5, class: 'cell-hole status-' + statusOf(i) }));
+    });
+    map.appendChild(svg('text', { x: px(panelBox.maxX) + m + 4, y: py(panelBox.minY) + m, class: 'cell-label muted' }, 'panel'));
+  }
+  rails.forEach((r, i) => {
+    const [[ox, oy], [ex, ey]] = railEnds[i];
+    map.appendChild(svg('line', { x1: px(ox), y1: py(oy), x2: px(ex), y2: py(ey), class: 'rail' }));
+    // Labels on the side away from the panel.
+    const outward = py(oy) <= mid ? -1 : 1;
+    map.appendChild(svg('text', { x: Math.min(px(ox), px(ex)), y: py(oy) + outward * 16 + 4, class: 'cell-label muted' },
+      `rail ${i + 1} · ${(r.length_mm / 1000).toFixed(1)} m`));
+    const robot = (s.robots || [])[i];
+    if (!robot) return;
+    const e1 = Math.min(Math.max(robot.e1_mm, 0), r.length_mm);
+    const [wx, wy] = turn([r.origin_mm[0] + r.direction[0] * e1, r.origin_mm[1] + r.direction[1] * e1]);
+    const rx = px(wx), ry = py(wy);
+    const colour = ROBOT_COLOURS[robot.address] || '#555';
+    const g = svg('g', { class: 'robot' + (robot.connected ? '' : ' disconnected') + (robot.moving ? ' moving' : ''), 'data-address': robot.address });
+    g.appendChild(svg('circle', { cx: rx, cy: ry, r: 13, fill: colour, class: 'robot-base' }));
+    g.appendChild(svg('text', { x: rx, y: ry + 5, 'text-anchor': 'middle', class: 'robot-id' }, robot.address));
+    const role = robot.role ? ` ${robot.role}` : '';
+    g.appendChild(svg('text', { x: rx, y: ry + outward * 22 + (outward > 0 ? 10 : 0), 'text-anchor': 'middle', class: 'cell-label' },
+      `robot ${robot.address}${role} · E1 ${robot.e1_mm.toFixed(0)} mm`));
+    g.appendChild(svg('title', {}, `robot ${robot.address}: ${robot.connected ? 'connected' : 'not connected'}${role}, E1 ${robot.e1_mm.toFixed(1)} mm`));
+    map.appendChild(g);
+  });
+}
+
+// ---------------------------------------------------------------- robots
+
+function renderRobots() {
+  const body = $('robots').tBodies[0];
+  clear(body);
+  for (const r of hmi.snap.robots || []) {
+    const tr = el('tr', { 'data-address': r.address });
+    tr.appendChild(el('td', {}, `robot ${r.address}`));
+    tr.appendChild(el('td', { class: r.connected ? 'ok' : 'bad' }, r.connected ? 'connected' : 'not connected'));
+    tr.appendChild(el('td', {}, r.role || '–'));
+    tr.appendChild(el('td', { class: 'num' }, r.e1_mm.toFixed(1)));
+    for (const a of r.joints_deg) tr.appendChild(el('td', { class: 'num' }, a.toFixed(2)));
+    tr.appendChild(el('td', {}, r.moving ? 'moving' : 'still'));
+    tr.appendChild(el('td', { class: 'num' }, `${Math.round(r.speed_override * 100)} %`));
+    tr.appendChild(el('td', { class: 'status-text' }, r.status || ''));
+    body.appendChild(tr);
+  }
+}
+
+// ---------------------------------------------------------------- charts
+
+function niceStep(range, ticks) {
+  const raw = range / Math.max(ticks, 1);
+  const mag = Math.pow(10, Math.floor(Math.log10(raw)));
+  const n = raw / mag;
+  return (n < 1.5 ? 1 : n < 3 ? 2 : n < 7 ? 5 : 10) * mag;
+}
+
+// Axes of a chart W x H in px with margins; returns the plot box.
+function axes(node, W, H, yMax, yLabel, xLabel, right) {
+  node.setAttribute('viewBox', `0 0 ${W} ${H}`);
+  const m = { l: 52, r: right || 12, t: 12, b: 40 };
+  const box = { x0: m.l, y0: m.t, x1: W - m.r, y1: H - m.b };
+  const step = niceStep(yMax, 5);
+  for (let v = 0; v <= yMax + 1e-9; v += step) {
+    const y = box.y1 - (v / yMax) * (box.y1 - box.y0);
+    node.appendChild(svg('line', { x1: box.x0, x2: box.x1, y1: y, y2: y, class: 'gridline' }));
+    node.appendChild(svg('text', { x: box.x0 - 6, y: y + 4, 'text-anchor': 'end', class: 'tick' }, fmt(v, step < 1 ? 2 : 0)));
+  }
+  node.appendChild(svg('line', { x1: box.x0, x2: box.x0, y1: box.y0, y2: box.y1, class: 'axis' }));
+  node.appendChild(svg('line', { x1: box.x0, x2: box.x1, y1: box.y1, y2: box.y1, class: 'axis' }));
+  node.appendChild(svg('text', { x: 14, y: (box.y0 + box.y1) / 2, transform: `rotate(-90 14 ${(box.y0 + box.y1) / 2})`, 'text-anchor': 'middle', class: 'axis-label' }, yLabel));
+  if (xLabel) node.appendChild(svg('text', { x: (box.x0 + box.x1) / 2, y: H - 6, 'text-anchor': 'middle', class: 'axis-label' }, xLabel));
+  return box;
+}
+
+function percentile(sorted, p) {
+  if (sorted.length === 0) return NaN;
+  const i = Math.min(sorted.length - 1, Math.max(0, Math.ceil(p * sorted.length) - 1));
+  return sorted[i];
+}
+
+function renderResponse() {
+  const node = $('response-chart');
+  clear(node);
+  const samples = hmi.snap.response_ms || [];
+  const byRobot = new Map();
+  for (const [addr, ms] of samples) {
+    if (typeof ms !== 'number' || !isFinite(ms)) continue;
+    if (!byRobot.has(addr)) byRobot.set(addr, []);
+    byRobot.get(addr).push(ms);
+  }
+  const W = 640, H = 260;
+  const stats = $('response-stats');
+  clear(stats);
+  if (byRobot.size === 0) {
+    node.setAttribute('viewBox', `0 0 ${W} ${H}`);
+    node.appendChild(svg('text', { x: W / 2, y: H / 2, 'text-anchor': 'middle', class: 'empty' }, 'no commands answered yet'));
+    return;
+  }
+  let yMax = 0, n = 0;
+  for (const v of byRobot.values()) { n = Math.max(n, v.length); for (const x of v) yMax = Math.max(yMax, x); }
+  yMax = yMax > 0 ? yMax * 1.1 : 1;
+  const box = axes(node, W, H, yMax, 'response time (ms)', 'command');
+  const sx = (i) => box.x0 + (n <= 1 ? 0.5 : i / (n - 1)) * (box.x1 - box.x0);
+  const sy = (v) => box.y1 - (v / yMax) * (box.y1 - box.y0);
+  const step = niceStep(Math.max(n - 1, 1), 6);
+  for (let i = 0; i < n; i += step) {
+    node.appendChild(svg('text', { x: sx(i), y: box.y1 + 16, 'text-anchor': 'middle', class: 'tick' }, i + 1));
+  }
+  for (const [addr, values] of [...byRobot.entries()].sort((a, b) => a[0] - b[0])) {
+    const colour = ROBOT_COLOURS[addr] || '#555';
+    const d = values.map((v, i) => `${i === 0 ? 'M' : 'L'}${sx(i).toFixed(1)},${sy(v).toFixed(1)}`).join(' ');
+    node.appendChild(svg('path', { d, class: 'series', stroke: colour, 'data-robot': addr }));
+    if (values.length <= 200) {
+      values.forEach((v, i) => node.appendChild(svg('circle', { cx: sx(i), cy: sy(v), r: 2, fill: colour })));
+    }
+    const sorted = [...values].sort((a, b) => a - b);
+    const mean = values.reduce((a, b) => a + b, 0) / values.length;
+    const item = el('span', { class: 'stat', 'data-robot': addr });
+    const sw = el('span', { class: 'swatch' });
+    sw.style.background = colour;
+    item.appendChild(sw);
+    item.appendChild(document.createTextNode(
+      `robot ${addr}: ${values.length} commands, mean ${mean.toFixed(2)} ms, p99 ${percentile(sorted, 0.99).toFixed(2)} ms, max ${sorted[sorted.length - 1].toFixed(2)} ms`));
+    stats.appendChild(item);
+  }
+}
+
+function drawResiduals(node, W, H, cal, res) {
+  let yMax = 0;
+  for (const p of res) yMax = Math.max(yMax, p.error_mm || 0);
+  if (typeof cal.rms_mm === 'number') yMax = Math.max(yMax, cal.rms_mm);
+  yMax = yMax > 0 ? yMax * 1.15 : 0.1;
+  const box = axes(node, W, H, yMax, 'residual (mm)', null, 96);
+  const slot = (box.x1 - box.x0) / Math.max(res.length, 1);
+  res.forEach((p, i) => {
+    const v = p.error_mm || 0;
+    const x = box.x0 + i * slot + slot * 0.15;
+    const y = box.y1 - (v / yMax) * (box.y1 - box.y0);
+    const bar = svg('rect', { x, y, width: slot * 0.7, height: box.y1 - y, class: 'bar' + (p.outlier ? ' outlier' : ''), 'data-point': p.name });
+    bar.appendChild(svg('title', {}, `${p.name}: ${fmt(v, 4)} mm (dx ${fmt(p.dx_mm, 4)}, dy ${fmt(p.dy_mm, 4)}, dz ${fmt(p.dz_mm, 4)})${p.outlier ? ', outlier' : ''}`));
+    node.appendChild(bar);
+    if (res.length <= 30) {
+      const cx = x + slot * 0.35;
+      node.appendChild(svg('text', { x: cx, y: box.y1 + 14, 'text-anchor': 'end', transform: `rotate(-35 ${cx} ${box.y1 + 14})`, class: 'tick' }, p.name));
+    }
+  });
+  if (typeof cal.rms_mm === 'number') {
+    const y = box.y1 - (cal.rms_mm / yMax) * (box.y1 - box.y0);
+    node.appendChild(svg('line', { x1: box.x0, x2: box.x1, y1: y, y2: y, class: 'rms-line' }));
+    node.appendChild(svg('text', { x: box.x1 + 6, y: y - 3, class: 'rms-label' }, 'RMS'));
+    node.appendChild(svg('text', { x: box.x1 + 6, y: y + 12, class: 'rms-label' }, `${fmt(cal.rms_mm, 4)} mm`));
+  }
+}
+
+function renderCalibration() {
+  const node = $('calibration-chart');
+  clear(node);
+  const dl = $('calibration-numbers');
+  clear(dl);
+  const warnings = $('calibration-warnings');
+  clear(warnings);
+  const cal = hmi.snap.calibration;
+  const W = 640, H = 260;
+  node.setAttribute('viewBox', `0 0 ${W} ${H}`);
+  if (!cal || typeof cal !== 'object') {
+    node.appendChild(svg('text', { x: W / 2, y: H / 2, 'text-anchor': 'middle', class: 'empty' }, 'no calibration report'));
+    return;
+  }
+  // The full `calib pair` report has a residual per point; a calibration
+  // file's summary has only the figures.
+  const res = Array.isArray(cal.residuals) ? cal.residuals : [];
+  if (res.length === 0) {
+    node.appendChild(svg('text', { x: W / 2, y: H / 2, 'text-anchor': 'middle', class: 'empty' },
+      'this report has no per-point residuals'));
+  } else {
+    drawResiduals(node, W, H, cal, res);
+  }
+  const pe = cal.predicted_error_mm || {};
+  const sig = cal.point_sigma_mm || {};
+  const mm = (v) => (typeof v === 'number' ? `${fmt(v, 4)} mm` : null);
+  const rows = [
+    ['common points', res.length || cal.points],
+    ['RMS', mm(cal.rms_mm)],
+    ['max', mm(cal.max_mm)],
+    ['predicted error at the points\u2019 centroid', mm(pe.centroid)],
+    ['predicted error, worst workspace corner', mm(pe.workspace_worst)],
+    ['point noise used', mm(sig.used)],
+  ];
+  if (Array.isArray(cal.outliers) && cal.outliers.length) rows.push(['outliers', cal.outliers.join(', ')]);
+  for (const [k, v] of rows) {
+    if (v === null || v === undefined) continue;
+    dl.appendChild(el('dt', {}, k));
+    dl.appendChild(el('dd', { 'data-key': k }, v));
+  }
+  for (const w of cal.warnings || []) warnings.appendChild(el('li', {}, w));
+}
+
+// ---------------------------------------------------------------- journal
+
+function scheduleJournal() {
+  if (hmi.journalTimer !== null) return;
+  hmi.journalTimer = setTimeout(() => { hmi.journalTimer = null; loadJournal(); }, 400);
+}
+
+async function loadJournal() {
+  try {
+    const res = await fetch('/api/journal', { credentials: 'same-origin' });
+    const body = await res.json();
+    if (res.ok && Array.isArray(body)) {
+      hmi.journalRows = body;
+      hmi.journalError = '';
+    } else {
+      hmi.journalRows = [];
+      hmi.journalError = body.error || `HTTP ${res.status}`;
+    }
+  } catch (e) {
+    hmi.journalError = 'journal unavailable: ' + e;
+  }
+  renderJournal();
+}
+
+// The journal's columns in table order (the CSV header); keys the page
+// does not know are appended.
+const JOURNAL_COLUMNS = ['id', 'seq', 'state', 'master', 'e1_robot1_mm', 'e1_robot2_mm',
+  'corrected_x', 'corrected_y', 'corrected_z', 'normal_x', 'normal_y', 'normal_z',
+  'normal_deviation_deg', 'clamp_force_robot1_n', 'clamp_force_robot2_n', 'stack_mm',
+  'drill_depth_mm', 'countersink_depth_mm', 'fastener', 'rivet_energy_j', 'result',
+  'drill_count', 'started_at', 'finished_at', 'tool_serial', 'head_serial'];
+const JOURNAL_DIGITS = { normal_x: 4, normal_y: 4, normal_z: 4, normal_deviation_deg: 3 };
+
+function renderJournal() {
+  const table = $('journal-table');
+  const head = table.tHead;
+  const body = table.tBodies[0];
+  clear(head); clear(body);
+  const rows = hmi.journalRows;
+  if (rows.length === 0) {
+    $('journal-status').textContent = hmi.journalError || 'no holes in the journal';
+    return;
+  }
+  const keys = Object.keys(rows[0]);
+  const cols = JOURNAL_COLUMNS.filter((c) => keys.includes(c)).concat(keys.filter((c) => !JOURNAL_COLUMNS.includes(c)));
+  const tr = el('tr');
+  for (const c of cols) tr.appendChild(el('th', {}, c));
+  head.appendChild(tr);
+  const filter = $('journal-filter').value.trim().toLowerCase();
+  let shown = 0;
+  for (const r of rows) {
+    const cells = cols.map((c) => fmt(r[c], JOURNAL_DIGITS[c] === undefined ? 2 : JOURNAL_DIGITS[c]));
+    if (filter && !cells.some((t) => t.toLowerCase().includes(filter))) continue;
+    const row = el('tr', { 'data-id': r.id, class: 'state-' + r.state });
+    cells.forEach((t, i) => row.appendChild(el('td', { class: typeof r[cols[i]] === 'number' ? 'num' : '' }, t)));
+    body.appendChild(row);
+    shown++;
+  }
+  $('journal-status').textContent = filter ? `${shown} of ${rows.length} holes` : `${rows.length} holes`;
+}
+
+// ---------------------------------------------------------------- audit
+
+async function loadAudit() {
+  try {
+    const res = await fetch('/api/audit', { credentials: 'same-origin' });
+    if (!res.ok) return;
+    renderAudit(await res.json());
+  } catch (e) {
+    // The live feed shows the link state; the next refresh retries.
+  }
+}
+
+function renderAudit(entries) {
+  const body = $('audit-table').tBodies[0];
+  clear(body);
+  for (const a of [...entries].reverse()) {
+    const tr = el('tr', { class: a.accepted ? 'accepted' : 'refused' });
+    tr.appendChild(el('td', {}, timeText(a.at_us)));
+    tr.appendChild(el('td', {}, a.channel));
+    tr.appendChild(el('td', {}, a.user || '(anonymous)'));
+    tr.appendChild(el('td', {}, a.role));
+    tr.appendChild(el('td', {}, a.command));
+    tr.appendChild(el('td', {}, a.accepted ? 'accepted' : 'refused'));
+    tr.appendChild(el('td', {}, a.outcome));
+    body.appendChild(tr);
+  }
+}
+
+// ---------------------------------------------------------------- session and commands
+
+async function postJson(path, body) {
+  const res = await fetch(path, {
+    method: 'POST',
+    credentials: 'same-origin',
+    headers: { 'Content-Type': 'application/json' },
+    body: JSON.stringify(body),
+  });
+  let data = {};
+  try { data = await res.json(); } catch (e) { data = { error: `HTTP ${res.status}` }; }
+  return { ok: res.ok, status: res.status, data };
+}
+
+async function loadMe() {
+  try {
+    const res = await fetch('/api/me', { credentials: 'same-origin' });
+    setMe(res.ok ? await res.json() : null);
+  } catch (e) {
+    setMe(null);
+  }
+}
+
+function setMe(me) {
+  hmi.me = me;
+  $('login-form').hidden = !!me;
+  $('who-box').hidden = !me;
+  $('who').textContent = me ? `${me.user} · ${me.role}` : '';
+  renderButtons();
+}
+
+async function login(ev) {
+  ev.preventDefault();
+  const err = $('login-error');
+  err.textContent = '';
+  const user = $('login-user').value;
+  const password = $('login-password').value;
+  const button = $('login-button');
+  button.disabled = true;
+  try {
+    const r = await postJson('/api/login', { user, password });
+    if (r.ok) {
+      $('login-password').value = '';
+      setMe(r.data);
+    } else {
+      err.textContent = r.data.error || `login failed (HTTP ${r.status})`;
+    }
+  } catch (e) {
+    err.textContent = 'login failed: ' + e;
+  } finally {
+    button.disabled = false;
+  }
+}
+
+async function logout() {
+  try { await postJson('/api/logout', {}); } catch (e) { /* the session ends server-side anyway */ }
+  setMe(null);
+  $('command-result').textContent = '';
+}
+
+async function sendCommand(cmd) {
+  const out = $('command-result');
+  out.textContent = `${cmd}…`;
+  out.className = '';
+  try {
+    const r = await postJson('/api/command', { command: cmd });
+    if (r.ok) {
+      out.textContent = `${cmd} accepted: the cell is ${r.data.state}`;
+      out.className = 'ok';
+    } else {
+      out.textContent = r.data.error || `${cmd} refused (HTTP ${r.status})`;
+      out.className = 'refused';
+      if (r.status === 401) setMe(null);
+    }
+  } catch (e) {
+    out.textContent = `${cmd} not sent: ${e}`;
+    out.className = 'refused';
+  }
+  loadAudit();
+}
+
+function init() {
+  $('login-form').addEventListener('submit', login);
+  $('logout-button').addEventListener('click', logout);
+  for (const b of document.querySelectorAll('button.cmd')) {
+    b.addEventListener('click', () => sendCommand(b.dataset.command));
+  }
+  $('journal-filter').addEventListener('input', renderJournal);
+  $('journal-refresh').addEventListener('click', loadJournal);
+  buildLegend();
+  loadMe();
+  loadJournal();
+  loadAudit();
+  // Commands from other channels (OPC UA, the console) are not in the feed.
+  setInterval(loadAudit, 5000);
+  window.addEventListener('resize', () => { if (hmi.snap) renderCell(); });
+  connect();
+}
+
+document.addEventListener('DOMContentLoaded', init);

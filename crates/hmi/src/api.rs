@@ -1,0 +1,559 @@
+//! The HTTP side: routes, the JSON API, login and sessions, the request
+//! checks (JSON content type and same origin on every POST) and the security
+//! headers on every response.
+//!
+//! Reading (the page, the snapshot, the journal, the audit trail, the live
+//! feed) needs no login; commands need an operator's session, and every
+//! command that reaches a handler goes to the hub, which audits it.
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Instant;
+
+use axum::Router;
+use axum::extract::rejection::JsonRejection;
+use axum::extract::ws::WebSocketUpgrade;
+use axum::extract::{DefaultBodyLimit, FromRequest, Request, State};
+use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, Uri, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use control::{Command, Hub, Identity, Refusal, Role, Users};
+use serde::Deserialize;
+use serde_json::json;
+use tokio::sync::Semaphore;
+
+use crate::HmiConfig;
+use crate::assets;
+use crate::session::{LOCKOUT, LoginLimiter, SessionUser, Sessions};
+use crate::ws;
+
+/// The session cookie's name.
+pub(crate) const COOKIE: &str = "tandem_session";
+/// Largest request body accepted (the API's bodies are a few dozen bytes).
+const BODY_LIMIT: usize = 16 * 1024;
+/// Password checks run at once (Argon2 is slow on purpose: more would let a
+/// burst of logins take every core).
+const VERIFY_SLOTS: usize = 2;
+/// Most WebSocket clients at once.
+pub(crate) const WS_CLIENTS: usize = 256;
+/// Longest user name or password looked at (longer ones cannot be right).
+const MAX_CREDENTIAL: usize = 1024;
+
+const CSP: &str = "default-src 'self'; base-uri 'none'; frame-ancestors 'none'; form-action 'self'";
+
+/// Shared by the handlers.
+#[derive(Debug)]
+pub(crate) struct App {
+    pub(crate) hub: Hub,
+    users: Arc<Users>,
+    journal: Option<PathBuf>,
+    sessions: Mutex<Sessions>,
+    limiter: Mutex<LoginLimiter>,
+    verify_slots: Semaphore,
+    pub(crate) ws_slots: Arc<Semaphore>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // The guarded maps are updated in single statements: a panic elsewhere
+    // cannot leave them half changed.
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The HMI as an axum [`Router`], for embedding in a larger server; most
+/// callers use [`serve`](crate::serve).
+pub fn router(config: HmiConfig) -> Router {
+    let app = Arc::new(App {
+        hub: config.hub,
+        users: config.users,
+        journal: config.journal,
+        sessions: Mutex::new(Sessions::default()),
+        limiter: Mutex::new(LoginLimiter::default()),
+        verify_slots: Semaphore::new(VERIFY_SLOTS),
+        ws_slots: Arc::new(Semaphore::new(WS_CLIENTS)),
+    });
+    Router::new()
+        .route("/", get(assets::index))
+        .route("/index.html", get(assets::index))
+        .route("/app.js", get(assets::app_js))
+        .route("/style.css", get(assets::style_css))
+        .route("/favicon.svg", get(assets::favicon))
+        .route("/ws", get(websocket))
+        .route("/api/state", get(state))
+        .route("/api/audit", get(audit))
+        .route("/api/journal", get(journal_json))
+        .route("/api/journal.csv", get(journal_csv))
+        .route("/api/me", get(me))
+        .route("/api/login", post(login))
+        .route("/api/logout", post(logout))
+        .route("/api/command", post(command))
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(middleware::from_fn(check_post))
+        .layer(DefaultBodyLimit::max(BODY_LIMIT))
+        .layer(middleware::from_fn(security_headers))
+        .with_state(app)
+}
+
+/// An API error: a status and a message, sent as `{"error": message}`.
+#[derive(Debug)]
+pub(crate) struct ApiError {
+    status: StatusCode,
+    message: String,
+}
+
+impl ApiError {
+    fn new(status: StatusCode, message: impl Into<String>) -> ApiError {
+        ApiError {
+            status,
+            message: message.into(),
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (self.status, axum::Json(json!({ "error": self.message }))).into_response()
+    }
+}
+
+/// A JSON body whose rejections (bad syntax 400, wrong fields 422) are
+/// answered as [`ApiError`]s carrying serde's message.
+pub(crate) struct JsonBody<T>(T);
+
+impl<S, T> FromRequest<S> for JsonBody<T>
+where
+    axum::Json<T>: FromRequest<S, Rejection = JsonRejection>,
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        match axum::Json::<T>::from_request(req, state).await {
+            Ok(axum::Json(v)) => Ok(JsonBody(v)),
+            Err(r) => Err(ApiError::new(r.status(), r.body_text())),
+        }
+    }
+}
+
+async fn security_headers(req: Request, next: Next) -> Response {
+    let api = req.uri().path().starts_with("/api/");
+    let mut res = next.run(req).await;
+    let h = res.headers_mut();
+    h.insert(
+        header::CONTENT_SECURITY_POLICY,
+        HeaderValue::from_static(CSP),
+    );
+    h.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
+    h.insert(header::X_FRAME_OPTIONS, HeaderValue::from_static("DENY"));
+    h.insert(
+        header::REFERRER_POLICY,
+        HeaderValue::from_static("no-referrer"),
+    );
+    let cache = if api { "no-store" } else { "no-cache" };
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static(cache));
+    res
+}
+
+/// Whether the request's `Origin`, when it has one, is this server (the
+/// `Host` it was sent to). Browsers send `Origin` on every POST and on
+/// WebSocket handshakes; tools that send none are not browsers, and a
+/// cross-site page cannot lend them a user's cookie.
+pub(crate) fn same_origin(headers: &HeaderMap) -> bool {
+    let Some(origin) = headers.get(header::ORIGIN) else {
+        return true;
+    };
+    let (Ok(origin), Some(Ok(host))) = (
+        origin.to_str(),
+        headers.get(header::HOST).map(|h| h.to_str()),
+    ) else {
+        return false;
+    };
+    origin
+        .strip_prefix("http://")
+        .or_else(|| origin.strip_prefix("https://"))
+        .is_some_and(|o| o.eq_ignore_ascii_case(host))
+}
+
+/// Every request but GET and HEAD must be JSON (a cross-site form cannot
+/// send that without a CORS preflight, which this server never grants) and
+/// come from this server's own origin.
+async fn check_post(req: Request, next: Next) -> Response {
+    if matches!(*req.method(), Method::GET | Method::HEAD) {
+        return next.run(req).await;
+    }
+    let json = req
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|v| v.trim().eq_ignore_ascii_case("application/json"));
+    if !json {
+        return ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            format!(
+                "{} {} needs Content-Type: application/json",
+                req.method(),
+                req.uri().path()
+            ),
+        )
+        .into_response();
+    }
+    if !same_origin(req.headers()) {
+        return ApiError::new(
+            StatusCode::FORBIDDEN,
+            "cross-origin request refused: the Origin header is not this server",
+        )
+        .into_response();
+    }
+    next.run(req).await
+}
+
+async fn not_found(method: Method, uri: Uri) -> ApiError {
+    ApiError::new(
+        StatusCode::NOT_FOUND,
+        format!("no such route: {method} {}", uri.path()),
+    )
+}
+
+async fn method_not_allowed(method: Method, uri: Uri) -> ApiError {
+    ApiError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        format!("{} does not take {method}", uri.path()),
+    )
+}
+
+/// The session token from the request's cookies, if any.
+fn token(headers: &HeaderMap) -> Option<String> {
+    headers
+        .get_all(header::COOKIE)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(';'))
+        .filter_map(|kv| kv.trim().split_once('='))
+        .find(|(k, _)| *k == COOKIE)
+        .map(|(_, v)| v.to_string())
+}
+
+impl App {
+    /// The request's session, refreshed.
+    fn session(&self, headers: &HeaderMap) -> Option<SessionUser> {
+        let token = token(headers)?;
+        lock(&self.sessions).touch(&token, Instant::now())
+    }
+}
+
+fn set_cookie(value: &str, headers: &HeaderMap, clear: bool) -> Result<HeaderValue, ApiError> {
+    // Behind a TLS-terminating proxy the cookie is marked Secure.
+    let secure = headers
+        .get("x-forwarded-proto")
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.eq_ignore_ascii_case("https"));
+    let mut cookie = format!("{COOKIE}={value}; Path=/; HttpOnly; SameSite=Strict");
+    if clear {
+        cookie.push_str("; Max-Age=0");
+    }
+    if secure {
+        cookie.push_str("; Secure");
+    }
+    HeaderValue::from_str(&cookie)
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))
+}
+
+async fn state(State(app): State<Arc<App>>) -> Response {
+    axum::Json(app.hub.snapshot()).into_response()
+}
+
+async fn audit(State(app): State<Arc<App>>) -> Response {
+    axum::Json(app.hub.audit_log()).into_response()
+}
+
+async fn me(State(app): State<Arc<App>>, headers: HeaderMap) -> Result<Response, ApiError> {
+    match app.session(&headers) {
+        Some(who) => Ok(axum::Json(json!({ "user": who.user, "role": who.role })).into_response()),
+        None => Err(ApiError::new(StatusCode::UNAUTHORIZED, "not logged in")),
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LoginBody {
+    user: String,
+    password: String,
+}
+
+async fn login(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    JsonBody(body): JsonBody<LoginBody>,
+) -> Result<Response, ApiError> {
+    let wrong = || ApiError::new(StatusCode::UNAUTHORIZED, "wrong user name or password");
+    if body.user.is_empty() {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "user: give a user name",
+        ));
+    }
+    if body.user.len() > MAX_CREDENTIAL || body.password.len() > MAX_CREDENTIAL {
+        return Err(wrong());
+    }
+    let locked = |app: &App| {
+        lock(&app.limiter)
+            .locked(&body.user, Instant::now())
+            .map(|left| {
+                ApiError::new(
+                    StatusCode::TOO_MANY_REQUESTS,
+                    format!(
+                        "too many failed logins for \"{}\": try again in {} s",
+                        body.user,
+                        left.as_secs().max(1)
+                    ),
+                )
+            })
+    };
+    if let Some(e) = locked(&app) {
+        return Err(e);
+    }
+    let _slot = app
+        .verify_slots
+        .acquire()
+        .await
+        .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, e.to_string()))?;
+    // Failures may have piled up while this request waited for a slot.
+    if let Some(e) = locked(&app) {
+        return Err(e);
+    }
+    let users = app.users.clone();
+    let (user, password) = (body.user.clone(), body.password);
+    let role = tokio::task::spawn_blocking(move || users.verify(&user, &password))
+        .await
+        .map_err(|e| {
+            ApiError::new(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("password check failed: {e}"),
+            )
+        })?;
+    let Some(role) = role else {
+        let now_locked = lock(&app.limiter).failed(&body.user, Instant::now());
+        if now_locked {
+            return Err(ApiError::new(
+                StatusCode::UNAUTHORIZED,
+                format!(
+                    "wrong user name or password; \"{}\" is now locked for {} s",
+                    body.user,
+                    LOCKOUT.as_secs()
+                ),
+            ));
+        }
+        return Err(wrong());
+    };
+    lock(&app.limiter).succeeded(&body.user);
+    let token = {
+        let mut sessions = lock(&app.sessions);
+        if let Some(old) = token(&headers) {
+            sessions.remove(&old);
+        }
+        sessions
+            .create(
+                SessionUser {
+                    user: body.user.clone(),
+                    role,
+                },
+                Instant::now(),
+            )
+            .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, e.to_string()))?
+    };
+    let cookie = set_cookie(&token, &headers, false)?;
+    Ok((
+        [(header::SET_COOKIE, cookie)],
+        axum::Json(json!({ "user": body.user, "role": role })),
+    )
+        .into_response())
+}
+
+async fn logout(State(app): State<Arc<App>>, headers: HeaderMap) -> Result<Response, ApiError> {
+    let ended = token(&headers).is_some_and(|t| lock(&app.sessions).remove(&t));
+    let cookie = set_cookie("", &headers, true)?;
+    Ok((
+        [(header::SET_COOKIE, cookie)],
+        axum::Json(json!({ "logged_out": ended })),
+    )
+        .into_response())
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CommandBody {
+    command: String,
+}
+
+async fn command(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    JsonBody(body): JsonBody<CommandBody>,
+) -> Result<Response, ApiError> {
+    let Some(cmd) = Command::parse(&body.command) else {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            format!(
+                "command: unknown command \"{}\": use start, hold, resume or abort",
+                body.command
+            ),
+        ));
+    };
+    let who = app.session(&headers);
+    // Without a session the command still goes to the hub, as an anonymous
+    // viewer, so that the refusal is in the audit trail.
+    let identity = Identity {
+        user: who.as_ref().map(|w| w.user.clone()).unwrap_or_default(),
+        role: who.as_ref().map(|w| w.role).unwrap_or(Role::Viewer),
+        channel: "hmi".to_string(),
+    };
+    match app.hub.command(cmd, &identity) {
+        Ok(state) => Ok(axum::Json(json!({
+            "command": cmd.as_str(),
+            "state": state.as_str(),
+        }))
+        .into_response()),
+        Err(_) if who.is_none() => Err(ApiError::new(
+            StatusCode::UNAUTHORIZED,
+            format!("{} refused: not logged in", cmd.as_str()),
+        )),
+        Err(r @ Refusal::NotOperator { .. }) => {
+            Err(ApiError::new(StatusCode::FORBIDDEN, r.to_string()))
+        }
+        Err(r @ Refusal::NotNow { .. }) => Err(ApiError::new(StatusCode::CONFLICT, r.to_string())),
+    }
+}
+
+/// Reads every hole of the journal on a blocking thread.
+async fn journal_records(app: &App) -> Result<Vec<cell::journal::HoleRecord>, ApiError> {
+    let Some(path) = app.journal.clone() else {
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            "this cell serves no hole journal",
+        ));
+    };
+    tokio::task::spawn_blocking(move || {
+        // Opening a missing file would create it: the HMI only reads.
+        if !path.exists() {
+            return Err(ApiError::new(
+                StatusCode::NOT_FOUND,
+                "the hole journal does not exist yet (no program planned)",
+            ));
+        }
+        let journal = cell::journal::Journal::open(&path)
+            .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+        journal
+            .holes()
+            .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))
+    })
+    .await
+    .map_err(|e| {
+        ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("reading the journal failed: {e}"),
+        )
+    })?
+}
+
+async fn journal_json(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
+    let records = journal_records(&app).await?;
+    Ok(axum::Json(cell::journal::to_json(&records)).into_response())
+}
+
+async fn journal_csv(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
+    let records = journal_records(&app).await?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "text/csv; charset=utf-8"),
+            (
+                header::CONTENT_DISPOSITION,
+                "attachment; filename=\"hole-journal.csv\"",
+            ),
+        ],
+        cell::journal::to_csv(&records),
+    )
+        .into_response())
+}
+
+async fn websocket(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    upgrade: WebSocketUpgrade,
+) -> Result<Response, ApiError> {
+    // A WebSocket is not bound by the same-origin policy: refuse other
+    // sites' pages here.
+    if !same_origin(&headers) {
+        return Err(ApiError::new(
+            StatusCode::FORBIDDEN,
+            "cross-origin WebSocket refused: the Origin header is not this server",
+        ));
+    }
+    let Ok(slot) = app.ws_slots.clone().try_acquire_owned() else {
+        return Err(ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!("too many live clients (at most {WS_CLIENTS})"),
+        ));
+    };
+    let hub = app.hub.clone();
+    Ok(upgrade
+        .max_message_size(ws::MAX_INCOMING)
+        .on_upgrade(move |socket| async move {
+            ws::feed(socket, hub).await;
+            drop(slot);
+        }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn headers(pairs: &[(&'static str, &str)]) -> HeaderMap {
+        let mut h = HeaderMap::new();
+        for (k, v) in pairs {
+            if let Ok(v) = HeaderValue::from_str(v) {
+                h.append(*k, v);
+            }
+        }
+        h
+    }
+
+    #[test]
+    fn the_origin_must_be_this_host() {
+        assert!(same_origin(&headers(&[("host", "127.0.0.1:8080")])));
+        assert!(same_origin(&headers(&[
+            ("host", "127.0.0.1:8080"),
+            ("origin", "http://127.0.0.1:8080")
+        ])));
+        assert!(same_origin(&headers(&[
+            ("host", "cell.example:443"),
+            ("origin", "https://cell.example:443")
+        ])));
+        assert!(!same_origin(&headers(&[
+            ("host", "127.0.0.1:8080"),
+            ("origin", "http://evil.example")
+        ])));
+        assert!(!same_origin(&headers(&[
+            ("host", "127.0.0.1:8080"),
+            ("origin", "null")
+        ])));
+        assert!(!same_origin(&headers(&[(
+            "origin",
+            "http://127.0.0.1:8080"
+        )])));
+    }
+
+    #[test]
+    fn the_session_cookie_is_found_among_others() {
+        let h = headers(&[("cookie", "a=1; tandem_session=abc; b=2")]);
+        assert_eq!(token(&h).as_deref(), Some("abc"));
+        let h = headers(&[("cookie", "a=1"), ("cookie", "tandem_session=def")]);
+        assert_eq!(token(&h).as_deref(), Some("def"));
+        assert_eq!(token(&headers(&[("cookie", "xtandem_session=1")])), None);
+        assert_eq!(token(&HeaderMap::new()), None);
+    }
+}

@@ -1,0 +1,78 @@
+//! The operator's web HMI: one page, served by the cell itself, that shows
+//! the hole map, the cell from above, the robots, the link response times,
+//! the calibration report, the hole journal and the audit trail, live over a
+//! WebSocket, and lets a logged-in operator Start, Hold, Resume and Abort.
+//!
+//! Everything the page needs is compiled into the binary (no CDN, no build
+//! step). The HMI owns HTTP, sessions and presentation only: what the cell
+//! does comes from the [`control::Hub`] (the runner publishes, the HMI
+//! subscribes), who may command is decided by [`control::Users`] and the
+//! hub's own role and state checks, and every command, accepted or refused,
+//! lands in the hub's audit trail.
+//!
+//! Routes, roles, the session and CSRF rules and the trust boundary are in
+//! the crate's README.
+//!
+//! ```no_run
+//! # async fn run() -> Result<(), Box<dyn std::error::Error>> {
+//! use std::sync::Arc;
+//! use control::{Hub, Role, Snapshot, Users};
+//!
+//! let hub = Hub::new(Snapshot::new());
+//! let mut users = Users::default();
+//! users.set("ana", Role::Operator, "correct horse")?;
+//! let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+//! eprintln!("HMI: http://{}/", listener.local_addr()?);
+//! let config = hmi::HmiConfig { hub, users: Arc::new(users), journal: None };
+//! hmi::serve(listener, config).await?;
+//! # Ok(())
+//! # }
+//! ```
+
+mod api;
+mod assets;
+pub mod session;
+mod ws;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+pub use api::router;
+
+/// What the HMI serves.
+#[derive(Debug, Clone)]
+pub struct HmiConfig {
+    /// The cell's hub: snapshots in, commands out.
+    pub hub: control::Hub,
+    /// Who may log in, with what role.
+    pub users: Arc<control::Users>,
+    /// The hole journal file, read (never written) for the journal view;
+    /// `None` when the cell keeps none.
+    pub journal: Option<PathBuf>,
+}
+
+/// Errors of the HMI server.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum HmiError {
+    /// Accepting or serving connections failed.
+    #[error("the HMI server failed: {0}")]
+    Serve(#[source] std::io::Error),
+}
+
+/// Serves the HMI on `listener` until the task is dropped or aborted.
+///
+/// The caller binds the listener (port 0 is fine) and tells the user its
+/// address.
+pub async fn serve(listener: tokio::net::TcpListener, config: HmiConfig) -> Result<(), HmiError> {
+    use axum::serve::ListenerExt;
+    // The feed writes small messages: without TCP_NODELAY, Nagle's
+    // algorithm and the client's delayed ACKs hold them back by up to 40 ms.
+    let listener = listener.tap_io(|tcp| {
+        // Failing to set it only costs latency.
+        let _ = tcp.set_nodelay(true);
+    });
+    axum::serve(listener, router(config))
+        .await
+        .map_err(HmiError::Serve)
+}

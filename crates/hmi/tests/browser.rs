@@ -1,0 +1,327 @@
+//! The HMI in headless Chromium against a server fed by a test runner:
+//! the page loads, holes change colour as they are drilled, an operator
+//! logs in, Hold holds and Resume resumes, and a viewer's Hold is refused
+//! by the server (the page shows why; the audit trail has it). Writes a
+//! screenshot of each view to `<target>/hmi-screenshots/`; with
+//! `TANDEM_HMI_DOCS=1` also to `docs/hmi-*.png` for the README.
+//!
+//! Needs `chromium` and `chromedriver` (see `support/browser.rs`); fails
+//! without them unless `TANDEM_SKIP_BROWSER=1`.
+
+#![allow(clippy::unwrap_used)]
+
+mod support;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use control::{CellState, Hub};
+use fantoccini::Locator;
+use serde_json::Value;
+use support::browser::{Browser, screenshot_dir, skipped};
+use support::{OPERATOR, VIEWER, bounded, serve, snapshot, spawn_runner};
+use tokio::sync::Semaphore;
+
+/// The fill colour of hole `id` on the map, as the browser computed it.
+async fn hole_fill(b: &Browser, id: &str) -> String {
+    let v = b
+        .js(&format!(
+            "const m = document.querySelector('#hole-map g.hole[data-id=\"{id}\"] .mark');\n\
+             return m ? getComputedStyle(m).fill : null;"
+        ))
+        .await;
+    v.as_str().unwrap_or_default().to_string()
+}
+
+async fn hole_status(b: &Browser, id: &str) -> String {
+    let v = b
+        .js(&format!(
+            "const g = document.querySelector('#hole-map g.hole[data-id=\"{id}\"]');\n\
+             return g ? g.getAttribute('data-status') : null;"
+        ))
+        .await;
+    v.as_str().unwrap_or_default().to_string()
+}
+
+async fn wait_hole(b: &Browser, id: &str, status: &str) {
+    let what = format!("hole {id} to be {status} on the map");
+    b.wait(&what, |c| async move {
+        let v = c
+            .execute(
+                &format!(
+                    "const g = document.querySelector('#hole-map g.hole[data-id=\"{id}\"]');\n\
+                     return g ? g.getAttribute('data-status') : null;"
+                ),
+                Vec::new(),
+            )
+            .await
+            .ok()?;
+        (v.as_str() == Some(status)).then_some(())
+    })
+    .await;
+}
+
+async fn log_in(b: &Browser, (user, password): (&str, &str)) {
+    let c = &b.client;
+    let field = c.find(Locator::Id("login-user")).await.unwrap();
+    field.clear().await.unwrap();
+    field.send_keys(user).await.unwrap();
+    let field = c.find(Locator::Id("login-password")).await.unwrap();
+    field.clear().await.unwrap();
+    field.send_keys(password).await.unwrap();
+    c.find(Locator::Id("login-button"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+}
+
+async fn click(b: &Browser, id: &str) {
+    b.client
+        .find(Locator::Id(id))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+}
+
+async fn enabled(b: &Browser, id: &str) -> bool {
+    b.client
+        .find(Locator::Id(id))
+        .await
+        .unwrap()
+        .is_enabled()
+        .await
+        .unwrap()
+}
+
+fn docs_dir() -> Option<PathBuf> {
+    std::env::var("TANDEM_HMI_DOCS")
+        .is_ok_and(|v| v == "1")
+        .then(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_operator_drives_the_cell_from_the_browser() {
+    if skipped() {
+        return;
+    }
+    bounded(async {
+        let dir = tempfile::tempdir().unwrap();
+        let journal = dir.path().join("journal.sqlite");
+        let hub = Hub::new(snapshot());
+        let steps = Arc::new(Semaphore::new(0));
+        let runner = spawn_runner(hub.clone(), Some(journal.clone()), steps.clone());
+        let addr = serve(&hub, Some(journal)).await;
+        let b = Browser::launch(1440, 1000).await;
+        let url = format!("http://{addr}/");
+
+        // The page loads, fed by the WebSocket.
+        b.client.goto(&url).await.unwrap();
+        assert_eq!(b.client.title().await.unwrap(), "Tandem cell");
+        b.wait_text("#state", "idle").await;
+        b.wait_text("#link", "live").await;
+        let marks = b
+            .client
+            .find_all(Locator::Css("#hole-map g.hole"))
+            .await
+            .unwrap();
+        assert_eq!(marks.len(), support::HOLES);
+        assert_eq!(hole_status(&b, "D1").await, "reference");
+        assert_eq!(hole_status(&b, "H01").await, "planned");
+        let planned_fill = hole_fill(&b, "H01").await;
+        for id in ["cmd-start", "cmd-hold", "cmd-resume", "cmd-abort"] {
+            assert!(!enabled(&b, id).await, "{id} is enabled before a login");
+        }
+
+        // An operator logs in: Start (only) applies to an idle cell.
+        log_in(&b, OPERATOR).await;
+        b.wait_text("#who", "ana · operator").await;
+        assert!(enabled(&b, "cmd-start").await);
+        assert!(
+            !enabled(&b, "cmd-resume").await,
+            "resume does not apply while idle"
+        );
+        click(&b, "cmd-start").await;
+        b.wait_text("#state", "running").await;
+        b.wait_text("#command-result", "start accepted").await;
+
+        // Holes change colour as the runner works them.
+        wait_hole(&b, "H01", "active").await;
+        assert_eq!(b.text("#current-hole").await, "H01");
+        steps.add_permits(3);
+        wait_hole(&b, "H03", "done").await;
+        wait_hole(&b, "H04", "active").await;
+        let done_fill = hole_fill(&b, "H01").await;
+        assert_ne!(
+            done_fill, planned_fill,
+            "a done hole is drawn in another colour"
+        );
+        assert_eq!(done_fill, "rgb(46, 157, 91)");
+        assert_eq!(hole_fill(&b, "H02").await, done_fill);
+
+        // Hold: holding while the hole in progress finishes, then held.
+        click(&b, "cmd-hold").await;
+        b.wait_text("#state", "holding").await;
+        steps.add_permits(1);
+        b.wait_text("#state", "held").await;
+        assert_eq!(hub.snapshot().state, CellState::Held);
+        wait_hole(&b, "H04", "done").await;
+        assert_eq!(
+            hole_status(&b, "H05").await,
+            "planned",
+            "nothing is drilled while held"
+        );
+        assert!(enabled(&b, "cmd-resume").await);
+        assert!(!enabled(&b, "cmd-hold").await);
+
+        // Resume: the next hole begins.
+        click(&b, "cmd-resume").await;
+        b.wait_text("#state", "running").await;
+        wait_hole(&b, "H05", "active").await;
+        steps.add_permits(7);
+        wait_hole(&b, "H06", "skipped").await;
+        wait_hole(&b, "H10", "needs_inspection").await;
+        wait_hole(&b, "H12", "active").await;
+
+        // A viewer: the buttons are off, and a Hold forced through the page
+        // is refused by the server, shown, and audited.
+        click(&b, "logout-button").await;
+        b.wait("the login form to return", |c| async move {
+            c.find(Locator::Id("login-form"))
+                .await
+                .ok()?
+                .is_displayed()
+                .await
+                .ok()?
+                .then_some(())
+        })
+        .await;
+        log_in(&b, VIEWER).await;
+        b.wait_text("#who", "vic · viewer").await;
+        assert!(!enabled(&b, "cmd-hold").await, "a viewer cannot press Hold");
+        b.js("const h = document.getElementById('cmd-hold'); h.disabled = false; h.click();")
+            .await;
+        let shown = b
+            .wait_text("#command-result", "does not have the operator role")
+            .await;
+        assert_eq!(
+            shown,
+            "hold refused: user \"vic\" does not have the operator role"
+        );
+        assert_eq!(hub.snapshot().state, CellState::Running);
+        let audited = hub.audit_log().pop().unwrap();
+        assert_eq!((audited.user.as_str(), audited.accepted), ("vic", false));
+        b.wait("the refusal in the audit table", |c| async move {
+            let rows = c
+                .find_all(Locator::Css("#audit-table tbody tr.refused"))
+                .await
+                .ok()?;
+            let first = rows.first()?.text().await.ok()?;
+            (first.contains("vic") && first.contains("hold")).then_some(())
+        })
+        .await;
+
+        // The journal view reads the runner's journal; the filter narrows it.
+        b.wait("the journal table", |c| async move {
+            let rows = c
+                .find_all(Locator::Css("#journal-table tbody tr"))
+                .await
+                .ok()?;
+            (rows.len() == support::COLUMNS * support::ROWS).then_some(())
+        })
+        .await;
+        click(&b, "journal-refresh").await;
+        b.wait("H10 in the journal as needs_inspection", |c| async move {
+            let row = c
+                .find(Locator::Css("#journal-table tr[data-id=\"H10\"]"))
+                .await
+                .ok()?;
+            row.text()
+                .await
+                .ok()?
+                .contains("needs_inspection")
+                .then_some(())
+        })
+        .await;
+        let filter = b.client.find(Locator::Id("journal-filter")).await.unwrap();
+        filter.send_keys("needs_inspection").await.unwrap();
+        let rows = b
+            .client
+            .find_all(Locator::Css("#journal-table tbody tr"))
+            .await
+            .unwrap();
+        assert_eq!(rows.len(), 1);
+        assert_eq!(b.text("#journal-status").await, "1 of 24 holes");
+        filter.clear().await.unwrap();
+        b.js("document.getElementById('journal-filter').dispatchEvent(new Event('input'))")
+            .await;
+        let href = b
+            .client
+            .find(Locator::Id("journal-csv"))
+            .await
+            .unwrap()
+            .attr("href")
+            .await
+            .unwrap();
+        assert_eq!(href.as_deref(), Some("/api/journal.csv"));
+
+        // The other views are drawn from the snapshot.
+        let robots = b.text("#robots tbody").await;
+        assert!(
+            robots.contains("robot 1") && robots.contains("connected"),
+            "{robots}"
+        );
+        let series: Value = b
+            .js("return document.querySelectorAll('#response-chart path.series').length")
+            .await;
+        assert_eq!(series, 2, "one response-time line per robot");
+        let bars: Value = b
+            .js("return document.querySelectorAll('#calibration-chart rect.bar').length")
+            .await;
+        assert_eq!(bars, 8, "one bar per common point");
+        let numbers = b.text("#calibration-numbers").await;
+        assert!(
+            numbers.contains("RMS") && numbers.contains("mm"),
+            "{numbers}"
+        );
+        let cell: Value = b
+            .js("return document.querySelectorAll('#cell-map line.rail').length")
+            .await;
+        assert_eq!(cell, 2, "both rails from above");
+
+        // No script error and nothing blocked by the Content-Security-Policy.
+        let errors: Value = b.js("return hmi.errors").await;
+        assert_eq!(errors, Value::Array(Vec::new()));
+
+        let shots = screenshot_dir();
+        let docs = docs_dir();
+        for (view, name) in [
+            ("#view-holes", "holes"),
+            ("#view-cell", "cell"),
+            ("#view-robots", "robots"),
+            ("#view-response", "response"),
+            ("#view-calibration", "calibration"),
+            ("#view-journal", "journal"),
+            ("#view-audit", "audit"),
+            ("body", "page"),
+        ] {
+            b.screenshot(view, &shots.join(format!("hmi-{name}.png")))
+                .await;
+            if let Some(d) = &docs
+                && matches!(
+                    name,
+                    "holes" | "cell" | "response" | "calibration" | "journal"
+                )
+            {
+                b.screenshot(view, &d.join(format!("hmi-{name}.png"))).await;
+            }
+        }
+
+        b.close().await;
+        runner.abort();
+    })
+    .await;
+}

@@ -1,0 +1,732 @@
+//! The HMI's HTTP and WebSocket behaviour against a hub the tests drive:
+//! login and sessions, the role and state checks on commands and their
+//! audit, the request checks, the journal export and the live feed.
+
+#![allow(clippy::unwrap_used)]
+
+mod support;
+
+use std::net::SocketAddr;
+
+use control::{CellState, Command, HoleStatus, Hub, Identity, Role};
+use futures_util::{SinkExt, StreamExt};
+use reqwest::StatusCode;
+use reqwest::header::{CONTENT_TYPE, COOKIE, SET_COOKIE};
+use serde_json::{Value, json};
+use support::{OPERATOR, VIEWER, bounded, sample_journal, serve, snapshot};
+use tokio_tungstenite::tungstenite::{self, Message};
+
+fn client() -> reqwest::Client {
+    reqwest::Client::builder()
+        .no_proxy()
+        .timeout(std::time::Duration::from_secs(30))
+        .build()
+        .unwrap()
+}
+
+async fn post(
+    addr: SocketAddr,
+    path: &str,
+    cookie: Option<&str>,
+    body: Value,
+) -> reqwest::Response {
+    let mut req = client()
+        .post(format!("http://{addr}{path}"))
+        .header(CONTENT_TYPE, "application/json")
+        .body(body.to_string());
+    if let Some(c) = cookie {
+        req = req.header(COOKIE, c);
+    }
+    req.send().await.unwrap()
+}
+
+async fn get(addr: SocketAddr, path: &str, cookie: Option<&str>) -> reqwest::Response {
+    let mut req = client().get(format!("http://{addr}{path}"));
+    if let Some(c) = cookie {
+        req = req.header(COOKIE, c);
+    }
+    req.send().await.unwrap()
+}
+
+/// Logs in; returns the `name=value` pair for the Cookie header.
+async fn login(addr: SocketAddr, (user, password): (&str, &str)) -> String {
+    let res = post(
+        addr,
+        "/api/login",
+        None,
+        json!({"user": user, "password": password}),
+    )
+    .await;
+    assert_eq!(res.status(), StatusCode::OK);
+    let set = res.headers()[SET_COOKIE].to_str().unwrap().to_string();
+    set.split(';').next().unwrap().to_string()
+}
+
+async fn error_of(res: reqwest::Response) -> (StatusCode, String) {
+    let status = res.status();
+    let body: Value = res.json().await.unwrap();
+    (
+        status,
+        body["error"].as_str().unwrap_or_default().to_string(),
+    )
+}
+
+#[tokio::test]
+async fn the_right_password_opens_a_strict_httponly_session() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let res = post(
+            addr,
+            "/api/login",
+            None,
+            json!({"user": "ana", "password": OPERATOR.1}),
+        )
+        .await;
+        assert_eq!(res.status(), StatusCode::OK);
+        let set = res.headers()[SET_COOKIE].to_str().unwrap().to_string();
+        let body: Value = res.json().await.unwrap();
+        assert_eq!(body, json!({"user": "ana", "role": "operator"}));
+        assert!(set.starts_with("tandem_session="), "{set}");
+        assert!(set.contains("HttpOnly"), "{set}");
+        assert!(set.contains("SameSite=Strict"), "{set}");
+        assert!(
+            !set.contains("Secure"),
+            "plain HTTP: no Secure flag ({set})"
+        );
+        let token = set
+            .split(';')
+            .next()
+            .unwrap()
+            .trim_start_matches("tandem_session=");
+        assert_eq!(token.len(), 64, "32 random bytes in hex: {token}");
+
+        let cookie = format!("tandem_session={token}");
+        let me: Value = get(addr, "/api/me", Some(&cookie))
+            .await
+            .json()
+            .await
+            .unwrap();
+        assert_eq!(me, json!({"user": "ana", "role": "operator"}));
+        let (status, msg) = error_of(get(addr, "/api/me", None).await).await;
+        assert_eq!(
+            (status, msg.as_str()),
+            (StatusCode::UNAUTHORIZED, "not logged in")
+        );
+        let (status, _) = error_of(get(addr, "/api/me", Some("tandem_session=00ff")).await).await;
+        assert_eq!(status, StatusCode::UNAUTHORIZED);
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn behind_a_tls_proxy_the_cookie_is_secure() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let res = client()
+            .post(format!("http://{addr}/api/login"))
+            .header(CONTENT_TYPE, "application/json")
+            .header("x-forwarded-proto", "https")
+            .body(json!({"user": VIEWER.0, "password": VIEWER.1}).to_string())
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(res.status(), StatusCode::OK);
+        assert!(
+            res.headers()[SET_COOKIE]
+                .to_str()
+                .unwrap()
+                .contains("; Secure")
+        );
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn a_wrong_password_or_an_unknown_user_is_refused_alike() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        for (user, password) in [("ana", "wrong password"), ("nobody", OPERATOR.1)] {
+            let res = post(
+                addr,
+                "/api/login",
+                None,
+                json!({"user": user, "password": password}),
+            )
+            .await;
+            assert!(res.headers().get(SET_COOKIE).is_none());
+            let (status, msg) = error_of(res).await;
+            assert_eq!(status, StatusCode::UNAUTHORIZED);
+            assert_eq!(msg, "wrong user name or password");
+        }
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn five_failed_logins_lock_the_name_even_for_the_right_password() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        for i in 1..=5 {
+            let res = post(
+                addr,
+                "/api/login",
+                None,
+                json!({"user": "ana", "password": format!("guess {i}")}),
+            )
+            .await;
+            let (status, msg) = error_of(res).await;
+            assert_eq!(status, StatusCode::UNAUTHORIZED, "failure {i}");
+            assert_eq!(msg.contains("locked"), i == 5, "failure {i}: {msg}");
+        }
+        let res = post(
+            addr,
+            "/api/login",
+            None,
+            json!({"user": "ana", "password": OPERATOR.1}),
+        )
+        .await;
+        assert!(res.headers().get(SET_COOKIE).is_none());
+        let (status, msg) = error_of(res).await;
+        assert_eq!(status, StatusCode::TOO_MANY_REQUESTS);
+        assert!(msg.contains("too many failed logins for \"ana\""), "{msg}");
+        // Another user is not affected.
+        login(addr, VIEWER).await;
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn a_command_without_a_session_is_401_and_audited() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let (status, msg) =
+            error_of(post(addr, "/api/command", None, json!({"command": "start"})).await).await;
+        assert_eq!(status, StatusCode::UNAUTHORIZED);
+        assert_eq!(msg, "start refused: not logged in");
+        assert_eq!(hub.snapshot().state, CellState::Idle);
+        let log = hub.audit_log();
+        assert_eq!(log.len(), 1);
+        assert_eq!(log[0].user, "");
+        assert_eq!(log[0].channel, "hmi");
+        assert_eq!(log[0].command, "start");
+        assert!(!log[0].accepted);
+        // The trail is served too.
+        let served: Value = get(addr, "/api/audit", None).await.json().await.unwrap();
+        assert_eq!(served[0]["command"], "start");
+        assert_eq!(served[0]["accepted"], false);
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn a_viewer_is_refused_403_audited_and_nothing_changes() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        hub.command(Command::Start, &Identity::local()).unwrap();
+        let addr = serve(&hub, None).await;
+        let cookie = login(addr, VIEWER).await;
+        let seq = hub.snapshot().seq;
+        let (status, msg) = error_of(
+            post(
+                addr,
+                "/api/command",
+                Some(&cookie),
+                json!({"command": "hold"}),
+            )
+            .await,
+        )
+        .await;
+        assert_eq!(status, StatusCode::FORBIDDEN);
+        assert_eq!(
+            msg,
+            "hold refused: user \"vic\" does not have the operator role"
+        );
+        let snap = hub.snapshot();
+        assert_eq!(snap.state, CellState::Running);
+        assert_eq!(snap.seq, seq);
+        let last = hub.audit_log().pop().unwrap();
+        assert_eq!(
+            (last.user.as_str(), last.role, last.accepted),
+            ("vic", Role::Viewer, false)
+        );
+        assert_eq!(last.channel, "hmi");
+        assert_eq!(last.outcome, msg);
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn an_operator_holds_and_resumes_and_a_command_out_of_turn_is_409() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let cookie = login(addr, OPERATOR).await;
+        let res = post(
+            addr,
+            "/api/command",
+            Some(&cookie),
+            json!({"command": "start"}),
+        )
+        .await;
+        assert_eq!(res.status(), StatusCode::OK);
+        assert_eq!(
+            res.json::<Value>().await.unwrap(),
+            json!({"command": "start", "state": "running"})
+        );
+        let res = post(
+            addr,
+            "/api/command",
+            Some(&cookie),
+            json!({"command": "Hold"}),
+        )
+        .await;
+        assert_eq!(res.status(), StatusCode::OK);
+        assert_eq!(hub.snapshot().state, CellState::Holding);
+        assert!(
+            hub.snapshot().message.contains("hold by ana (hmi)"),
+            "{}",
+            hub.snapshot().message
+        );
+
+        let (status, msg) = error_of(
+            post(
+                addr,
+                "/api/command",
+                Some(&cookie),
+                json!({"command": "start"}),
+            )
+            .await,
+        )
+        .await;
+        assert_eq!(status, StatusCode::CONFLICT);
+        assert_eq!(msg, "start refused: the cell is holding");
+
+        let res = post(
+            addr,
+            "/api/command",
+            Some(&cookie),
+            json!({"command": "resume"}),
+        )
+        .await;
+        assert_eq!(res.status(), StatusCode::OK);
+        assert_eq!(hub.snapshot().state, CellState::Running);
+        let log = hub.audit_log();
+        let summary: Vec<(&str, bool)> = log
+            .iter()
+            .map(|e| (e.command.as_str(), e.accepted))
+            .collect();
+        assert_eq!(
+            summary,
+            [
+                ("start", true),
+                ("hold", true),
+                ("start", false),
+                ("resume", true)
+            ]
+        );
+        assert!(log.iter().all(|e| e.user == "ana" && e.channel == "hmi"));
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn logout_ends_the_session() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let cookie = login(addr, OPERATOR).await;
+        let res = post(addr, "/api/logout", Some(&cookie), json!({})).await;
+        assert_eq!(res.status(), StatusCode::OK);
+        assert!(
+            res.headers()[SET_COOKIE]
+                .to_str()
+                .unwrap()
+                .contains("Max-Age=0")
+        );
+        assert_eq!(
+            res.json::<Value>().await.unwrap(),
+            json!({"logged_out": true})
+        );
+        assert_eq!(
+            get(addr, "/api/me", Some(&cookie)).await.status(),
+            StatusCode::UNAUTHORIZED
+        );
+        let res = post(
+            addr,
+            "/api/command",
+            Some(&cookie),
+            json!({"command": "start"}),
+        )
+        .await;
+        assert_eq!(res.status(), StatusCode::UNAUTHORIZED);
+        assert_eq!(hub.snapshot().state, CellState::Idle);
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn posts_must_be_json_from_this_origin() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let cookie = login(addr, OPERATOR).await;
+        // A cross-site form would send this.
+        let res = client()
+            .post(format!("http://{addr}/api/command"))
+            .header(COOKIE, &cookie)
+            .header(CONTENT_TYPE, "application/x-www-form-urlencoded")
+            .body("command=start")
+            .send()
+            .await
+            .unwrap();
+        let (status, msg) = error_of(res).await;
+        assert_eq!(status, StatusCode::UNSUPPORTED_MEDIA_TYPE);
+        assert!(msg.contains("Content-Type: application/json"), "{msg}");
+        let res = client()
+            .post(format!("http://{addr}/api/command"))
+            .header(COOKIE, &cookie)
+            .header(CONTENT_TYPE, "application/json")
+            .header("origin", "http://attacker.example")
+            .body(json!({"command": "start"}).to_string())
+            .send()
+            .await
+            .unwrap();
+        let (status, msg) = error_of(res).await;
+        assert_eq!(status, StatusCode::FORBIDDEN);
+        assert!(msg.contains("cross-origin"), "{msg}");
+        assert_eq!(hub.snapshot().state, CellState::Idle);
+        assert!(
+            hub.audit_log().is_empty(),
+            "refused before reaching the hub"
+        );
+        // The same request from the page's own origin goes through.
+        let res = client()
+            .post(format!("http://{addr}/api/command"))
+            .header(COOKIE, &cookie)
+            .header(CONTENT_TYPE, "application/json; charset=utf-8")
+            .header("origin", format!("http://{addr}"))
+            .body(json!({"command": "start"}).to_string())
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(res.status(), StatusCode::OK);
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn malformed_bodies_get_400_or_422_with_a_message() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let raw = |body: &'static str| {
+            client()
+                .post(format!("http://{addr}/api/login"))
+                .header(CONTENT_TYPE, "application/json")
+                .body(body)
+                .send()
+        };
+        let (status, msg) = error_of(raw("{\"user\": ").await.unwrap()).await;
+        assert_eq!(status, StatusCode::BAD_REQUEST);
+        assert!(!msg.is_empty());
+        let (status, msg) = error_of(raw("{\"user\": \"ana\"}").await.unwrap()).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert!(msg.contains("password"), "{msg}");
+        let (status, msg) =
+            error_of(raw("{\"user\": \"ana\", \"password\": 7}").await.unwrap()).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert!(msg.contains("password"), "{msg}");
+        let (status, msg) = error_of(raw("[1, 2]").await.unwrap()).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{msg}");
+
+        let cookie = login(addr, OPERATOR).await;
+        let (status, msg) = error_of(
+            post(
+                addr,
+                "/api/command",
+                Some(&cookie),
+                json!({"command": "halt"}),
+            )
+            .await,
+        )
+        .await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(
+            msg,
+            "command: unknown command \"halt\": use start, hold, resume or abort"
+        );
+        let (status, msg) = error_of(
+            post(
+                addr,
+                "/api/command",
+                Some(&cookie),
+                json!({"command": "start", "force": true}),
+            )
+            .await,
+        )
+        .await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert!(msg.contains("force"), "{msg}");
+        let big = "x".repeat(64 * 1024);
+        let res = post(addr, "/api/command", Some(&cookie), json!({"command": big})).await;
+        assert_eq!(res.status(), StatusCode::PAYLOAD_TOO_LARGE);
+        assert!(
+            hub.audit_log().is_empty(),
+            "no malformed command reached the hub"
+        );
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn unknown_routes_are_404_and_wrong_methods_405() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let (status, msg) = error_of(get(addr, "/api/nothing", None).await).await;
+        assert_eq!(status, StatusCode::NOT_FOUND);
+        assert_eq!(msg, "no such route: GET /api/nothing");
+        assert_eq!(
+            get(addr, "/etc/passwd", None).await.status(),
+            StatusCode::NOT_FOUND
+        );
+        let (status, msg) = error_of(get(addr, "/api/command", None).await).await;
+        assert_eq!(status, StatusCode::METHOD_NOT_ALLOWED);
+        assert!(msg.contains("/api/command"), "{msg}");
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn the_page_is_served_by_the_cell_with_strict_headers() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let res = get(addr, "/", None).await;
+        assert_eq!(res.status(), StatusCode::OK);
+        let h = res.headers().clone();
+        assert!(h[CONTENT_TYPE].to_str().unwrap().starts_with("text/html"));
+        let csp = h["content-security-policy"].to_str().unwrap();
+        assert!(csp.starts_with("default-src 'self'"), "{csp}");
+        assert!(!csp.contains("unsafe"), "{csp}");
+        assert_eq!(h["x-content-type-options"], "nosniff");
+        let html = res.text().await.unwrap();
+        assert!(html.contains("<script src=\"/app.js\""));
+        assert_eq!(html.matches("<script").count(), 1, "no inline script");
+        assert!(
+            !html.contains("http://") && !html.contains("https://"),
+            "nothing from elsewhere"
+        );
+        for (path, kind) in [
+            ("/app.js", "text/javascript"),
+            ("/style.css", "text/css"),
+            ("/favicon.svg", "image/svg+xml"),
+        ] {
+            let res = get(addr, path, None).await;
+            assert_eq!(res.status(), StatusCode::OK, "{path}");
+            assert!(
+                res.headers()[CONTENT_TYPE]
+                    .to_str()
+                    .unwrap()
+                    .starts_with(kind),
+                "{path}"
+            );
+            assert_eq!(res.headers()["x-content-type-options"], "nosniff");
+            let text = res.text().await.unwrap();
+            assert!(
+                !text.contains("https://"),
+                "{path} loads nothing from elsewhere"
+            );
+        }
+        let api = get(addr, "/api/state", None).await;
+        assert_eq!(api.headers()["cache-control"], "no-store");
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn state_is_the_snapshot() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        hub.publish(|s| s.current_hole = Some("H03".into()));
+        let addr = serve(&hub, None).await;
+        let v: Value = get(addr, "/api/state", None).await.json().await.unwrap();
+        assert_eq!(v["state"], "idle");
+        assert_eq!(v["current_hole"], "H03");
+        assert_eq!(v["seq"], hub.snapshot().seq);
+        assert_eq!(v["holes"].as_array().unwrap().len(), support::HOLES);
+        assert_eq!(v["calibration"]["residuals"].as_array().unwrap().len(), 8);
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn the_journal_is_served_as_json_and_as_a_csv_attachment() {
+    bounded(async {
+        let dir = tempfile::tempdir().unwrap();
+        let path = sample_journal(dir.path());
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, Some(path)).await;
+
+        let res = get(addr, "/api/journal", None).await;
+        assert_eq!(res.status(), StatusCode::OK);
+        let rows: Vec<Value> = res.json().await.unwrap();
+        assert_eq!(rows.len(), support::COLUMNS * support::ROWS);
+        assert_eq!(rows[0]["id"], "H01");
+        assert_eq!(rows[0]["state"], "done");
+        assert_eq!(rows[0]["drill_depth_mm"], 6.9);
+        assert_eq!(rows[0]["tool_serial"], "T-0042");
+        assert_eq!(rows[2]["state"], "needs_inspection");
+        assert_eq!(rows[3]["state"], "skipped");
+        assert_eq!(rows[4]["state"], "planned");
+        assert_eq!(
+            rows[0].as_object().unwrap().len(),
+            cell::journal::HOLE_COLUMNS.len()
+        );
+
+        let res = get(addr, "/api/journal.csv", None).await;
+        assert_eq!(res.status(), StatusCode::OK);
+        assert!(
+            res.headers()[CONTENT_TYPE]
+                .to_str()
+                .unwrap()
+                .starts_with("text/csv")
+        );
+        let disposition = res.headers()["content-disposition"]
+            .to_str()
+            .unwrap()
+            .to_string();
+        assert!(disposition.starts_with("attachment;"), "{disposition}");
+        assert!(
+            disposition.contains("filename=\"hole-journal.csv\""),
+            "{disposition}"
+        );
+        let csv = res.text().await.unwrap();
+        let lines: Vec<&str> = csv.split("\r\n").filter(|l| !l.is_empty()).collect();
+        assert_eq!(lines[0], cell::journal::HOLE_COLUMNS.join(","));
+        assert_eq!(lines.len(), 1 + support::COLUMNS * support::ROWS);
+        assert!(lines[1].starts_with("H01,1,done,"), "{}", lines[1]);
+        assert!(
+            lines[4].contains("\"normal out of tolerance, \"\"1.3 deg\"\"\""),
+            "the skip reason is quoted: {}",
+            lines[4]
+        );
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn a_missing_or_unconfigured_journal_is_404_and_never_created() {
+    bounded(async {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("not-yet.sqlite");
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, Some(path.clone())).await;
+        let (status, msg) = error_of(get(addr, "/api/journal", None).await).await;
+        assert_eq!(status, StatusCode::NOT_FOUND);
+        assert!(msg.contains("does not exist yet"), "{msg}");
+        assert!(!path.exists(), "the HMI only reads the journal");
+
+        let addr = serve(&hub, None).await;
+        let (status, msg) = error_of(get(addr, "/api/journal.csv", None).await).await;
+        assert_eq!(status, StatusCode::NOT_FOUND);
+        assert!(msg.contains("no hole journal"), "{msg}");
+
+        std::fs::write(
+            &path,
+            b"this is not a database, just some bytes that are long enough",
+        )
+        .unwrap();
+        let addr = serve(&hub, Some(path)).await;
+        let (status, msg) = error_of(get(addr, "/api/journal", None).await).await;
+        assert_eq!(status, StatusCode::INTERNAL_SERVER_ERROR);
+        assert!(msg.contains("journal"), "{msg}");
+    })
+    .await;
+}
+
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+async fn next_json(ws: &mut Ws) -> Value {
+    loop {
+        match ws.next().await {
+            Some(Ok(Message::Text(t))) => return serde_json::from_str(&t).unwrap(),
+            Some(Ok(Message::Ping(_) | Message::Pong(_))) => continue,
+            other => panic!("expected a text message, got {other:?}"),
+        }
+    }
+}
+
+#[tokio::test]
+async fn the_feed_starts_with_the_snapshot_then_sends_each_change() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws"))
+            .await
+            .unwrap();
+        let first = next_json(&mut ws).await;
+        let snap = hub.snapshot();
+        assert_eq!(first["type"], "snapshot");
+        assert_eq!(first["seq"], snap.seq);
+        assert_eq!(first["changed_at_us"], snap.changed_at_us);
+        assert_eq!(first["holes"].as_array().unwrap().len(), support::HOLES);
+        assert_eq!(first["holes"][2]["id"], "H01");
+        assert_eq!(first["hole_status"][2], "planned");
+        assert_eq!(first["rails"].as_array().unwrap().len(), 2);
+
+        hub.publish(|s| {
+            s.current_hole = Some("H01".into());
+            s.hole_status[2] = HoleStatus::Active;
+        });
+        let upd = next_json(&mut ws).await;
+        let snap = hub.snapshot();
+        assert_eq!(upd["type"], "update");
+        assert_eq!(upd["seq"], snap.seq);
+        assert_eq!(upd["changed_at_us"], snap.changed_at_us);
+        assert_eq!(upd["current_hole"], "H01");
+        assert_eq!(upd["hole_status"][2], "active");
+        assert!(upd.get("holes").is_none(), "the geometry is sent once");
+        assert!(upd.get("rails").is_none(), "unchanged keys are left out");
+
+        // A command is a publication too.
+        hub.command(Command::Start, &Identity::local()).unwrap();
+        let upd = next_json(&mut ws).await;
+        assert_eq!(upd["state"], "running");
+        assert_eq!(upd["seq"], hub.snapshot().seq);
+
+        ws.send(Message::Close(None)).await.unwrap();
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn a_websocket_from_another_site_is_refused() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let mut req =
+            tungstenite::client::IntoClientRequest::into_client_request(format!("ws://{addr}/ws"))
+                .unwrap();
+        req.headers_mut()
+            .insert("origin", "http://attacker.example".parse().unwrap());
+        match tokio_tungstenite::connect_async(req).await {
+            Err(tungstenite::Error::Http(res)) => assert_eq!(res.status(), 403),
+            other => panic!("expected a 403, got {other:?}"),
+        }
+        let mut req =
+            tungstenite::client::IntoClientRequest::into_client_request(format!("ws://{addr}/ws"))
+                .unwrap();
+        req.headers_mut()
+            .insert("origin", format!("http://{addr}").parse().unwrap());
+        let (mut ws, _) = tokio_tungstenite::connect_async(req).await.unwrap();
+        assert_eq!(next_json(&mut ws).await["type"], "snapshot");
+    })
+    .await;
+}

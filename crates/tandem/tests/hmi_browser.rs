@@ -1,0 +1,374 @@
+//! The web HMI in headless Chromium against a real `tandem demo` on the
+//! twin: the demo waits for an operator's Start, the holes change colour as
+//! they are drilled, Hold holds between holes and Resume resumes, a
+//! viewer's Hold is refused and audited, and after the run the journal,
+//! the response times and the calibration report are on the page.
+//! Screenshots go to `<target>/hmi-screenshots/demo-*.png`; with
+//! `TANDEM_HMI_DOCS=1` the README's `docs/hmi-*.png` are written from here.
+//!
+//! Needs `chromium` and `chromedriver`; fails without them unless
+//! `TANDEM_SKIP_BROWSER=1`.
+
+#![allow(clippy::unwrap_used)]
+
+#[path = "../../hmi/tests/support/browser.rs"]
+mod browser;
+
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use browser::{Browser, screenshot_dir, skipped};
+use control::{Role, Users};
+use fantoccini::Locator;
+use serde_json::Value;
+use tokio::io::{AsyncBufReadExt, BufReader};
+
+const BIN: &str = env!("CARGO_BIN_EXE_tandem");
+const OPERATOR: (&str, &str) = ("ana", "correct horse battery");
+const VIEWER: (&str, &str) = ("vic", "staple paperclip");
+const HOLES: usize = 24;
+/// The whole test, demo included, is bounded by this.
+const LIMIT: Duration = Duration::from_secs(300);
+/// A run of 24 holes at 20 times real speed takes well under this.
+const RUN_LIMIT: Duration = Duration::from_secs(240);
+
+/// The demo process, in its own process group: interrupted (SIGINT, its
+/// clean way out with `--keep-serving`) at the end, killed with everything
+/// it started if the test fails.
+struct Demo {
+    child: tokio::process::Child,
+    stderr: Arc<Mutex<String>>,
+}
+
+impl Demo {
+    fn log(&self) -> String {
+        self.stderr.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
+    fn signal(&self, sig: &str) {
+        if let Some(pid) = self.child.id() {
+            let _ = std::process::Command::new("kill")
+                .args([sig, "--", &format!("-{pid}")])
+                .stderr(Stdio::null())
+                .status();
+        }
+    }
+}
+
+impl Drop for Demo {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            self.signal("-KILL");
+        }
+    }
+}
+
+/// Starts the demo; returns it with the HMI's URL from its `HMI: URL` line.
+async fn start_demo(dir: &Path) -> (Demo, String) {
+    let users_file = dir.join("users.toml");
+    let mut users = Users::default();
+    users.set(OPERATOR.0, Role::Operator, OPERATOR.1).unwrap();
+    users.set(VIEWER.0, Role::Viewer, VIEWER.1).unwrap();
+    users.write(&users_file).unwrap();
+    let mut cmd = tokio::process::Command::new(BIN);
+    cmd.args(["demo", "--hmi", "127.0.0.1:0", "--users"])
+        .arg(&users_file)
+        .args([
+            "--speed",
+            "20",
+            "--holes",
+            &HOLES.to_string(),
+            "--wait-start",
+            "--keep-serving",
+            "--out",
+        ])
+        .arg(dir.join("run"))
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .kill_on_drop(true);
+    #[cfg(unix)]
+    cmd.process_group(0);
+    let mut child = cmd.spawn().unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let log = Arc::new(Mutex::new(String::new()));
+    let (url_tx, url_rx) = tokio::sync::oneshot::channel();
+    let sink = log.clone();
+    tokio::spawn(async move {
+        let mut lines = BufReader::new(stderr).lines();
+        let mut url_tx = Some(url_tx);
+        while let Ok(Some(line)) = lines.next_line().await {
+            if let Some(url) = line.strip_prefix("HMI: ")
+                && let Some(tx) = url_tx.take()
+            {
+                let _ = tx.send(url.trim().to_string());
+            }
+            if let Ok(mut s) = sink.lock() {
+                s.push_str(&line);
+                s.push('\n');
+            }
+        }
+    });
+    let demo = Demo { child, stderr: log };
+    let url = match tokio::time::timeout(Duration::from_secs(120), url_rx).await {
+        Ok(Ok(url)) => url,
+        _ => panic!(
+            "the demo printed no `HMI: URL` line; its stderr:\n{}",
+            demo.log()
+        ),
+    };
+    assert!(url.starts_with("http://127.0.0.1:"), "{url}");
+    (demo, url)
+}
+
+async fn hole_statuses(b: &Browser) -> Vec<String> {
+    let v = b
+        .js("return [...document.querySelectorAll('#hole-map g.hole')].map(g => g.getAttribute('data-status'))")
+        .await;
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap_or_default().to_string())
+        .collect()
+}
+
+async fn log_in(b: &Browser, (user, password): (&str, &str)) {
+    let c = &b.client;
+    let field = c.find(Locator::Id("login-user")).await.unwrap();
+    field.clear().await.unwrap();
+    field.send_keys(user).await.unwrap();
+    let field = c.find(Locator::Id("login-password")).await.unwrap();
+    field.clear().await.unwrap();
+    field.send_keys(password).await.unwrap();
+    c.find(Locator::Id("login-button"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+}
+
+async fn click(b: &Browser, id: &str) {
+    b.client
+        .find(Locator::Id(id))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+}
+
+fn count(statuses: &[String], want: &str) -> usize {
+    statuses.iter().filter(|s| *s == want).count()
+}
+
+fn docs_dir() -> Option<PathBuf> {
+    std::env::var("TANDEM_HMI_DOCS")
+        .is_ok_and(|v| v == "1")
+        .then(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_operator_runs_a_demo_from_the_browser() {
+    if skipped() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (demo, url) = start_demo(dir.path()).await;
+    let outcome = tokio::time::timeout(LIMIT, drive(&url)).await;
+    let log = demo.log();
+    match outcome {
+        Ok(()) => {}
+        Err(_) => panic!("the test did not finish within {LIMIT:?}; the demo's stderr:\n{log}"),
+    }
+    // With --keep-serving the demo ends on an interrupt, cleanly.
+    demo.signal("-INT");
+    let mut demo = demo;
+    let status = tokio::time::timeout(Duration::from_secs(30), demo.child.wait())
+        .await
+        .unwrap_or_else(|_| {
+            panic!(
+                "the demo did not end on SIGINT; its stderr:\n{}",
+                demo.log()
+            )
+        })
+        .unwrap();
+    assert!(
+        status.success(),
+        "the demo failed ({status}); its stderr:\n{}",
+        demo.log()
+    );
+    let report: Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("run/report.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["holes_done"], HOLES, "{report}");
+}
+
+async fn drive(url: &str) {
+    let b = Browser::launch(1440, 1000).await;
+    b.client.goto(url).await.unwrap();
+    assert_eq!(b.client.title().await.unwrap(), "Tandem cell");
+
+    // Waiting for Start: every production hole planned.
+    b.wait_text("#state", "idle").await;
+    b.wait_text("#link", "live").await;
+    let statuses = hole_statuses(&b).await;
+    assert_eq!(count(&statuses, "planned"), HOLES, "{statuses:?}");
+    assert!(count(&statuses, "reference") >= 3, "{statuses:?}");
+    assert!(
+        !b.client
+            .find(Locator::Id("cmd-start"))
+            .await
+            .unwrap()
+            .is_enabled()
+            .await
+            .unwrap()
+    );
+
+    // The operator starts the run; holes turn active, then done.
+    log_in(&b, OPERATOR).await;
+    b.wait_text("#who", "ana · operator").await;
+    click(&b, "cmd-start").await;
+    b.wait_text("#state", "running").await;
+    b.wait("a hole drilled", |c| async move {
+        let v = c
+            .execute(
+                "return document.querySelectorAll('#hole-map g.hole.status-done').length",
+                Vec::new(),
+            )
+            .await
+            .ok()?;
+        (v.as_u64()? >= 1).then_some(())
+    })
+    .await;
+
+    // Hold: the hole in progress is finished, then the cell is held.
+    click(&b, "cmd-hold").await;
+    b.wait_text("#state", "held").await;
+    let held = hole_statuses(&b).await;
+    assert_eq!(
+        count(&held, "active"),
+        0,
+        "no hole in progress while held: {held:?}"
+    );
+    b.wait_text("#command-result", "hold accepted").await;
+    click(&b, "cmd-resume").await;
+    b.wait_text("#state", "running").await;
+
+    // A viewer's Hold, forced through the page, is refused by the server.
+    click(&b, "logout-button").await;
+    b.wait("the login form", |c| async move {
+        c.find(Locator::Id("login-form"))
+            .await
+            .ok()?
+            .is_displayed()
+            .await
+            .ok()?
+            .then_some(())
+    })
+    .await;
+    log_in(&b, VIEWER).await;
+    b.wait_text("#who", "vic · viewer").await;
+    b.js("const h = document.getElementById('cmd-hold'); h.disabled = false; h.click();")
+        .await;
+    let shown = b.wait_text("#command-result", "refused").await;
+    assert!(
+        shown.contains("does not have the operator role") || shown.contains("the cell is"),
+        "{shown}"
+    );
+    b.wait("the viewer's refusal in the audit table", |c| async move {
+        let rows = c
+            .find_all(Locator::Css("#audit-table tbody tr.refused"))
+            .await
+            .ok()?;
+        let first = rows.first()?.text().await.ok()?;
+        first.contains("vic").then_some(())
+    })
+    .await;
+
+    // The run finishes; every hole is done on the map and in the journal.
+    let deadline = tokio::time::Instant::now() + RUN_LIMIT;
+    while !b.text("#state").await.contains("finished") {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "the run did not finish within {RUN_LIMIT:?}; the page shows {:?}",
+            b.text("#state").await
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    let statuses = hole_statuses(&b).await;
+    assert_eq!(count(&statuses, "done"), HOLES, "{statuses:?}");
+    b.wait_text("#counts", &format!("{HOLES} / {HOLES} done"))
+        .await;
+    click(&b, "journal-refresh").await;
+    b.wait("every hole done in the journal table", |c| async move {
+        let rows = c
+            .find_all(Locator::Css("#journal-table tbody tr.state-done"))
+            .await
+            .ok()?;
+        (rows.len() == HOLES).then_some(())
+    })
+    .await;
+
+    // The other views carry the run's data.
+    let series = b
+        .js("return document.querySelectorAll('#response-chart path.series').length")
+        .await;
+    assert_eq!(series, 2, "one response-time line per robot");
+    // The calibration view: one bar per point when the report has the
+    // residuals, the figures always.
+    let state = b.js("return fetch('/api/state').then(r => r.json())").await;
+    let cal = &state["calibration"];
+    assert!(cal.is_object(), "the demo publishes its calibration: {cal}");
+    let bars = b
+        .js("return document.querySelectorAll('#calibration-chart rect.bar').length")
+        .await;
+    let residuals = cal["residuals"].as_array().map_or(0, |r| r.len());
+    assert_eq!(bars, residuals, "one bar per common point");
+    let numbers = b.text("#calibration-numbers").await;
+    let rms = format!("{:.4} mm", cal["rms_mm"].as_f64().unwrap());
+    assert!(numbers.contains(&rms), "the RMS {rms} is shown: {numbers}");
+    let rails = b
+        .js("return document.querySelectorAll('#cell-map line.rail').length")
+        .await;
+    assert_eq!(rails, 2);
+    let robots = b.text("#robots tbody").await;
+    assert!(
+        robots.contains("master") && robots.contains("slave"),
+        "{robots}"
+    );
+    assert_eq!(b.js("return hmi.errors").await, Value::Array(Vec::new()));
+
+    let shots = screenshot_dir();
+    let docs = docs_dir();
+    for (view, name) in [
+        ("#view-holes", "holes"),
+        ("#view-cell", "cell"),
+        ("#view-robots", "robots"),
+        ("#view-response", "response"),
+        ("#view-calibration", "calibration"),
+        ("#view-journal", "journal"),
+        ("#view-audit", "audit"),
+        ("body", "page"),
+    ] {
+        b.screenshot(view, &shots.join(format!("demo-{name}.png")))
+            .await;
+        if let Some(d) = &docs
+            && matches!(
+                name,
+                "holes" | "cell" | "response" | "calibration" | "journal"
+            )
+        {
+            if name == "calibration" && residuals == 0 {
+                eprintln!(
+                    "docs/hmi-calibration.png left as it is: the demo's calibration report has no per-point residuals"
+                );
+                continue;
+            }
+            b.screenshot(view, &d.join(format!("hmi-{name}.png"))).await;
+        }
+    }
+    b.close().await;
+}
