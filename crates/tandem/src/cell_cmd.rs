@@ -48,6 +48,10 @@ pub struct JournalArgs {
     /// Print CSV.
     #[arg(long)]
     csv: bool,
+    /// Print the event log (operator commands, accepted and refused) instead
+    /// of the holes, one line per event: time, kind, JSON detail.
+    #[arg(long, conflicts_with_all = ["json", "csv"])]
+    events: bool,
 }
 
 /// Prints a hole journal.
@@ -60,6 +64,12 @@ pub fn journal_cmd(args: JournalArgs) -> Result<(), Failure> {
         )));
     }
     let j = Journal::open(&args.db).map_err(Failure::input)?;
+    if args.events {
+        for (at, kind, detail) in j.events().map_err(Failure::input)? {
+            outln!("{at}\t{kind}\t{detail}");
+        }
+        return Ok(());
+    }
     let holes = j.holes().map_err(Failure::input)?;
     if args.json {
         outln!(

@@ -33,6 +33,9 @@ use serde_json::json;
 
 use crate::Failure;
 
+/// How often the audit trail is journaled while the cell waits for an operator.
+const AUDIT_EVERY: Duration = Duration::from_millis(250);
+
 /// The process limits of a cell.
 #[derive(Debug, Clone, Copy)]
 pub struct Tolerances {
@@ -810,7 +813,14 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         self.publish_journal(journal)?;
         self.devices.cycle().map_err(Failure::other)?;
         let loop_started = Instant::now();
-        if self.hub.wait_for_start().await == Checkpoint::Abort {
+        // Waiting for Start, the audit trail is journaled as it grows.
+        let start = loop {
+            tokio::select! {
+                c = self.hub.wait_for_start() => break c,
+                _ = tokio::time::sleep(AUDIT_EVERY) => self.journal_audit(journal),
+            }
+        };
+        if start == Checkpoint::Abort {
             held = Some(format!(
                 "held by the operator: {}",
                 self.hub.snapshot().message
@@ -825,7 +835,14 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             if state != cell::journal::HoleState::Planned {
                 continue;
             }
-            if self.hub.checkpoint().await == Checkpoint::Abort {
+            // Held here, the audit trail is journaled as it grows.
+            let checkpoint = loop {
+                tokio::select! {
+                    c = self.hub.checkpoint() => break c,
+                    _ = tokio::time::sleep(AUDIT_EVERY) => self.journal_audit(journal),
+                }
+            };
+            if checkpoint == Checkpoint::Abort {
                 held = Some(format!(
                     "held by the operator: {}",
                     self.hub.snapshot().message

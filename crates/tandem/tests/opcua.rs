@@ -244,4 +244,30 @@ fn a_plant_client_watches_holds_and_aborts_a_demo_run() {
     assert_eq!(abort["output"], "aborting");
     let status = wait_bounded(&mut demo.child, LIMIT);
     assert!(status.is_some(), "the demo did not end after Abort");
+
+    // The journal's event log holds every command with its identity.
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["journal", "--events", "--db"])
+        .arg(dir.path().join("run").join("journal.sqlite"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let events: Vec<Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l.splitn(3, '\t').nth(2).unwrap()).unwrap())
+        .collect();
+    let refused: Vec<&Value> = events
+        .iter()
+        .filter(|e| e["channel"] == "opcua" && e["command"] == "hold" && e["accepted"] == false)
+        .collect();
+    assert!(
+        refused.iter().any(|e| e["user"] == "") && refused.iter().any(|e| e["user"] == "vic"),
+        "{events:?}"
+    );
+    assert!(
+        events
+            .iter()
+            .any(|e| e["user"] == "ana" && e["command"] == "abort" && e["accepted"] == true),
+        "{events:?}"
+    );
 }
