@@ -42,7 +42,9 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::time::Duration;
 
-use rusqlite::{Connection, OptionalExtension, Row, Transaction, TransactionBehavior, params};
+use rusqlite::{
+    Connection, OpenFlags, OptionalExtension, Row, Transaction, TransactionBehavior, params,
+};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
@@ -734,6 +736,46 @@ impl Journal {
         };
         journal.init_schema(version)?;
         Ok(journal)
+    }
+
+    /// Opens an existing journal for reading only (the HMI, reports): the
+    /// file is never created, the schema never touched, no write lock taken,
+    /// and the connection refuses writes (`PRAGMA query_only`). A file that
+    /// is not a journal, or one of a newer schema, is refused.
+    pub fn open_for_reading(path: &Path) -> Result<Journal, JournalError> {
+        let open_err = |source| JournalError::Open {
+            path: path.to_owned(),
+            source,
+        };
+        let conn = Connection::open_with_flags(
+            path,
+            OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_NO_MUTEX,
+        )
+        .map_err(open_err)?;
+        conn.busy_timeout(Duration::from_secs(5))
+            .map_err(open_err)?;
+        let version: i64 = conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .map_err(open_err)?;
+        if version > SCHEMA_VERSION {
+            return Err(JournalError::NewerSchema {
+                path: path.to_owned(),
+                found: version,
+                supported: SCHEMA_VERSION,
+            });
+        }
+        if version < 1 {
+            return Err(JournalError::NotAJournal {
+                path: path.to_owned(),
+                why: format!("schema version {version}"),
+            });
+        }
+        conn.pragma_update(None, "query_only", true)
+            .map_err(open_err)?;
+        Ok(Journal {
+            conn,
+            path: path.to_owned(),
+        })
     }
 
     fn init_schema(&mut self, version: i64) -> Result<(), JournalError> {
@@ -1445,6 +1487,36 @@ fn csv_field(s: &str) -> String {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+
+    #[test]
+    fn reading_never_creates_or_writes() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("journal.sqlite");
+        assert!(Journal::open_for_reading(&path).is_err());
+        assert!(!path.exists(), "a reader created the file");
+        std::fs::write(&path, b"").unwrap();
+        assert!(matches!(
+            Journal::open_for_reading(&path),
+            Err(JournalError::NotAJournal { .. })
+        ));
+        std::fs::remove_file(&path).unwrap();
+        let mut w = Journal::open(&path).unwrap();
+        w.plan_holes(&[PlannedRow {
+            id: "H1".into(),
+            seq: 0,
+            master: 1,
+            e1_mm: [1.0, 2.0],
+            fastener: "NAS1097AD5".into(),
+            stack_mm: 4.0,
+        }])
+        .unwrap();
+        let mut r = Journal::open_for_reading(&path).unwrap();
+        assert_eq!(r.holes().unwrap().len(), 1);
+        assert!(r.set_meta("x", "y").is_err(), "a reader wrote");
+        // The writer goes on while the reader is open.
+        w.set_meta("x", "y").unwrap();
+        assert_eq!(r.get_meta("x").unwrap().as_deref(), Some("y"));
+    }
 
     #[test]
     fn a_version_1_journal_is_upgraded_and_keeps_its_holes() {

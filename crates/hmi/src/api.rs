@@ -445,7 +445,7 @@ async fn journal_records(app: &App) -> Result<Vec<cell::journal::HoleRecord>, Ap
                 "the hole journal does not exist yet (no program planned)",
             ));
         }
-        let journal = cell::journal::Journal::open(&path)
+        let journal = cell::journal::Journal::open_for_reading(&path)
             .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
         journal
             .holes()
