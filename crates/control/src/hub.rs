@@ -217,10 +217,7 @@ impl Hub {
                         s.state = next;
                         s.message = match next {
                             CellState::Holding => {
-                                format!(
-                                    "hold by {} ({}): finishing the hole in progress",
-                                    who.user, who.channel
-                                )
+                                format!("hold by {} ({})", who.user, who.channel)
                             }
                             CellState::Aborting => {
                                 format!("abort by {} ({})", who.user, who.channel)
@@ -298,7 +295,6 @@ impl Hub {
             if s.state == CellState::Holding {
                 let s = Arc::make_mut(s);
                 s.state = CellState::Held;
-                s.message = s.message.replace(": finishing the hole in progress", "");
                 s.current_step = None;
                 s.protective_stop = true;
                 stamp(s);
