@@ -12,13 +12,12 @@
 
 mod support;
 
-use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use control::{CellState, Hub};
 use fantoccini::Locator;
 use serde_json::Value;
-use support::browser::{Browser, screenshot_dir, skipped};
+use support::browser::{Browser, docs_dir, screenshot_dir, skipped};
 use support::{OPERATOR, VIEWER, bounded, serve, snapshot, spawn_runner};
 use tokio::sync::Semaphore;
 
@@ -61,32 +60,6 @@ async fn wait_hole(b: &Browser, id: &str, status: &str) {
     .await;
 }
 
-async fn log_in(b: &Browser, (user, password): (&str, &str)) {
-    let c = &b.client;
-    let field = c.find(Locator::Id("login-user")).await.unwrap();
-    field.clear().await.unwrap();
-    field.send_keys(user).await.unwrap();
-    let field = c.find(Locator::Id("login-password")).await.unwrap();
-    field.clear().await.unwrap();
-    field.send_keys(password).await.unwrap();
-    c.find(Locator::Id("login-button"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
-}
-
-async fn click(b: &Browser, id: &str) {
-    b.client
-        .find(Locator::Id(id))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
-}
-
 async fn enabled(b: &Browser, id: &str) -> bool {
     b.client
         .find(Locator::Id(id))
@@ -95,12 +68,6 @@ async fn enabled(b: &Browser, id: &str) -> bool {
         .is_enabled()
         .await
         .unwrap()
-}
-
-fn docs_dir() -> Option<PathBuf> {
-    std::env::var("TANDEM_HMI_DOCS")
-        .is_ok_and(|v| v == "1")
-        .then(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs"))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -137,14 +104,14 @@ async fn the_operator_drives_the_cell_from_the_browser() {
         }
 
         // An operator logs in: Start (only) applies to an idle cell.
-        log_in(&b, OPERATOR).await;
+        b.log_in(OPERATOR).await;
         b.wait_text("#who", "ana · operator").await;
         assert!(enabled(&b, "cmd-start").await);
         assert!(
             !enabled(&b, "cmd-resume").await,
             "resume does not apply while idle"
         );
-        click(&b, "cmd-start").await;
+        b.click("cmd-start").await;
         b.wait_text("#state", "running").await;
         b.wait_text("#command-result", "start accepted").await;
 
@@ -163,7 +130,7 @@ async fn the_operator_drives_the_cell_from_the_browser() {
         assert_eq!(hole_fill(&b, "H02").await, done_fill);
 
         // Hold: holding while the hole in progress finishes, then held.
-        click(&b, "cmd-hold").await;
+        b.click("cmd-hold").await;
         b.wait_text("#state", "holding").await;
         steps.add_permits(1);
         b.wait_text("#state", "held").await;
@@ -178,7 +145,7 @@ async fn the_operator_drives_the_cell_from_the_browser() {
         assert!(!enabled(&b, "cmd-hold").await);
 
         // Resume: the next hole begins.
-        click(&b, "cmd-resume").await;
+        b.click("cmd-resume").await;
         b.wait_text("#state", "running").await;
         wait_hole(&b, "H05", "active").await;
         steps.add_permits(7);
@@ -188,7 +155,7 @@ async fn the_operator_drives_the_cell_from_the_browser() {
 
         // A viewer: the buttons are off, and a Hold forced through the page
         // is refused by the server, shown, and audited.
-        click(&b, "logout-button").await;
+        b.click("logout-button").await;
         b.wait("the login form to return", |c| async move {
             c.find(Locator::Id("login-form"))
                 .await
@@ -199,7 +166,7 @@ async fn the_operator_drives_the_cell_from_the_browser() {
                 .then_some(())
         })
         .await;
-        log_in(&b, VIEWER).await;
+        b.log_in(VIEWER).await;
         b.wait_text("#who", "vic · viewer").await;
         assert!(!enabled(&b, "cmd-hold").await, "a viewer cannot press Hold");
         b.js("const h = document.getElementById('cmd-hold'); h.disabled = false; h.click();")
@@ -233,7 +200,7 @@ async fn the_operator_drives_the_cell_from_the_browser() {
             (rows.len() == support::COLUMNS * support::ROWS).then_some(())
         })
         .await;
-        click(&b, "journal-refresh").await;
+        b.click("journal-refresh").await;
         b.wait("H10 in the journal as needs_inspection", |c| async move {
             let row = c
                 .find(Locator::Css("#journal-table tr[data-id=\"H10\"]"))

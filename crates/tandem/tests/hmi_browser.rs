@@ -14,12 +14,12 @@
 #[path = "../../hmi/tests/support/browser.rs"]
 mod browser;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Stdio;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use browser::{Browser, screenshot_dir, skipped};
+use browser::{Browser, docs_dir, screenshot_dir, skipped};
 use control::{Role, Users};
 use fantoccini::Locator;
 use serde_json::Value;
@@ -134,40 +134,8 @@ async fn hole_statuses(b: &Browser) -> Vec<String> {
         .collect()
 }
 
-async fn log_in(b: &Browser, (user, password): (&str, &str)) {
-    let c = &b.client;
-    let field = c.find(Locator::Id("login-user")).await.unwrap();
-    field.clear().await.unwrap();
-    field.send_keys(user).await.unwrap();
-    let field = c.find(Locator::Id("login-password")).await.unwrap();
-    field.clear().await.unwrap();
-    field.send_keys(password).await.unwrap();
-    c.find(Locator::Id("login-button"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
-}
-
-async fn click(b: &Browser, id: &str) {
-    b.client
-        .find(Locator::Id(id))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
-}
-
 fn count(statuses: &[String], want: &str) -> usize {
     statuses.iter().filter(|s| *s == want).count()
-}
-
-fn docs_dir() -> Option<PathBuf> {
-    std::env::var("TANDEM_HMI_DOCS")
-        .is_ok_and(|v| v == "1")
-        .then(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs"))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -228,9 +196,9 @@ async fn drive(url: &str) {
     );
 
     // The operator starts the run; holes turn active, then done.
-    log_in(&b, OPERATOR).await;
+    b.log_in(OPERATOR).await;
     b.wait_text("#who", "ana · operator").await;
-    click(&b, "cmd-start").await;
+    b.click("cmd-start").await;
     b.wait_text("#state", "running").await;
     b.wait("a hole drilled", |c| async move {
         let v = c
@@ -245,7 +213,7 @@ async fn drive(url: &str) {
     .await;
 
     // Hold: the hole in progress is finished, then the cell is held.
-    click(&b, "cmd-hold").await;
+    b.click("cmd-hold").await;
     b.wait_text("#state", "held").await;
     let held = hole_statuses(&b).await;
     assert_eq!(
@@ -254,11 +222,11 @@ async fn drive(url: &str) {
         "no hole in progress while held: {held:?}"
     );
     b.wait_text("#command-result", "hold accepted").await;
-    click(&b, "cmd-resume").await;
+    b.click("cmd-resume").await;
     b.wait_text("#state", "running").await;
 
     // A viewer's Hold, forced through the page, is refused by the server.
-    click(&b, "logout-button").await;
+    b.click("logout-button").await;
     b.wait("the login form", |c| async move {
         c.find(Locator::Id("login-form"))
             .await
@@ -269,7 +237,7 @@ async fn drive(url: &str) {
             .then_some(())
     })
     .await;
-    log_in(&b, VIEWER).await;
+    b.log_in(VIEWER).await;
     b.wait_text("#who", "vic · viewer").await;
     b.js("const h = document.getElementById('cmd-hold'); h.disabled = false; h.click();")
         .await;
@@ -302,7 +270,7 @@ async fn drive(url: &str) {
     assert_eq!(count(&statuses, "done"), HOLES, "{statuses:?}");
     b.wait_text("#counts", &format!("{HOLES} / {HOLES} done"))
         .await;
-    click(&b, "journal-refresh").await;
+    b.click("journal-refresh").await;
     b.wait("every hole done in the journal table", |c| async move {
         let rows = c
             .find_all(Locator::Css("#journal-table tbody tr.state-done"))

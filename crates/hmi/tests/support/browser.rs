@@ -138,6 +138,29 @@ impl Browser {
         }
     }
 
+    /// Logs in through the page's form.
+    pub async fn log_in(&self, (user, password): (&str, &str)) {
+        let c = &self.client;
+        let field = c.find(Locator::Id("login-user")).await.unwrap();
+        field.clear().await.unwrap();
+        field.send_keys(user).await.unwrap();
+        let field = c.find(Locator::Id("login-password")).await.unwrap();
+        field.clear().await.unwrap();
+        field.send_keys(password).await.unwrap();
+        self.click("login-button").await;
+    }
+
+    /// Clicks the element with id `id`.
+    pub async fn click(&self, id: &str) {
+        self.client
+            .find(Locator::Id(id))
+            .await
+            .unwrap()
+            .click()
+            .await
+            .unwrap();
+    }
+
     /// Ends the session and stops chromedriver.
     pub async fn close(mut self) {
         let _ = self.client.clone().close().await;
@@ -246,6 +269,13 @@ async fn wait_for_port(port: u16, driver: &Path, dir: &Path) {
         }
         tokio::time::sleep(POLL).await;
     }
+}
+
+/// The repository's `docs/` when `TANDEM_HMI_DOCS=1` (screenshots for the README).
+pub fn docs_dir() -> Option<PathBuf> {
+    std::env::var("TANDEM_HMI_DOCS")
+        .is_ok_and(|v| v == "1")
+        .then(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs"))
 }
 
 /// Where the tests write their screenshots: `<target>/hmi-screenshots/`.
