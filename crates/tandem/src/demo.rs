@@ -430,7 +430,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             .map_err(Failure::other)?;
     }
     let outcome = rt.block_on(async {
-        let _servers = crate::operator::start(&args.operator, &hub, &out).await?;
+        let _servers = crate::operator::start(&args.operator, &hub, &out, None).await?;
         let (cell, children, _dir) = crate::comm_cmd::sim_cell(
             2,
             comm::link::Encoding::Binary,

@@ -165,13 +165,23 @@ impl Drop for Servers {
     }
 }
 
-/// Starts the HMI and the OPC UA server asked for, on `hub`.
-pub async fn start(args: &OperatorArgs, hub: &Hub, out: &Path) -> Result<Servers, Failure> {
+/// Starts the HMI and the OPC UA server asked for, on `hub`, with `known`
+/// users when the caller has read them already (a cell config), else those
+/// of [`users`].
+pub async fn start(
+    args: &OperatorArgs,
+    hub: &Hub,
+    out: &Path,
+    known: Option<Users>,
+) -> Result<Servers, Failure> {
     let mut servers = Servers::default();
     if !args.any() {
         return Ok(servers);
     }
-    let users = Arc::new(users(args, out)?);
+    let users = Arc::new(match known {
+        Some(u) => u,
+        None => users(args, out)?,
+    });
     if let Some(addr) = args.hmi {
         let listener = tokio::net::TcpListener::bind(addr)
             .await

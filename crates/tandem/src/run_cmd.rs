@@ -185,22 +185,9 @@ async fn server(loaded: &LoadedConfig) -> Result<Cell, Failure> {
     Cell::start(listener, eki, loaded.server.clone()).map_err(Failure::other)
 }
 
-/// Waits until both robots have joined, or the timeout.
-async fn wait_for_robots(cell: &Cell, timeout: Duration) -> Vec<u16> {
-    let deadline = tokio::time::Instant::now() + timeout;
-    let mut events = cell.events();
-    loop {
-        let joined = cell.robots();
-        if joined.contains(&1) && joined.contains(&2) {
-            return joined;
-        }
-        if tokio::time::timeout_at(deadline, events.recv())
-            .await
-            .is_err()
-        {
-            return cell.robots();
-        }
-    }
+/// How long to wait for both robots.
+fn connect_timeout(args: &RunArgs) -> Duration {
+    Duration::from_secs_f64(args.connect_timeout.max(0.1))
 }
 
 /// Runs `tandem run`.
@@ -268,7 +255,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     let operator = crate::operator::OperatorArgs {
         hmi: loaded.config.cell.hmi,
         opcua: loaded.config.cell.opcua,
-        users: Some(loaded.config.cell.users.clone()),
+        users: None,
         pki: Some(loaded.config.cell.pki.clone()),
         opcua_trust_clients: false,
         keep_serving: false,
@@ -276,19 +263,12 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     let (outcome, response_ms) = rt.block_on(async {
         let cell = server(&loaded).await?;
         eprintln!("tandem: robot server on {}", cell.local_addr());
-        let _servers = crate::operator::start(&operator, &hub, &out_dir).await?;
+        let _servers =
+            crate::operator::start(&operator, &hub, &out_dir, Some(loaded.users.clone())).await?;
         crate::operator::watch_robots(&cell, &hub);
-        let joined = wait_for_robots(
-            &cell,
-            Duration::from_secs_f64(args.connect_timeout.max(0.1)),
-        )
-        .await;
-        if !(joined.contains(&1) && joined.contains(&2)) {
-            return Err(Failure::other(format!(
-                "robots {joined:?} connected within {} s; robots 1 and 2 are needed",
-                args.connect_timeout
-            )));
-        }
+        cell.wait_for_robots(&[1, 2], connect_timeout(&args))
+            .await
+            .map_err(Failure::other)?;
         eprintln!("tandem: robots 1 and 2 connected");
         if args.start {
             hub.command(control::Command::Start, &control::Identity::local())
@@ -374,17 +354,23 @@ fn check(loaded: &LoadedConfig, args: &RunArgs) -> Result<(), Failure> {
             loaded.config.cell.calibration.display()
         ),
     );
-    match Journal::open(&loaded.config.cell.journal) {
-        Ok(j) => line(
+    // Read only: the check creates nothing (the first run makes the journal).
+    let journal = &loaded.config.cell.journal;
+    if journal.exists() {
+        match Journal::open_for_reading(journal).and_then(|j| j.holes()) {
+            Ok(h) => line(
+                true,
+                "journal",
+                format!("{} ({} holes)", journal.display(), h.len()),
+            ),
+            Err(e) => line(false, "journal", e.to_string()),
+        }
+    } else {
+        line(
             true,
             "journal",
-            format!(
-                "{} ({} holes)",
-                loaded.config.cell.journal.display(),
-                j.holes().map(|h| h.len()).unwrap_or(0)
-            ),
-        ),
-        Err(e) => line(false, "journal", e.to_string()),
+            format!("{} (made by the first run)", journal.display()),
+        );
     }
     match backend(loaded).and_then(|(layout, b)| {
         let mut d = Devices::new(&layout, b).map_err(Failure::other)?;
@@ -402,12 +388,9 @@ fn check(loaded: &LoadedConfig, args: &RunArgs) -> Result<(), Failure> {
     let robots = rt.block_on(async {
         match server(loaded).await {
             Ok(cell) => {
-                let joined = wait_for_robots(
-                    &cell,
-                    Duration::from_secs_f64(args.connect_timeout.max(0.1)),
-                )
-                .await;
-                Ok((cell.local_addr(), joined))
+                // Whoever is missing is named below, robot by robot.
+                let _ = cell.wait_for_robots(&[1, 2], connect_timeout(args)).await;
+                Ok((cell.local_addr(), cell.robots()))
             }
             Err(f) => Err(f),
         }

@@ -278,10 +278,9 @@ fn check_reports_what_answers_and_moves_nothing() {
     assert!(stdout.contains("ok   devices"), "{stdout}");
     assert!(stdout.contains("ok   robot 1"), "{stdout}");
     assert!(stdout.contains("FAIL robot 2"), "{stdout}");
-    assert!(
-        !dir.path().join("journal.sqlite").exists()
-            || std::fs::metadata(dir.path().join("journal.sqlite")).is_ok()
-    );
+    assert!(stdout.contains("(made by the first run)"), "{stdout}");
+    // Nothing was created: no journal.
+    assert!(!dir.path().join("journal.sqlite").exists());
 }
 
 #[test]
