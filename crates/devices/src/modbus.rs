@@ -1,13 +1,17 @@
-//! A Modbus TCP bus backend: the process image exchanged as holding and
-//! input registers of one Modbus server (a PLC, a bus coupler, a gateway).
+//! A Modbus TCP bus backend: the process image exchanged with one Modbus
+//! server (a PLC, a bus coupler, a gateway), either as one block of holding
+//! and input registers (the block rule, below) or signal by signal through
+//! the coils, discrete inputs, holding and input registers a per-signal map
+//! names, with raw types and scaling ([`map`]).
 //!
-//! This module owns the register map rule ([`register_map`],
+//! This module owns the block rule ([`register_map`],
 //! [`register_map_markdown`]), the connection settings ([`ModbusConfig`]), the
 //! backend ([`ModbusBackend`], over `tokio-modbus`'s synchronous TCP client)
-//! and its typed errors ([`ModbusError`]). It does not own signal names or
-//! meanings ([`crate::device`]) nor the image ([`crate::process_image`]).
+//! and its typed errors ([`ModbusError`]); [`map`] owns the per-signal map. It
+//! does not own signal names or meanings ([`crate::device`]) nor the image
+//! ([`crate::process_image`]).
 //!
-//! # Register map rule
+//! # Register map rule (the block rule, when the config has no `map`)
 //!
 //! - **Outputs** (controller to devices): the whole output area is written
 //!   every cycle as consecutive **holding registers** starting at
@@ -69,7 +73,10 @@
 //! # Ok::<(), devices::LayoutError>(())
 //! ```
 
+pub mod map;
+
 use std::borrow::Cow;
+use std::collections::BTreeMap;
 use std::fmt;
 use std::fmt::Write as _;
 use std::io;
@@ -82,7 +89,8 @@ use tokio_modbus::{Request, Response, Slave};
 
 use crate::backend::Backend;
 use crate::error::DeviceError;
-use crate::process_image::{ByteOrder, Direction, Layout, SignalKind};
+use crate::process_image::{ByteOrder, Direction, Layout, ProcessImage, SignalKind};
+use map::{RegisterMap, SignalMap, Tables};
 
 /// Most registers one write multiple registers request (function 16) may carry.
 pub const MAX_WRITE_REGISTERS: u16 = 123;
@@ -103,7 +111,7 @@ pub const MAX_READ_REGISTERS: u16 = 125;
 /// assert_eq!(c.timeout.as_millis(), 100);
 /// # Ok::<(), serde_json::Error>(())
 /// ```
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModbusConfig {
     /// The server's address, e.g. `10.0.0.5:502`.
@@ -126,6 +134,12 @@ pub struct ModbusConfig {
     /// Least time between two connection attempts (default 250 ms).
     #[serde(default = "default_reconnect_every", with = "millis")]
     pub reconnect_every: Duration,
+    /// The per-signal register map ([`map`]), keyed by signal name. Empty
+    /// (the default): the whole image as one block of registers by the
+    /// module docs' rule, from `output_start` and `input_start`. Not empty:
+    /// every signal where it names, and the two starts are not used.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub map: BTreeMap<String, SignalMap>,
 }
 
 fn default_unit() -> u8 {
@@ -170,22 +184,29 @@ impl ModbusConfig {
             timeout: default_timeout(),
             stale_after: default_stale_after(),
             reconnect_every: default_reconnect_every(),
+            map: BTreeMap::new(),
         }
     }
 }
 
-/// Which register table a [`RegisterEntry`] lives in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+/// One of a Modbus server's four tables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum RegisterTable {
-    /// Holding registers (4xxxx), written with function 16: the outputs.
+    /// Coils (0xxxx): single bits, written with function 15, read with 1.
+    Coil,
+    /// Discrete inputs (1xxxx): single bits, read with function 2.
+    DiscreteInput,
+    /// Holding registers (4xxxx), written with function 16, read with 3.
+    /// The outputs of the block rule.
     Holding,
-    /// Input registers (3xxxx), read with function 4: the inputs.
+    /// Input registers (3xxxx), read with function 4. The inputs of the
+    /// block rule.
     Input,
 }
 
 impl RegisterTable {
-    /// The table a signal of `direction` maps to.
+    /// The table a signal of `direction` maps to under the block rule.
     pub fn of(direction: Direction) -> Self {
         match direction {
             Direction::Output => RegisterTable::Holding,
@@ -193,12 +214,25 @@ impl RegisterTable {
         }
     }
 
-    /// The traditional 1-based reference of register `register` (40001 +
-    /// register for holding, 30001 + register for input registers).
+    /// The traditional 1-based reference of address `register` (1 +
+    /// address for coils, 10001 + for discrete inputs, 30001 + for input
+    /// registers, 40001 + for holding registers).
     pub fn reference(self, register: u32) -> u32 {
         match self {
+            RegisterTable::Coil => 1 + register,
+            RegisterTable::DiscreteInput => 10_001 + register,
             RegisterTable::Holding => 40_001 + register,
             RegisterTable::Input => 30_001 + register,
+        }
+    }
+
+    /// The table's items in the plural, for messages.
+    fn plural(self) -> &'static str {
+        match self {
+            RegisterTable::Coil => "coils",
+            RegisterTable::DiscreteInput => "discrete inputs",
+            RegisterTable::Holding => "holding registers",
+            RegisterTable::Input => "input registers",
         }
     }
 }
@@ -206,8 +240,10 @@ impl RegisterTable {
 impl fmt::Display for RegisterTable {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
-            RegisterTable::Holding => "holding (fn 16)",
-            RegisterTable::Input => "input (fn 4)",
+            RegisterTable::Coil => "coil",
+            RegisterTable::DiscreteInput => "discrete input",
+            RegisterTable::Holding => "holding",
+            RegisterTable::Input => "input",
         })
     }
 }
@@ -290,10 +326,11 @@ pub fn register_map_markdown(layout: &Layout, config: &ModbusConfig) -> String {
         let bit = e.bit.map(|b| b.to_string()).unwrap_or_default();
         let _ = writeln!(
             md,
-            "| `{}` | {} | {} | {} | {} | {} | {} |",
+            "| `{}` | {} | {} (fn {}) | {} | {} | {} | {} |",
             e.signal,
             e.kind,
             e.table,
+            map::function(e.table, e.direction),
             e.register,
             e.table.reference(e.register),
             bit,
@@ -308,18 +345,23 @@ pub fn register_map_markdown(layout: &Layout, config: &ModbusConfig) -> String {
 pub enum Operation {
     /// Opening the TCP connection.
     Connect,
-    /// Writing `count` holding registers from `start` (function 16).
+    /// Writing `count` coils (function 15) or holding registers (16) from
+    /// `start`.
     Write {
-        /// First register.
+        /// The table.
+        table: RegisterTable,
+        /// First address.
         start: u16,
-        /// Number of registers.
+        /// Number of registers or coils.
         count: u16,
     },
-    /// Reading `count` input registers from `start` (function 4).
+    /// Reading `count` items of `table` from `start` (functions 1 to 4).
     Read {
-        /// First register.
+        /// The table.
+        table: RegisterTable,
+        /// First address.
         start: u16,
-        /// Number of registers.
+        /// Number of registers or bits.
         count: u16,
     },
 }
@@ -328,12 +370,26 @@ impl fmt::Display for Operation {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
             Operation::Connect => f.write_str("connect"),
-            Operation::Write { start, count } => {
-                write!(f, "write {count} holding registers from {start} (fn 16)")
-            }
-            Operation::Read { start, count } => {
-                write!(f, "read {count} input registers from {start} (fn 4)")
-            }
+            Operation::Write {
+                table,
+                start,
+                count,
+            } => write!(
+                f,
+                "write {count} {} from {start} (fn {})",
+                table.plural(),
+                map::function(table, Direction::Output)
+            ),
+            Operation::Read {
+                table,
+                start,
+                count,
+            } => write!(
+                f,
+                "read {count} {} from {start} (fn {})",
+                table.plural(),
+                map::function(table, Direction::Input)
+            ),
         }
     }
 }
@@ -343,9 +399,12 @@ impl fmt::Display for Operation {
 /// [`ModbusBackend::exchange`](Backend::exchange) reports these as
 /// [`DeviceError::Bus`] (with this error's text as detail);
 /// [`ModbusBackend::last_error`] keeps the typed value.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
 pub enum ModbusError {
+    /// The per-signal register map is refused, or a value did not fit it.
+    #[error(transparent)]
+    Map(#[from] map::MapError),
     /// The layout is little-endian; Modbus registers are big-endian.
     #[error("the layout is little-endian; a Modbus layout must use ByteOrder::Big")]
     LittleEndian,
@@ -455,14 +514,14 @@ impl ModbusError {
 }
 
 /// A [`Backend`] talking Modbus TCP to one server, by the module docs'
-/// register map rule.
+/// register map rule, or by the per-signal [`map`] the config gives.
 ///
 /// Blocking: each exchange runs `tokio-modbus`'s synchronous client on a
 /// private current-thread runtime, so call it from a plain thread (the bus
 /// cycle thread, or `tokio::task::spawn_blocking`), never from inside an
 /// async task, where tokio refuses to nest runtimes. One exchange takes at
-/// most one [`ModbusConfig::timeout`] per request: one connect plus
-/// `ceil(out/123) + ceil(in/125)` requests.
+/// most one [`ModbusConfig::timeout`] per request: one connect plus one
+/// request per run (block rule: `ceil(out/123) + ceil(in/125)`).
 ///
 /// ```no_run
 /// use devices::{cell_layout, ByteOrder, Devices};
@@ -476,23 +535,46 @@ impl ModbusError {
 /// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 pub struct ModbusBackend {
-    config: ModbusConfig,
+    link: Link,
     name: String,
     output_bytes: usize,
     input_bytes: usize,
-    ctx: Option<Context>,
-    last_attempt: Option<Instant>,
+    mapping: Mapping,
     last_good_read: Option<Instant>,
     last_error: Option<ModbusError>,
-    words_out: Vec<u16>,
     scratch_in: Vec<u8>,
+}
+
+/// How the image lands in the server's tables.
+enum Mapping {
+    /// The block rule: the areas as consecutive registers.
+    Block {
+        /// The output area as registers, reused every cycle.
+        words_out: Vec<u16>,
+    },
+    /// A per-signal map, converted through an image of the layout.
+    Signals(Box<SignalsState>),
+}
+
+/// The per-signal map's state.
+struct SignalsState {
+    map: RegisterMap,
+    image: ProcessImage,
+    tables: Tables,
+}
+
+/// The connection to the server.
+struct Link {
+    config: ModbusConfig,
+    ctx: Option<Context>,
+    last_attempt: Option<Instant>,
 }
 
 impl fmt::Debug for ModbusBackend {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("ModbusBackend")
-            .field("config", &self.config)
-            .field("connected", &self.ctx.is_some())
+            .field("config", &self.link.config)
+            .field("connected", &self.link.ctx.is_some())
             .field("last_error", &self.last_error)
             .finish_non_exhaustive()
     }
@@ -510,33 +592,42 @@ fn check_registers(direction: Direction, start: u16, bytes: usize) -> Result<(),
     Ok(())
 }
 
+/// Checks `layout` against the block rule (big-endian, multi-byte signals at
+/// even offsets, both areas within the register space).
+pub(crate) fn check_block_layout(
+    layout: &Layout,
+    config: &ModbusConfig,
+) -> Result<(), ModbusError> {
+    if layout.byte_order() != ByteOrder::Big {
+        return Err(ModbusError::LittleEndian);
+    }
+    if let Some(s) = layout
+        .signals()
+        .iter()
+        .find(|s| s.kind != SignalKind::Bool && s.offset_bytes % 2 != 0)
+    {
+        return Err(ModbusError::Misaligned {
+            signal: s.name.clone(),
+            kind: s.kind,
+            direction: s.direction,
+            offset_bytes: s.offset_bytes,
+        });
+    }
+    check_registers(
+        Direction::Output,
+        config.output_start,
+        layout.output_bytes(),
+    )?;
+    check_registers(Direction::Input, config.input_start, layout.input_bytes())
+}
+
 impl ModbusBackend {
     /// A backend for `layout` on the server `config` names. Checks the
-    /// layout (big-endian, multi-byte signals at even offsets, both areas
-    /// within the register space) and the durations (non-zero); does not
-    /// connect yet (the first exchange does).
+    /// durations (non-zero) and either the per-signal map ([`map`]'s rules)
+    /// or, without one, the layout against the block rule (big-endian,
+    /// multi-byte signals at even offsets, both areas within the register
+    /// space); does not connect yet (the first exchange does).
     pub fn new(layout: &Layout, config: ModbusConfig) -> Result<Self, ModbusError> {
-        if layout.byte_order() != ByteOrder::Big {
-            return Err(ModbusError::LittleEndian);
-        }
-        if let Some(s) = layout
-            .signals()
-            .iter()
-            .find(|s| s.kind != SignalKind::Bool && s.offset_bytes % 2 != 0)
-        {
-            return Err(ModbusError::Misaligned {
-                signal: s.name.clone(),
-                kind: s.kind,
-                direction: s.direction,
-                offset_bytes: s.offset_bytes,
-            });
-        }
-        check_registers(
-            Direction::Output,
-            config.output_start,
-            layout.output_bytes(),
-        )?;
-        check_registers(Direction::Input, config.input_start, layout.input_bytes())?;
         for (what, d) in [
             ("timeout", config.timeout),
             ("stale_after", config.stale_after),
@@ -546,15 +637,29 @@ impl ModbusBackend {
                 return Err(ModbusError::ZeroDuration { what });
             }
         }
+        let mapping = if config.map.is_empty() {
+            check_block_layout(layout, &config)?;
+            Mapping::Block {
+                words_out: Vec::with_capacity(layout.output_bytes().div_ceil(2)),
+            }
+        } else {
+            Mapping::Signals(Box::new(SignalsState {
+                map: RegisterMap::new(layout, &config.map)?,
+                image: ProcessImage::new(layout),
+                tables: Tables::default(),
+            }))
+        };
         Ok(ModbusBackend {
             name: format!("modbus {} unit {}", config.address, config.unit),
             output_bytes: layout.output_bytes(),
             input_bytes: layout.input_bytes(),
-            words_out: Vec::with_capacity(layout.output_bytes().div_ceil(2)),
             scratch_in: vec![0; layout.input_bytes().div_ceil(2) * 2],
-            config,
-            ctx: None,
-            last_attempt: None,
+            mapping,
+            link: Link {
+                config,
+                ctx: None,
+                last_attempt: None,
+            },
             last_good_read: None,
             last_error: None,
         })
@@ -562,12 +667,20 @@ impl ModbusBackend {
 
     /// The configuration.
     pub fn config(&self) -> &ModbusConfig {
-        &self.config
+        &self.link.config
+    }
+
+    /// The per-signal map in use, `None` under the block rule.
+    pub fn register_map(&self) -> Option<&RegisterMap> {
+        match &self.mapping {
+            Mapping::Signals(s) => Some(&s.map),
+            Mapping::Block { .. } => None,
+        }
     }
 
     /// Whether a connection is open (as of the last exchange).
     pub fn is_connected(&self) -> bool {
-        self.ctx.is_some()
+        self.link.ctx.is_some()
     }
 
     /// The typed error of the last failed exchange, cleared by a successful
@@ -584,22 +697,159 @@ impl ModbusBackend {
     /// Drops the connection (the next exchange reconnects, subject to
     /// [`ModbusConfig::reconnect_every`]).
     pub fn disconnect(&mut self) {
-        self.ctx = None;
+        self.link.ctx = None;
     }
 
-    fn stale_or_disconnected(&self, retry_in: Duration) -> ModbusError {
-        let age = self.input_age();
-        match age {
-            Some(a) if a <= self.config.stale_after => ModbusError::Disconnected {
-                address: self.config.address,
-                retry_in,
-            },
-            _ => ModbusError::Stale {
-                address: self.config.address,
-                age,
-                limit: self.config.stale_after,
-            },
+    fn stale(&self, age: Option<Duration>) -> ModbusError {
+        ModbusError::Stale {
+            address: self.link.config.address,
+            age,
+            limit: self.link.config.stale_after,
         }
+    }
+
+    fn cycle(&mut self, outputs: &[u8]) -> Result<(), ModbusError> {
+        if self.link.ctx.is_none() {
+            if let Err(retry_in) = self.link.connect_due() {
+                return Err(match self.input_age() {
+                    Some(a) if a <= self.link.config.stale_after => ModbusError::Disconnected {
+                        address: self.link.config.address,
+                        retry_in,
+                    },
+                    age => self.stale(age),
+                });
+            }
+            self.link.connect()?;
+        }
+        let read_started = match &mut self.mapping {
+            Mapping::Block { words_out } => {
+                block_cycle(&mut self.link, words_out, outputs, &mut self.scratch_in)?
+            }
+            Mapping::Signals(s) => {
+                let started = signals_cycle(&mut self.link, s, outputs)?;
+                if let Some(dst) = self.scratch_in.get_mut(..s.image.inputs().len()) {
+                    dst.copy_from_slice(s.image.inputs());
+                }
+                started
+            }
+        };
+        if read_started.elapsed() > self.link.config.stale_after {
+            return Err(self.stale(Some(read_started.elapsed())));
+        }
+        self.last_good_read = Some(read_started);
+        Ok(())
+    }
+}
+
+/// One cycle under the block rule: writes the output area, reads the input
+/// area into `scratch_in`; returns when the reads started.
+fn block_cycle(
+    link: &mut Link,
+    words_out: &mut Vec<u16>,
+    outputs: &[u8],
+    scratch_in: &mut [u8],
+) -> Result<Instant, ModbusError> {
+    words_out.clear();
+    words_out.extend(outputs.chunks(2).map(|c| {
+        u16::from_be_bytes([
+            c.first().copied().unwrap_or(0),
+            c.get(1).copied().unwrap_or(0),
+        ])
+    }));
+    let mut start = link.config.output_start;
+    for chunk in words_out.chunks(usize::from(MAX_WRITE_REGISTERS)) {
+        let count = chunk.len() as u16;
+        link.write_registers(start, chunk)?;
+        start = start.wrapping_add(count);
+    }
+
+    let read_started = Instant::now();
+    let input_start = link.config.input_start;
+    let registers = scratch_in.len() / 2;
+    let mut done = 0usize;
+    while done < registers {
+        let count = (registers - done).min(usize::from(MAX_READ_REGISTERS));
+        // In range: checked against 65536 in `new`.
+        let start = input_start + done as u16;
+        let words = link.read_registers(RegisterTable::Input, start, count as u16)?;
+        let from = done * 2;
+        if let Some(dst) = scratch_in.get_mut(from..from + words.len() * 2) {
+            for (pair, w) in dst.chunks_exact_mut(2).zip(&words) {
+                pair.copy_from_slice(&w.to_be_bytes());
+            }
+        }
+        done += count;
+    }
+    Ok(read_started)
+}
+
+/// One cycle under a per-signal map: encodes and writes the outputs, reads
+/// every input run and decodes it into `image`; returns when the reads
+/// started.
+fn signals_cycle(
+    link: &mut Link,
+    state: &mut SignalsState,
+    outputs: &[u8],
+) -> Result<Instant, ModbusError> {
+    let SignalsState { map, image, tables } = state;
+    *tables = Tables::default();
+    image.outputs_mut().copy_from_slice(outputs);
+    map.encode(Direction::Output, image, tables)?;
+    for run in map.writes() {
+        match run.table {
+            RegisterTable::Coil => {
+                let bits = tables.bits(run.table, run.start, run.count);
+                link.write_coils(run.start, &bits)?;
+            }
+            _ => {
+                let words = tables.words(run.table, run.start, run.count);
+                link.write_registers(run.start, &words)?;
+            }
+        }
+    }
+    let read_started = Instant::now();
+    for run in map.reads() {
+        match run.table {
+            RegisterTable::Coil | RegisterTable::DiscreteInput => {
+                let bits = link.read_bits(run.table, run.start, run.count)?;
+                if let Some(t) = tables.bits_mut(run.table) {
+                    t.extend((run.start..).zip(bits));
+                }
+            }
+            RegisterTable::Holding | RegisterTable::Input => {
+                let words = link.read_registers(run.table, run.start, run.count)?;
+                if let Some(t) = tables.words_mut(run.table) {
+                    t.extend((run.start..).zip(words));
+                }
+            }
+        }
+    }
+    map.decode(Direction::Input, tables, image)?;
+    Ok(read_started)
+}
+
+impl Link {
+    /// `Err(time until due)` if the last connection attempt was less than
+    /// `reconnect_every` ago.
+    fn connect_due(&self) -> Result<(), Duration> {
+        match self.last_attempt {
+            Some(t) if t.elapsed() < self.config.reconnect_every => {
+                Err(self.config.reconnect_every - t.elapsed().min(self.config.reconnect_every))
+            }
+            _ => Ok(()),
+        }
+    }
+
+    fn connect(&mut self) -> Result<(), ModbusError> {
+        self.last_attempt = Some(Instant::now());
+        let ctx = tokio_modbus::client::sync::tcp::connect_slave_with_timeout(
+            self.config.address,
+            Slave(self.config.unit),
+            Some(self.config.timeout),
+        )
+        .map_err(|e| self.io_error(Operation::Connect, &e))?;
+        self.ctx = Some(ctx);
+        Ok(())
     }
 
     fn io_error(&self, operation: Operation, e: &io::Error) -> ModbusError {
@@ -623,26 +873,21 @@ impl ModbusBackend {
         }
     }
 
-    fn connect(&mut self) -> Result<(), ModbusError> {
-        if let Some(t) = self.last_attempt {
-            let since = t.elapsed();
-            if since < self.config.reconnect_every {
-                return Err(self.stale_or_disconnected(self.config.reconnect_every - since));
-            }
+    fn malformed(&self, operation: Operation, detail: String) -> ModbusError {
+        ModbusError::Malformed {
+            address: self.config.address,
+            operation,
+            detail,
         }
-        self.last_attempt = Some(Instant::now());
-        let ctx = tokio_modbus::client::sync::tcp::connect_slave_with_timeout(
-            self.config.address,
-            Slave(self.config.unit),
-            Some(self.config.timeout),
-        )
-        .map_err(|e| self.io_error(Operation::Connect, &e))?;
-        self.ctx = Some(ctx);
-        Ok(())
     }
 
-    /// One request on the open connection, its reply checked against it.
-    fn call(&mut self, operation: Operation, request: Request<'_>) -> Result<(), ModbusError> {
+    /// One request on the open connection; its exception or transport error
+    /// typed.
+    fn call(
+        &mut self,
+        operation: Operation,
+        request: Request<'_>,
+    ) -> Result<Response, ModbusError> {
         let address = self.config.address;
         let Some(ctx) = self.ctx.as_mut() else {
             return Err(ModbusError::Disconnected {
@@ -650,99 +895,101 @@ impl ModbusBackend {
                 retry_in: Duration::ZERO,
             });
         };
-        let malformed = |detail: String| ModbusError::Malformed {
-            address,
-            operation,
-            detail,
-        };
-        let response = match ctx.call(request) {
-            Ok(Ok(r)) => r,
-            Ok(Err(code)) => {
-                return Err(ModbusError::Exception {
-                    address,
-                    operation,
-                    code: u8::from(code),
-                    name: code.to_string(),
-                });
-            }
-            Err(tokio_modbus::Error::Transport(e)) => return Err(self.io_error(operation, &e)),
-            Err(tokio_modbus::Error::Protocol(e)) => return Err(malformed(e.to_string())),
-        };
-        match (operation, response) {
-            (Operation::Write { start, count }, Response::WriteMultipleRegisters(a, n))
-                if a == start && n == count =>
-            {
-                Ok(())
-            }
-            (Operation::Read { start, count }, Response::ReadInputRegisters(words))
-                if words.len() == usize::from(count) =>
-            {
-                let from = usize::from(start - self.config.input_start) * 2;
-                let dst = self
-                    .scratch_in
-                    .get_mut(from..from + words.len() * 2)
-                    .ok_or_else(|| malformed("reply outside the input area".to_owned()))?;
-                for (pair, w) in dst.chunks_exact_mut(2).zip(&words) {
-                    pair.copy_from_slice(&w.to_be_bytes());
-                }
-                Ok(())
-            }
-            (_, other) => Err(malformed(format!("unexpected response {other:?}"))),
+        match ctx.call(request) {
+            Ok(Ok(r)) => Ok(r),
+            Ok(Err(code)) => Err(ModbusError::Exception {
+                address,
+                operation,
+                code: u8::from(code),
+                name: code.to_string(),
+            }),
+            Err(tokio_modbus::Error::Transport(e)) => Err(self.io_error(operation, &e)),
+            Err(tokio_modbus::Error::Protocol(e)) => Err(self.malformed(operation, e.to_string())),
         }
     }
 
-    fn cycle(&mut self, outputs: &[u8]) -> Result<(), ModbusError> {
-        if self.ctx.is_none() {
-            self.connect()?;
+    fn write_registers(&mut self, start: u16, words: &[u16]) -> Result<(), ModbusError> {
+        let count = words.len() as u16;
+        let op = Operation::Write {
+            table: RegisterTable::Holding,
+            start,
+            count,
+        };
+        match self.call(
+            op,
+            Request::WriteMultipleRegisters(start, Cow::Borrowed(words)),
+        )? {
+            Response::WriteMultipleRegisters(a, n) if a == start && n == count => Ok(()),
+            other => Err(self.malformed(op, format!("unexpected response {other:?}"))),
         }
-        self.words_out.clear();
-        self.words_out.extend(outputs.chunks(2).map(|c| {
-            u16::from_be_bytes([
-                c.first().copied().unwrap_or(0),
-                c.get(1).copied().unwrap_or(0),
-            ])
-        }));
-        let words = std::mem::take(&mut self.words_out);
-        let result = self.write_all(&words);
-        self.words_out = words;
-        result?;
-
-        let read_started = Instant::now();
-        let registers = self.input_bytes.div_ceil(2);
-        let mut done = 0usize;
-        while done < registers {
-            let count = (registers - done).min(usize::from(MAX_READ_REGISTERS));
-            // In range: checked against 65536 in `new`.
-            let start = self.config.input_start + done as u16;
-            let op = Operation::Read {
-                start,
-                count: count as u16,
-            };
-            self.call(op, Request::ReadInputRegisters(start, count as u16))?;
-            done += count;
-        }
-        if read_started.elapsed() > self.config.stale_after {
-            return Err(ModbusError::Stale {
-                address: self.config.address,
-                age: Some(read_started.elapsed()),
-                limit: self.config.stale_after,
-            });
-        }
-        self.last_good_read = Some(read_started);
-        Ok(())
     }
 
-    fn write_all(&mut self, words: &[u16]) -> Result<(), ModbusError> {
-        let mut start = self.config.output_start;
-        for chunk in words.chunks(usize::from(MAX_WRITE_REGISTERS)) {
-            let count = chunk.len() as u16;
-            self.call(
-                Operation::Write { start, count },
-                Request::WriteMultipleRegisters(start, Cow::Borrowed(chunk)),
-            )?;
-            start = start.wrapping_add(count);
+    fn write_coils(&mut self, start: u16, bits: &[bool]) -> Result<(), ModbusError> {
+        let count = bits.len() as u16;
+        let op = Operation::Write {
+            table: RegisterTable::Coil,
+            start,
+            count,
+        };
+        match self.call(op, Request::WriteMultipleCoils(start, Cow::Borrowed(bits)))? {
+            Response::WriteMultipleCoils(a, n) if a == start && n == count => Ok(()),
+            other => Err(self.malformed(op, format!("unexpected response {other:?}"))),
         }
-        Ok(())
+    }
+
+    fn read_registers(
+        &mut self,
+        table: RegisterTable,
+        start: u16,
+        count: u16,
+    ) -> Result<Vec<u16>, ModbusError> {
+        let op = Operation::Read {
+            table,
+            start,
+            count,
+        };
+        let request = match table {
+            RegisterTable::Holding => Request::ReadHoldingRegisters(start, count),
+            _ => Request::ReadInputRegisters(start, count),
+        };
+        match (table, self.call(op, request)?) {
+            (RegisterTable::Holding, Response::ReadHoldingRegisters(w))
+            | (RegisterTable::Input, Response::ReadInputRegisters(w))
+                if w.len() == usize::from(count) =>
+            {
+                Ok(w)
+            }
+            (_, other) => Err(self.malformed(op, format!("unexpected response {other:?}"))),
+        }
+    }
+
+    fn read_bits(
+        &mut self,
+        table: RegisterTable,
+        start: u16,
+        count: u16,
+    ) -> Result<Vec<bool>, ModbusError> {
+        let op = Operation::Read {
+            table,
+            start,
+            count,
+        };
+        let request = match table {
+            RegisterTable::Coil => Request::ReadCoils(start, count),
+            _ => Request::ReadDiscreteInputs(start, count),
+        };
+        // Bits come in whole bytes: up to 7 padding bits past `count`.
+        let n = usize::from(count);
+        match (table, self.call(op, request)?) {
+            (RegisterTable::Coil, Response::ReadCoils(mut b))
+            | (RegisterTable::DiscreteInput, Response::ReadDiscreteInputs(mut b))
+                if b.len() >= n && b.len() < n + 8 =>
+            {
+                b.truncate(n);
+                Ok(b)
+            }
+            (_, other) => Err(self.malformed(op, format!("unexpected response {other:?}"))),
+        }
     }
 }
 
@@ -771,7 +1018,7 @@ impl Backend for ModbusBackend {
             }
             Err(e) => {
                 if e.drops_connection() {
-                    self.ctx = None;
+                    self.link.ctx = None;
                 }
                 let err = DeviceError::Bus {
                     backend: self.name.clone(),

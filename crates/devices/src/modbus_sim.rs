@@ -40,6 +40,22 @@
 //! others with the same [`ModbusError`]s as [`crate::ModbusBackend::new`].
 //! Build the [`SimBus`] from the same layout.
 //!
+//! # With a per-signal map
+//!
+//! When the config has a [`map`](crate::modbus::map) the server stands for
+//! that map instead, with the same [`RegisterMap`] as the backend:
+//!
+//! - the addresses served are those of the map's runs (any other gets
+//!   exception 2); outputs are written with functions 15, 5 (coils), 16 and
+//!   6 (holding registers) and read back with 1 and 3; inputs are read with
+//!   1, 2, 3 and 4 according to their tables;
+//! - **a read that starts at the first read run of the map's poll** first
+//!   runs one bus cycle: the written registers and coils are decoded into
+//!   the simulator's outputs by the map's scaling, and its inputs encoded
+//!   into the tables. A written value that does not fit its signal, or a
+//!   simulated one that does not fit its raw type, fails the cycle with
+//!   exception 4.
+//!
 //! ```
 //! use devices::modbus::ModbusConfig;
 //! use devices::modbus_sim::{ModbusSim, SimClock};
@@ -72,8 +88,12 @@ use tokio_modbus::server::tcp::{Server, accept_tcp_connection};
 use tokio_modbus::{ExceptionCode, Request, Response};
 
 use crate::backend::Backend;
-use crate::modbus::{MAX_READ_REGISTERS, MAX_WRITE_REGISTERS, ModbusConfig, ModbusError};
-use crate::process_image::{ByteOrder, Direction, Layout, SignalKind};
+use crate::modbus::map::{MAX_READ_BITS, MAX_WRITE_COILS, RegisterMap, Run, Tables};
+use crate::modbus::{
+    MAX_READ_REGISTERS, MAX_WRITE_REGISTERS, ModbusConfig, ModbusError, RegisterTable,
+    check_block_layout,
+};
+use crate::process_image::{Direction, Layout, ProcessImage};
 use crate::sim::SimBus;
 
 /// How the simulated devices' time advances.
@@ -101,6 +121,16 @@ struct State {
     started: Instant,
     polls: u64,
     last_error: Option<String>,
+    signals: Option<Signals>,
+}
+
+/// The server's side of a per-signal map.
+struct Signals {
+    map: RegisterMap,
+    tables: Tables,
+    image: ProcessImage,
+    /// The read that starts a poll (and runs a cycle).
+    first_read: Option<Run>,
 }
 
 /// The simulated devices as the register tables of a Modbus TCP server (see
@@ -211,21 +241,36 @@ impl ModbusSim {
         config: &ModbusConfig,
         clock: SimClock,
     ) -> Result<Self, ModbusError> {
-        if layout.byte_order() != ByteOrder::Big {
-            return Err(ModbusError::LittleEndian);
-        }
-        if let Some(s) = layout
-            .signals()
-            .iter()
-            .find(|s| s.kind != SignalKind::Bool && s.offset_bytes % 2 != 0)
-        {
-            return Err(ModbusError::Misaligned {
-                signal: s.name.clone(),
-                kind: s.kind,
-                direction: s.direction,
-                offset_bytes: s.offset_bytes,
+        if !config.map.is_empty() {
+            let map = RegisterMap::new(layout, &config.map)?;
+            let registers = |runs: &[Run]| {
+                runs.iter()
+                    .filter(|r| matches!(r.table, RegisterTable::Holding | RegisterTable::Input))
+                    .fold(0u16, |n, r| n.saturating_add(r.count))
+            };
+            return Ok(ModbusSim {
+                state: Arc::new(Mutex::new(State {
+                    bus,
+                    outputs: vec![0; layout.output_bytes()],
+                    inputs: vec![0; layout.input_bytes()],
+                    output_start: 0,
+                    input_start: 0,
+                    output_registers: registers(map.writes()),
+                    input_registers: registers(map.reads()),
+                    clock,
+                    started: Instant::now(),
+                    polls: 0,
+                    last_error: None,
+                    signals: Some(Signals {
+                        first_read: map.reads().first().copied(),
+                        tables: Tables::default(),
+                        image: ProcessImage::new(layout),
+                        map,
+                    }),
+                })),
             });
         }
+        check_block_layout(layout, config)?;
         let output_registers = area_registers(
             Direction::Output,
             config.output_start,
@@ -246,6 +291,7 @@ impl ModbusSim {
                 started: Instant::now(),
                 polls: 0,
                 last_error: None,
+                signals: None,
             })),
         })
     }
@@ -256,12 +302,14 @@ impl ModbusSim {
             .unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
-    /// Number of holding registers of the output area.
+    /// Number of holding registers of the output area (with a per-signal
+    /// map: of the map's write runs).
     pub fn output_registers(&self) -> u16 {
         self.lock().output_registers
     }
 
-    /// Number of input registers of the input area.
+    /// Number of input registers of the input area (with a per-signal map:
+    /// input and holding registers of the map's read runs).
     pub fn input_registers(&self) -> u16 {
         self.lock().input_registers
     }
@@ -292,6 +340,9 @@ impl ModbusSim {
     /// docs for the functions served and the exceptions).
     pub fn respond(&self, request: Request<'_>) -> Result<Response, ExceptionCode> {
         let mut st = self.lock();
+        if st.signals.is_some() {
+            return st.respond_mapped(request);
+        }
         match request {
             Request::WriteMultipleRegisters(address, words) => {
                 let count =
@@ -343,6 +394,135 @@ impl ModbusSim {
 }
 
 impl State {
+    /// The answer to `request` under the per-signal map.
+    fn respond_mapped(&mut self, request: Request<'_>) -> Result<Response, ExceptionCode> {
+        let Some(sig) = self.signals.as_mut() else {
+            return Err(ExceptionCode::ServerDeviceFailure);
+        };
+        // Written addresses must be the map's outputs; read ones any run.
+        let writable = |sig: &Signals, table: RegisterTable, start: u16, count: u16| {
+            let end = u32::from(start) + u32::from(count);
+            let ok = sig.map.writes().iter().any(|r| {
+                r.table == table
+                    && r.start <= start
+                    && end <= u32::from(r.start) + u32::from(r.count)
+            });
+            if ok {
+                Ok(())
+            } else {
+                Err(ExceptionCode::IllegalDataAddress)
+            }
+        };
+        let readable = |sig: &Signals, table: RegisterTable, start: u16, count: u16| {
+            if sig.map.covers(table, start, count) {
+                Ok(())
+            } else {
+                Err(ExceptionCode::IllegalDataAddress)
+            }
+        };
+        let len = |n: usize| u16::try_from(n).map_err(|_| ExceptionCode::IllegalDataValue);
+        match request {
+            Request::WriteMultipleRegisters(address, words) => {
+                let count = len(words.len())?;
+                check_count(count, MAX_WRITE_REGISTERS)?;
+                writable(sig, RegisterTable::Holding, address, count)?;
+                sig.tables
+                    .holding
+                    .extend((address..).zip(words.iter().copied()));
+                Ok(Response::WriteMultipleRegisters(address, count))
+            }
+            Request::WriteSingleRegister(address, word) => {
+                writable(sig, RegisterTable::Holding, address, 1)?;
+                sig.tables.holding.insert(address, word);
+                Ok(Response::WriteSingleRegister(address, word))
+            }
+            Request::WriteMultipleCoils(address, bits) => {
+                let count = len(bits.len())?;
+                check_count(count, MAX_WRITE_COILS)?;
+                writable(sig, RegisterTable::Coil, address, count)?;
+                sig.tables
+                    .coils
+                    .extend((address..).zip(bits.iter().copied()));
+                Ok(Response::WriteMultipleCoils(address, count))
+            }
+            Request::WriteSingleCoil(address, bit) => {
+                writable(sig, RegisterTable::Coil, address, 1)?;
+                sig.tables.coils.insert(address, bit);
+                Ok(Response::WriteSingleCoil(address, bit))
+            }
+            Request::ReadCoils(address, count)
+            | Request::ReadDiscreteInputs(address, count)
+            | Request::ReadHoldingRegisters(address, count)
+            | Request::ReadInputRegisters(address, count) => {
+                let (table, max) = match request {
+                    Request::ReadCoils(..) => (RegisterTable::Coil, MAX_READ_BITS),
+                    Request::ReadDiscreteInputs(..) => {
+                        (RegisterTable::DiscreteInput, MAX_READ_BITS)
+                    }
+                    Request::ReadHoldingRegisters(..) => {
+                        (RegisterTable::Holding, MAX_READ_REGISTERS)
+                    }
+                    _ => (RegisterTable::Input, MAX_READ_REGISTERS),
+                };
+                check_count(count, max)?;
+                readable(sig, table, address, count)?;
+                if sig
+                    .first_read
+                    .is_some_and(|r| r.table == table && r.start == address)
+                {
+                    self.cycle_mapped()?;
+                }
+                let Some(sig) = self.signals.as_ref() else {
+                    return Err(ExceptionCode::ServerDeviceFailure);
+                };
+                Ok(match table {
+                    RegisterTable::Coil => {
+                        Response::ReadCoils(sig.tables.bits(table, address, count))
+                    }
+                    RegisterTable::DiscreteInput => {
+                        Response::ReadDiscreteInputs(sig.tables.bits(table, address, count))
+                    }
+                    RegisterTable::Holding => {
+                        Response::ReadHoldingRegisters(sig.tables.words(table, address, count))
+                    }
+                    RegisterTable::Input => {
+                        Response::ReadInputRegisters(sig.tables.words(table, address, count))
+                    }
+                })
+            }
+            _ => Err(ExceptionCode::IllegalFunction),
+        }
+    }
+
+    /// One bus cycle under the per-signal map: the written tables decoded
+    /// into the outputs, the cycle run, the inputs encoded into the tables.
+    fn cycle_mapped(&mut self) -> Result<(), ExceptionCode> {
+        let Some(sig) = self.signals.as_mut() else {
+            return Err(ExceptionCode::ServerDeviceFailure);
+        };
+        if let Err(e) = sig
+            .map
+            .decode(Direction::Output, &sig.tables, &mut sig.image)
+        {
+            self.last_error = Some(e.to_string());
+            return Err(ExceptionCode::ServerDeviceFailure);
+        }
+        self.outputs.copy_from_slice(sig.image.outputs());
+        self.cycle()?;
+        let Some(sig) = self.signals.as_mut() else {
+            return Err(ExceptionCode::ServerDeviceFailure);
+        };
+        sig.image.inputs_mut().copy_from_slice(&self.inputs);
+        if let Err(e) = sig
+            .map
+            .encode(Direction::Input, &sig.image, &mut sig.tables)
+        {
+            self.last_error = Some(e.to_string());
+            return Err(ExceptionCode::ServerDeviceFailure);
+        }
+        Ok(())
+    }
+
     /// One bus cycle: the outputs as written in, the inputs out.
     fn cycle(&mut self) -> Result<(), ExceptionCode> {
         if self.clock == SimClock::Wall {
@@ -407,6 +587,7 @@ mod tests {
     use std::borrow::Cow;
 
     use super::*;
+    use crate::process_image::ByteOrder;
     use crate::sim::SimConfig;
     use crate::{Devices, cell_layout};
 

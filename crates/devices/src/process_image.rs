@@ -689,6 +689,13 @@ impl ProcessImage {
         self.write(name, value.into_value(), Direction::Input)
     }
 
+    /// Sets input `name` from a [`Value`] of the signal's type: the device
+    /// side of the image, for simulators and for backends that decode the
+    /// wire signal by signal (a mapped Modbus server).
+    pub fn set_input_value(&mut self, name: &str, value: Value) -> Result<(), ImageError> {
+        self.write(name, value, Direction::Input)
+    }
+
     fn write(&mut self, name: &str, value: Value, required: Direction) -> Result<(), ImageError> {
         let order = self.layout.byte_order;
         let s = self.lookup(name)?.clone();

@@ -104,6 +104,36 @@ fn exchange_until(
     panic!("condition not reached within {limit:?}; last error {last:?}");
 }
 
+/// Sets the `o.*` outputs of [`mirrored_layout`] (both flags, `word`,
+/// `count` -123456789 and `value`), exchanges until the peer's mirror has
+/// them back as the `i.*` inputs and checks each; returns the output and
+/// input areas.
+fn mirror_round_trip(
+    bus: &mut ModbusBackend,
+    layout: &Layout,
+    word: u16,
+    value: f32,
+) -> (Vec<u8>, Vec<u8>) {
+    let mut img = ProcessImage::new(layout);
+    img.set("o.flag", true).unwrap();
+    img.set("o.flag_b", true).unwrap();
+    img.set("o.word", word).unwrap();
+    img.set("o.count", -123_456_789_i32).unwrap();
+    img.set("o.value", value).unwrap();
+    let outputs = img.outputs().to_vec();
+    let mut inputs = vec![0u8; layout.input_bytes()];
+    exchange_until(bus, &outputs, &mut inputs, Duration::from_secs(2), |i| {
+        i == &outputs[..]
+    });
+    img.inputs_mut().copy_from_slice(&inputs);
+    assert!(img.get::<bool>("i.flag").unwrap());
+    assert!(img.get::<bool>("i.flag_b").unwrap());
+    assert_eq!(img.get::<u16>("i.word").unwrap(), word);
+    assert_eq!(img.get::<i32>("i.count").unwrap(), -123_456_789);
+    assert_eq!(img.get::<f32>("i.value").unwrap(), value);
+    (outputs, inputs)
+}
+
 /// Same names and offsets in both areas: what the peer's mirror preserves.
 fn mirrored_layout() -> Layout {
     let mut signals = Vec::new();
@@ -128,27 +158,7 @@ fn round_trip_of_every_type_through_real_registers() {
     let peer = Peer::start(0);
     let layout = mirrored_layout();
     let mut bus = ModbusBackend::new(&layout, config(peer.addr())).unwrap();
-    let mut img = ProcessImage::new(&layout);
-    img.set("o.flag", true).unwrap();
-    img.set("o.flag_b", true).unwrap();
-    img.set("o.word", 0xBEEF_u16).unwrap();
-    img.set("o.count", -123_456_789_i32).unwrap();
-    img.set("o.value", -1234.5_f32).unwrap();
-    let outputs = img.outputs().to_vec();
-    let mut inputs = vec![0u8; layout.input_bytes()];
-    exchange_until(
-        &mut bus,
-        &outputs,
-        &mut inputs,
-        Duration::from_secs(2),
-        |i| i == &outputs[..],
-    );
-    img.inputs_mut().copy_from_slice(&inputs);
-    assert!(img.get::<bool>("i.flag").unwrap());
-    assert!(img.get::<bool>("i.flag_b").unwrap());
-    assert_eq!(img.get::<u16>("i.word").unwrap(), 0xBEEF);
-    assert_eq!(img.get::<i32>("i.count").unwrap(), -123_456_789);
-    assert_eq!(img.get::<f32>("i.value").unwrap(), -1234.5);
+    mirror_round_trip(&mut bus, &layout, 0xBEEF, -1234.5);
     // Register layout as a third party sees it: f32 high word first, the bool
     // at byte 1 bit 6 in the register's low byte.
     let map = register_map(&layout, bus.config());
@@ -218,6 +228,112 @@ fn round_trip_of_every_type_through_real_registers() {
         inputs.iter().all(|&b| b == 0xAA),
         "failed exchange wrote inputs"
     );
+}
+
+/// The per-signal map: coils mirrored into discrete inputs, a bit of a
+/// holding register into the same bit of an input register, an offset
+/// `i16`, an `i32` low word first read back from the peer's echo in holding
+/// registers (function 3), and an `f32` signal carried as scaled `u32`.
+#[test]
+fn per_signal_map_through_every_table_of_real_registers() {
+    use devices::modbus::RegisterTable::{Coil, DiscreteInput, Holding, Input};
+    use devices::modbus::map::{RawType, SignalMap, WordOrder};
+
+    let peer = Peer::start(0);
+    let layout = mirrored_layout().with_byte_order(ByteOrder::Little);
+    let at = SignalMap::at;
+    let scaled = |table, address, raw, scale, offset| SignalMap {
+        raw: Some(raw),
+        scale,
+        offset,
+        ..at(table, address)
+    };
+    let bit = |table, address, b| SignalMap {
+        bit: Some(b),
+        ..at(table, address)
+    };
+    let low_first = |table, address| SignalMap {
+        word_order: WordOrder::LowFirst,
+        ..at(table, address)
+    };
+    let map = [
+        ("o.flag", at(Coil, 10)),
+        ("i.flag", at(DiscreteInput, 10)),
+        ("o.flag_b", bit(Holding, 20, 5)),
+        ("i.flag_b", bit(Input, 20, 5)),
+        ("o.word", scaled(Holding, 30, RawType::I16, 1.0, 1000.0)),
+        ("i.word", scaled(Input, 30, RawType::I16, 1.0, 1000.0)),
+        ("o.count", low_first(Holding, 2)),
+        ("i.count", low_first(Holding, 502)),
+        ("o.value", scaled(Holding, 50, RawType::U32, 0.001, 0.0)),
+        ("i.value", scaled(Input, 50, RawType::U32, 0.001, 0.0)),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect();
+    let cfg = ModbusConfig {
+        map,
+        ..config(peer.addr())
+    };
+    // A little-endian layout is fine: values cross signal by signal.
+    let mut bus = ModbusBackend::new(&layout, cfg.clone()).unwrap();
+    let (outputs, mut inputs) = mirror_round_trip(&mut bus, &layout, 500, 12.345);
+
+    // As a third party reads the registers.
+    let mut ctx = tokio_modbus::client::sync::tcp::connect_slave_with_timeout(
+        peer.addr(),
+        tokio_modbus::Slave(1),
+        Some(Duration::from_secs(2)),
+    )
+    .unwrap();
+    use tokio_modbus::client::sync::Reader as _;
+    let raw_word = (500i16 - 1000) as u16;
+    assert_eq!(
+        ctx.read_holding_registers(30, 1).unwrap(),
+        Ok(vec![raw_word])
+    );
+    assert_eq!(ctx.read_holding_registers(20, 1).unwrap(), Ok(vec![1 << 5]));
+    let count = (-123_456_789_i32) as u32;
+    assert_eq!(
+        ctx.read_holding_registers(2, 2).unwrap(),
+        Ok(vec![count as u16, (count >> 16) as u16])
+    );
+    assert_eq!(
+        ctx.read_holding_registers(50, 2).unwrap(),
+        Ok(vec![0, 12_345])
+    );
+    assert_eq!(ctx.read_coils(10, 1).unwrap(), Ok(vec![true]));
+    assert!(bus.last_error().is_none());
+
+    // A raw value the signal cannot hold is a device error, never a
+    // default: with `o.word` moved off holding 30, a third party writes raw
+    // -2000 there, which the peer mirrors into input 30: -1000 for a u16.
+    drop(bus);
+    let mut moved = cfg;
+    moved.map.insert(
+        "o.word".to_owned(),
+        scaled(Holding, 31, RawType::I16, 1.0, 1000.0),
+    );
+    let mut bus = ModbusBackend::new(&layout, moved).unwrap();
+    {
+        use tokio_modbus::client::sync::Writer as _;
+        ctx.write_single_register(30, (-2000i16) as u16)
+            .unwrap()
+            .unwrap();
+    }
+    let t0 = Instant::now();
+    let e = loop {
+        assert!(t0.elapsed() < Duration::from_secs(2), "no exchange failed");
+        if let Err(e) = bus.exchange(&outputs, &mut inputs) {
+            break e;
+        }
+    };
+    assert!(e.to_string().contains("i.word"), "{e}");
+    assert!(matches!(bus.last_error(), Some(ModbusError::Map(_))));
+    // The failed poll left the inputs as the last good one had them.
+    let mut again = inputs.clone();
+    assert!(bus.exchange(&outputs, &mut again).is_err());
+    assert_eq!(again, inputs);
 }
 
 fn outputs_of(layout: &Layout) -> Vec<u8> {
@@ -422,7 +538,11 @@ fn garbage_replies_are_typed_errors() {
                         e,
                         ModbusError::Exception {
                             code: 4,
-                            operation: Operation::Write { start: 0, count: 7 },
+                            operation: Operation::Write {
+                                start: 0,
+                                count: 7,
+                                ..
+                            },
                             ..
                         }
                     ),

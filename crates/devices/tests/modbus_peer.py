@@ -3,12 +3,14 @@
 
 A pymodbus TCP server on 127.0.0.1 that simulates a device:
 
-- holding registers 0..599 and input registers 0..599 (protocol addresses,
-  zero-based), all zero at start;
+- holding registers, input registers, coils and discrete inputs 0..599
+  (protocol addresses, zero-based), all zero at start;
 - every 2 ms it copies holding registers [0, MIRROR) into input registers
-  [0, MIRROR), and writes into input registers SCALED_IN, SCALED_IN + 1 the
+  [0, MIRROR), writes into input registers SCALED_IN, SCALED_IN + 1 the
   f32 (big-endian, high word first) held in holding registers SCALED_HR,
-  SCALED_HR + 1, multiplied by 2.
+  SCALED_HR + 1, multiplied by 2, copies coils [0, MIRROR) into discrete
+  inputs [0, MIRROR), and holding registers [0, ECHO_LEN) into holding
+  registers [ECHO_HR, ECHO_HR + ECHO_LEN).
 
 Usage: modbus_peer.py PORT  (0 picks a free port). Once listening it prints
 `ready PORT` (the actual port) on stdout and flushes. It runs until killed.
@@ -37,7 +39,11 @@ REGISTERS = 600
 MIRROR = 400
 SCALED_HR = 400
 SCALED_IN = 400
+ECHO_HR = 500
+ECHO_LEN = 10
 PERIOD_S = 0.002
+FC_COILS = 1
+FC_DISCRETE = 2
 FC_HOLDING = 3
 FC_INPUT = 4
 
@@ -74,6 +80,9 @@ async def simulate(store):
             scaled = 0.0
         out_hi, out_lo = struct.unpack(">HH", struct.pack(">f", scaled))
         await store.set(FC_INPUT, SCALED_IN, [out_hi, out_lo])
+        coils = await store.get(FC_COILS, 0, MIRROR)
+        await store.set(FC_DISCRETE, 0, coils)
+        await store.set(FC_HOLDING, ECHO_HR, holding[:ECHO_LEN])
         await asyncio.sleep(PERIOD_S)
 
 
@@ -92,6 +101,8 @@ async def main(port):
     device = _DeviceContext(
         hr=ModbusSequentialDataBlock(1, [0] * REGISTERS),
         ir=ModbusSequentialDataBlock(1, [0] * REGISTERS),
+        co=ModbusSequentialDataBlock(1, [False] * REGISTERS),
+        di=ModbusSequentialDataBlock(1, [False] * REGISTERS),
     )
     context = ModbusServerContext(devices=device, single=True)
     server = ModbusTcpServer(context, address=("127.0.0.1", port))

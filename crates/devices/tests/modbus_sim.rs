@@ -7,7 +7,8 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use devices::modbus::{ModbusBackend, ModbusConfig, ModbusError};
+use devices::modbus::map::{RawType, SignalMap, packed};
+use devices::modbus::{ModbusBackend, ModbusConfig, ModbusError, RegisterTable};
 use devices::modbus_sim::{ModbusSim, SimClock};
 use devices::{
     Backend, ByteOrder, Devices, DrillParams, Fault, Layout, Robot, SimBus, SimConfig, cell_layout,
@@ -34,14 +35,19 @@ fn layout() -> Layout {
 
 impl Twin {
     fn start(config: SimConfig, output_start: u16, input_start: u16) -> Twin {
-        let layout = layout();
-        let bus = SimBus::new(&layout, config, 11).unwrap();
         let map = ModbusConfig {
             output_start,
             input_start,
             ..ModbusConfig::new("127.0.0.1:502".parse().unwrap())
         };
-        let sim = ModbusSim::new(&layout, bus, &map, SimClock::PerPoll).unwrap();
+        Twin::start_with(config, &map)
+    }
+
+    /// A twin serving the register map of `map` (its address is not used).
+    fn start_with(config: SimConfig, map: &ModbusConfig) -> Twin {
+        let layout = layout();
+        let bus = SimBus::new(&layout, config, 11).unwrap();
+        let sim = ModbusSim::new(&layout, bus, map, SimClock::PerPoll).unwrap();
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
             .enable_all()
@@ -238,4 +244,107 @@ fn the_starts_of_the_config_place_the_areas() {
     // The unshifted map is outside the server's.
     let mut at_zero = twin.devices(0, 0);
     assert!(at_zero.cycle().is_err());
+}
+
+/// A PLC-style map of the cell: [`packed`] with both feet's forces as
+/// tenths of a newton in `i16` registers (the setpoint at 1000 + foot,
+/// the measured force at 1100 + foot, an input held in a holding register),
+/// the stack thickness in hundredths of a millimetre (`u16`), and the clamp
+/// and reset commands as bits 0 and 1 of holding register 1200 + foot.
+fn plc_map(layout: &Layout) -> std::collections::BTreeMap<String, SignalMap> {
+    let mut map = packed(layout);
+    for foot in [1u16, 2] {
+        let scaled = |table, address, raw, scale: f64, unit: &str| SignalMap {
+            raw: Some(raw),
+            scale,
+            unit: Some(unit.to_owned()),
+            ..SignalMap::at(table, address)
+        };
+        map.insert(
+            format!("foot{foot}.force_set_n"),
+            scaled(RegisterTable::Holding, 1000 + foot, RawType::I16, 0.1, "N"),
+        );
+        map.insert(
+            format!("foot{foot}.force_n"),
+            scaled(RegisterTable::Holding, 1100 + foot, RawType::I16, 0.1, "N"),
+        );
+        map.insert(
+            format!("foot{foot}.stack_mm"),
+            scaled(RegisterTable::Input, 1000 + foot, RawType::U16, 0.01, "mm"),
+        );
+        for (bit, name) in [(0, "clamp"), (1, "reset")] {
+            map.insert(
+                format!("foot{foot}.{name}"),
+                SignalMap {
+                    bit: Some(bit),
+                    ..SignalMap::at(RegisterTable::Holding, 1200 + foot)
+                },
+            );
+        }
+    }
+    map
+}
+
+#[test]
+fn a_per_signal_map_with_scaling_carries_the_same_device_calls() {
+    let layout = layout();
+    let map = plc_map(&layout);
+    let config = ModbusConfig {
+        map: map.clone(),
+        ..ModbusConfig::new("127.0.0.1:502".parse().unwrap())
+    };
+    let twin = Twin::start_with(SimConfig::instant(), &config);
+    let backend = ModbusBackend::new(
+        &layout,
+        ModbusConfig {
+            map,
+            ..twin.config(0, 0)
+        },
+    )
+    .unwrap();
+    let mut d = Devices::new(&layout, backend).unwrap();
+
+    d.foot[R1].clamp(&mut d.image, 1000.0).unwrap();
+    d.cycle_until(20, "clamp", |d| {
+        d.foot[R1].clamped_within(&d.image, 900.0, 1100.0)
+    })
+    .unwrap();
+    let s = d.foot[R1].status(&d.image).unwrap();
+    assert!(s.clamped && !s.fault);
+    // Through i16 tenths and u16 hundredths: quantised, not lost.
+    assert!((900.0..=1100.0).contains(&s.force_n), "force {}", s.force_n);
+    assert!((s.force_n * 10.0 - (s.force_n * 10.0).round()).abs() < 1e-3);
+    assert!((s.stack_mm - 6.35).abs() < 0.1, "stack {}", s.stack_mm);
+    assert_eq!(twin.sim.outputs(), d.image.outputs());
+
+    // On the wire the registers hold what the PLC expects: raw tenths and
+    // the clamp command as bit 0.
+    let mut ctx = tokio_modbus::client::sync::tcp::connect_slave_with_timeout(
+        twin.addr,
+        Slave(1),
+        Some(Duration::from_secs(2)),
+    )
+    .unwrap();
+    assert_eq!(
+        ctx.read_holding_registers(1001, 1).unwrap(),
+        Ok(vec![10_000])
+    );
+    assert_eq!(ctx.read_holding_registers(1201, 2).unwrap(), Ok(vec![1, 0]));
+    // An address the map does not name is not served.
+    assert_eq!(
+        ctx.read_holding_registers(1003, 1).unwrap(),
+        Err(ExceptionCode::IllegalDataAddress)
+    );
+
+    // A setpoint past i16's tenths (3276.7 N; the device call itself stops
+    // at 1500 N, so set the image directly) fails the poll; it is not
+    // clamped into range.
+    d.image.set("foot1.force_set_n", 4000.0f32).unwrap();
+    let e = d.cycle().unwrap_err();
+    assert!(e.to_string().contains("foot1.force_set_n"), "{e}");
+    assert!(
+        matches!(d.backend().last_error(), Some(ModbusError::Map(_))),
+        "{:?}",
+        d.backend().last_error()
+    );
 }
