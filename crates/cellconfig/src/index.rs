@@ -37,7 +37,7 @@ pub(crate) fn line_of(text: &str, offset: usize) -> usize {
 
 /// A key as it is written in a dotted path: bare when it can be, quoted
 /// otherwise.
-fn key_text(key: &str) -> String {
+pub(crate) fn key_text(key: &str) -> String {
     let bare = !key.is_empty()
         && key
             .chars()

@@ -707,8 +707,29 @@ fn check_devices(src: &Source<'_>, raw: RawDevices) -> Result<DeviceBackend, Con
         let layout = devices::cell_layout()
             .map_err(|e| src.invalid("devices.modbus", format!("cell layout: {e}")))?
             .with_byte_order(devices::ByteOrder::Big);
-        ModbusBackend::new(&layout, m.clone())
-            .map_err(|e| src.invalid("devices.modbus", e.to_string()))?;
+        if !m.map.is_empty() {
+            // The starts place the block rule's areas; with a map they would
+            // be silently unused.
+            if let Some(k) = ["output_start", "input_start"]
+                .into_iter()
+                .find(|k| src.index.get(&format!("devices.modbus.{k}")).is_some())
+            {
+                return Err(src.invalid(
+                    &format!("devices.modbus.{k}"),
+                    "not used with a [devices.modbus.map]: each signal names its address",
+                ));
+            }
+        }
+        ModbusBackend::new(&layout, m.clone()).map_err(|e| match &e {
+            devices::modbus::ModbusError::Map(me) => {
+                let key = match me.signal() {
+                    Some(signal) => format!("devices.modbus.map.{}", index::key_text(signal)),
+                    None => "devices.modbus.map".to_owned(),
+                };
+                src.invalid(&key, me.to_string())
+            }
+            _ => src.invalid("devices.modbus", e.to_string()),
+        })?;
     }
     let missing = |table: &str| {
         src.invalid(

@@ -886,3 +886,99 @@ proptest! {
         }
     }
 }
+
+/// The example with its block starts removed and a `[devices.modbus.map]`
+/// giving every signal of the cell a place ([`devices::modbus::map::packed`]),
+/// the first foot's setpoint as `i16` tenths of a newton.
+fn example_with_map() -> String {
+    let layout = devices::cell_layout().unwrap();
+    let mut text = edit(&edit(&example(), "output_start = 0\n", ""), "input_start = 0\n", "");
+    text.push_str("\n[devices.modbus.map]\n");
+    for (name, m) in devices::modbus::map::packed(&layout) {
+        let table = match m.table {
+            devices::modbus::RegisterTable::Coil => "coil",
+            devices::modbus::RegisterTable::DiscreteInput => "discrete_input",
+            devices::modbus::RegisterTable::Holding => "holding",
+            _ => "input",
+        };
+        if name == "foot1.force_set_n" {
+            text.push_str(&format!(
+                "\"{name}\" = {{ table = \"{table}\", address = {}, type = \"i16\", scale = 0.1, unit = \"N\" }}\n",
+                m.address
+            ));
+        } else {
+            text.push_str(&format!(
+                "\"{name}\" = {{ table = \"{table}\", address = {} }}\n",
+                m.address
+            ));
+        }
+    }
+    text
+}
+
+#[test]
+fn a_per_signal_modbus_map_parses_and_its_mistakes_are_placed() {
+    use devices::modbus::RegisterTable;
+    use devices::modbus::map::RawType;
+
+    let path = Path::new("/plant/cell.toml");
+    let text = example_with_map();
+    let config = CellConfig::parse(&text, path).unwrap();
+    let DeviceBackend::Modbus(modbus) = &config.devices else {
+        panic!("the example's backend is modbus");
+    };
+    let force = &modbus.map["foot1.force_set_n"];
+    assert_eq!(force.table, RegisterTable::Holding);
+    assert_eq!((force.raw, force.scale), (Some(RawType::I16), 0.1));
+    assert_eq!(force.unit.as_deref(), Some("N"));
+    assert_eq!(modbus.map["foot1.clamp"].table, RegisterTable::Coil);
+
+    let placed = |text: &str, key: &str, needle: &str, says: &str| {
+        let err = CellConfig::parse(text, path).unwrap_err();
+        let shown = err.to_string();
+        let head = format!("/plant/cell.toml:{}: key {key}: ", line_with(text, needle));
+        assert!(shown.starts_with(&head), "got  {shown}\nwant {head}...");
+        assert!(shown.contains(says), "{shown} does not say {says:?}");
+    };
+    // A numeric signal on a coil: placed at its own entry.
+    let coil = edit(
+        &text,
+        "\"foot1.force_set_n\" = { table = \"holding\"",
+        "\"foot1.force_set_n\" = { table = \"coil\"",
+    );
+    placed(
+        &coil,
+        "devices.modbus.map.\"foot1.force_set_n\"",
+        "\"foot1.force_set_n\" =",
+        "holds single bits",
+    );
+    // A signal left out: placed at the map's header.
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("\"feeder.remaining\""))
+        .unwrap()
+        .to_owned();
+    let missing = edit(&text, &format!("{line}\n"), "");
+    placed(
+        &missing,
+        "devices.modbus.map",
+        "[devices.modbus.map]",
+        "not mapped: feeder.remaining",
+    );
+    // An unknown key of an entry.
+    let typo = edit(&text, "scale = 0.1", "scael = 0.1");
+    placed(
+        &typo,
+        "devices.modbus.map.\"foot1.force_set_n\".scael",
+        "scael",
+        "unknown field `scael`",
+    );
+    // A start beside a map would go unused.
+    let start = edit(&text, "[devices.modbus]\n", "[devices.modbus]\noutput_start = 10\n");
+    placed(
+        &start,
+        "devices.modbus.output_start",
+        "output_start = 10",
+        "not used with a [devices.modbus.map]",
+    );
+}
