@@ -892,27 +892,18 @@ proptest! {
 /// the first foot's setpoint as `i16` tenths of a newton.
 fn example_with_map() -> String {
     let layout = devices::cell_layout().unwrap();
-    let mut text = edit(&edit(&example(), "output_start = 0\n", ""), "input_start = 0\n", "");
-    text.push_str("\n[devices.modbus.map]\n");
-    for (name, m) in devices::modbus::map::packed(&layout) {
-        let table = match m.table {
-            devices::modbus::RegisterTable::Coil => "coil",
-            devices::modbus::RegisterTable::DiscreteInput => "discrete_input",
-            devices::modbus::RegisterTable::Holding => "holding",
-            _ => "input",
-        };
-        if name == "foot1.force_set_n" {
-            text.push_str(&format!(
-                "\"{name}\" = {{ table = \"{table}\", address = {}, type = \"i16\", scale = 0.1, unit = \"N\" }}\n",
-                m.address
-            ));
-        } else {
-            text.push_str(&format!(
-                "\"{name}\" = {{ table = \"{table}\", address = {} }}\n",
-                m.address
-            ));
-        }
-    }
+    let mut text = edit(
+        &edit(&example(), "output_start = 0\n", ""),
+        "input_start = 0\n",
+        "",
+    );
+    let mut map = devices::modbus::map::packed(&layout);
+    let force = map.get_mut("foot1.force_set_n").unwrap();
+    force.raw = Some(devices::modbus::map::RawType::I16);
+    force.scale = 0.1;
+    force.unit = Some("N".to_owned());
+    text.push('\n');
+    text.push_str(&devices::modbus::map::toml(&map));
     text
 }
 
@@ -974,7 +965,11 @@ fn a_per_signal_modbus_map_parses_and_its_mistakes_are_placed() {
         "unknown field `scael`",
     );
     // A start beside a map would go unused.
-    let start = edit(&text, "[devices.modbus]\n", "[devices.modbus]\noutput_start = 10\n");
+    let start = edit(
+        &text,
+        "[devices.modbus]\n",
+        "[devices.modbus]\noutput_start = 10\n",
+    );
     placed(
         &start,
         "devices.modbus.output_start",

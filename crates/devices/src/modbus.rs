@@ -226,6 +226,17 @@ impl RegisterTable {
         }
     }
 
+    /// The table's name in a cell config (`coil`, `discrete_input`,
+    /// `holding`, `input`).
+    pub fn config_name(self) -> &'static str {
+        match self {
+            RegisterTable::Coil => "coil",
+            RegisterTable::DiscreteInput => "discrete_input",
+            RegisterTable::Holding => "holding",
+            RegisterTable::Input => "input",
+        }
+    }
+
     /// The table's items in the plural, for messages.
     fn plural(self) -> &'static str {
         match self {

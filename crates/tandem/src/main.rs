@@ -60,6 +60,9 @@ enum Command {
     /// The end effectors, tool magazine and fastener feeder of the digital
     /// twin, as a Modbus TCP server.
     DeviceSim(device_sim_cmd::DeviceSimArgs),
+    /// Where every signal of the cell is on its Modbus server, or a
+    /// per-signal map to start a PLC's own from.
+    ModbusMap(device_sim_cmd::ModbusMapArgs),
     /// Plan a hole program: rail positions, roles, sequence, cycle time.
     Plan(cell_cmd::PlanArgs),
     /// Print the hole journal.
@@ -142,6 +145,7 @@ fn main() -> ExitCode {
         Command::Demo(a) => demo::demo(a),
         Command::Run(a) => run_cmd::run(a),
         Command::DeviceSim(a) => device_sim_cmd::device_sim(a),
+        Command::ModbusMap(a) => device_sim_cmd::modbus_map(a),
         Command::Plan(a) => cell_cmd::plan_cmd(a),
         Command::Journal(a) => cell_cmd::journal_cmd(a),
         Command::RobotSim(a) => comm_cmd::robot_sim(a),

@@ -34,14 +34,15 @@ fn free_port() -> u16 {
 
 /// Starts `tandem device-sim` and returns it with its address.
 fn device_sim() -> (Proc, String) {
+    device_sim_with(&["--listen", "127.0.0.1:0"])
+}
+
+/// Starts `tandem device-sim --speed instant` with `args` and returns it
+/// with its address.
+fn device_sim_with(args: &[&str]) -> (Proc, String) {
     let mut child = Command::new(BIN)
-        .args([
-            "device-sim",
-            "--listen",
-            "127.0.0.1:0",
-            "--speed",
-            "instant",
-        ])
+        .args(["device-sim", "--speed", "instant"])
+        .args(args)
         .stderr(Stdio::piped())
         .stdout(Stdio::null())
         .spawn()
@@ -186,28 +187,20 @@ fn wait(child: &mut Child, limit: Duration) -> std::process::ExitStatus {
     }
 }
 
-#[test]
-fn a_short_program_runs_to_the_end_over_modbus_and_is_journaled() {
-    let dir = tempfile::tempdir().unwrap();
-    let (_devices, modbus) = device_sim();
-    let port = free_port();
-    let config = cell_dir(
-        dir.path(),
-        port,
-        &format!("[devices]\nbackend = \"modbus\"\n\n[devices.modbus]\naddress = \"{modbus}\"\n"),
-    );
-    let program = short_program(dir.path(), 3);
+/// Runs `program` with the cell at `config` (robots from `dir/keys`, the
+/// server on `port`) to the end, and returns the journal's holes.
+fn run_to_the_end(dir: &Path, config: &Path, port: u16, program: &Path) -> Vec<Value> {
     let mut run = Command::new(BIN)
         .args(["run", "--start", "--connect-timeout", "30", "--config"])
-        .arg(&config)
+        .arg(config)
         .arg("--program")
-        .arg(&program)
+        .arg(program)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let _r1 = robot_sim(port, 1, &dir.path().join("keys/robot1.key"));
-    let _r2 = robot_sim(port, 2, &dir.path().join("keys/robot2.key"));
+    let _r1 = robot_sim(port, 1, &dir.join("keys/robot1.key"));
+    let _r2 = robot_sim(port, 2, &dir.join("keys/robot2.key"));
     let status = wait(&mut run, Duration::from_secs(180));
     let mut stdout = String::new();
     let mut stderr = String::new();
@@ -226,36 +219,124 @@ fn a_short_program_runs_to_the_end_over_modbus_and_is_journaled() {
     assert!(stdout.contains("0 needing inspection"), "{stdout}");
     let o = Command::new(BIN)
         .args(["journal", "--json", "--db"])
-        .arg(dir.path().join("journal.sqlite"))
+        .arg(dir.join("journal.sqlite"))
         .output()
         .unwrap();
     assert!(o.status.success());
-    let holes: Vec<Value> = serde_json::from_slice::<Value>(&o.stdout)
+    serde_json::from_slice::<Value>(&o.stdout)
         .unwrap()
         .as_array()
         .unwrap()
-        .clone();
-    assert!(holes.len() >= 2, "{holes:?}");
-    for h in &holes {
+        .clone()
+}
+
+/// Every hole done once, with clamp forces in the band and a rivet energy,
+/// both read from the Modbus peer.
+fn assert_done_through_the_peer(holes: &[Value]) {
+    assert!(!holes.is_empty());
+    for h in holes {
         assert_eq!(h["state"], "done", "{h}");
         assert_eq!(h["drill_count"], 1, "{h}");
-        // The clamp forces come from the Modbus peer's pressure feet.
         let f = h["clamp_force_robot1_n"].as_f64().unwrap();
         assert!((900.0..=1100.0).contains(&f), "{h}");
         assert!(h["rivet_energy_j"].as_f64().unwrap() > 0.0, "{h}");
     }
 }
 
-#[test]
-fn check_reports_what_answers_and_moves_nothing() {
-    let dir = tempfile::tempdir().unwrap();
-    let (_devices, modbus) = device_sim();
+/// A `device-sim` on a free port and a cell in `dir` using it under the
+/// block rule; the twin, the cell server's port and the config's path.
+fn block_rule_cell(dir: &Path) -> (Proc, u16, PathBuf) {
+    let (devices, modbus) = device_sim();
     let port = free_port();
     let config = cell_dir(
-        dir.path(),
+        dir,
         port,
         &format!("[devices]\nbackend = \"modbus\"\n\n[devices.modbus]\naddress = \"{modbus}\"\n"),
     );
+    (devices, port, config)
+}
+
+#[test]
+fn a_short_program_runs_to_the_end_over_modbus_and_is_journaled() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_devices, port, config) = block_rule_cell(dir.path());
+    let program = short_program(dir.path(), 3);
+    let holes = run_to_the_end(dir.path(), &config, port, &program);
+    assert!(holes.len() >= 2, "{holes:?}");
+    assert_done_through_the_peer(&holes);
+}
+
+#[test]
+fn a_plc_register_map_with_scaling_runs_the_program() {
+    // The map template, with both feet's forces as i16 tenths of a newton
+    // and the clamp commands as bits of one holding register.
+    let o = Command::new(BIN)
+        .args(["modbus-map", "--template"])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let mut map = String::new();
+    for line in String::from_utf8(o.stdout).unwrap().lines() {
+        let name = line.split('"').nth(1).unwrap_or("");
+        let line = match name {
+            "foot1.force_set_n" | "foot2.force_set_n" => format!(
+                "\"{name}\" = {{ table = \"holding\", address = {}, type = \"i16\", scale = 0.1, unit = \"N\" }}",
+                if name.starts_with("foot1") {
+                    1001
+                } else {
+                    1002
+                }
+            ),
+            "foot1.force_n" | "foot2.force_n" => format!(
+                "\"{name}\" = {{ table = \"input\", address = {}, type = \"i16\", scale = 0.1, unit = \"N\" }}",
+                if name.starts_with("foot1") {
+                    1001
+                } else {
+                    1002
+                }
+            ),
+            "foot1.clamp" | "foot2.clamp" => format!(
+                "\"{name}\" = {{ table = \"holding\", address = 1200, bit = {} }}",
+                if name.starts_with("foot1") { 0 } else { 1 }
+            ),
+            _ => line.to_owned(),
+        };
+        map.push_str(&line);
+        map.push('\n');
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let modbus = format!("127.0.0.1:{}", free_port());
+    let config = cell_dir(
+        dir.path(),
+        port,
+        &format!(
+            "[devices]\nbackend = \"modbus\"\n\n[devices.modbus]\naddress = \"{modbus}\"\n\n{map}"
+        ),
+    );
+    // The twin serves the config's own map, where the config says.
+    let (_devices, served) = device_sim_with(&["--config", config.to_str().unwrap()]);
+    assert_eq!(served, modbus);
+    let printed = Command::new(BIN)
+        .args(["modbus-map", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    let printed = String::from_utf8(printed.stdout).unwrap();
+    assert!(
+        printed.contains(
+            "| `foot1.force_set_n` | f32 | holding (fn 16) | 1001 | 41002 |  | i16 | 0.1 | 0 | N |"
+        ),
+        "{printed}"
+    );
+    let program = short_program(dir.path(), 1);
+    assert_done_through_the_peer(&run_to_the_end(dir.path(), &config, port, &program));
+}
+
+#[test]
+fn check_reports_what_answers_and_moves_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_devices, port, config) = block_rule_cell(dir.path());
     // Robot 1 only: robot 2 is reported missing, exit code 1.
     let mut check = Command::new(BIN)
         .args(["run", "--check", "--connect-timeout", "3", "--config"])

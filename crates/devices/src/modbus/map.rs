@@ -942,6 +942,42 @@ pub fn markdown(map: &RegisterMap) -> String {
     md
 }
 
+/// `map` as the entries of a cell config's `[devices.modbus.map]` table,
+/// one line per signal in name order (the header line included), every key
+/// written that differs from its default.
+pub fn toml(map: &BTreeMap<String, SignalMap>) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::from("[devices.modbus.map]\n");
+    for (name, m) in map {
+        let mut keys = format!(
+            "table = \"{}\", address = {}",
+            m.table.config_name(),
+            m.address
+        );
+        // Writing to a String cannot fail.
+        if let Some(b) = m.bit {
+            let _ = write!(keys, ", bit = {b}");
+        }
+        if let Some(r) = m.raw {
+            let _ = write!(keys, ", type = \"{r}\"");
+        }
+        if !is_one(&m.scale) {
+            let _ = write!(keys, ", scale = {:?}", m.scale);
+        }
+        if !is_zero(&m.offset) {
+            let _ = write!(keys, ", offset = {:?}", m.offset);
+        }
+        if m.word_order == WordOrder::LowFirst {
+            keys.push_str(", word_order = \"low_first\"");
+        }
+        if let Some(u) = &m.unit {
+            let _ = write!(keys, ", unit = {u:?}");
+        }
+        let _ = writeln!(out, "{name:?} = {{ {keys} }}");
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
@@ -1229,6 +1265,21 @@ mod tests {
             md.contains("| `foot1.clamp` | bool | coil (fn 15) | 0 | 1 |"),
             "{md}"
         );
+    }
+
+    #[test]
+    fn the_toml_form_writes_what_differs_from_the_defaults() {
+        let text = toml(&good());
+        assert!(text.starts_with("[devices.modbus.map]\n"), "{text}");
+        assert!(
+            text.contains("\"in.force\" = { table = \"input\", address = 0, type = \"i32\", scale = 0.01, offset = -100.0, word_order = \"low_first\" }\n"),
+            "{text}"
+        );
+        assert!(
+            text.contains("\"out.flag2\" = { table = \"holding\", address = 20, bit = 3 }\n"),
+            "{text}"
+        );
+        assert!(text.contains("\"out.force\" = { table = \"holding\", address = 10, type = \"i16\", scale = 0.1, unit = \"N\" }\n"), "{text}");
     }
 
     #[test]
