@@ -15,8 +15,9 @@
 //!   backend.
 //! - [`sim`]: [`SimBus`], the simulated devices, with noise under a seed and
 //!   fault injection.
-//! - [`modbus`]: [`ModbusBackend`], the image as holding and input registers
-//!   of a Modbus TCP server, and its register map rule ([`register_map`]).
+//! - [`modbus`]: [`ModbusBackend`], the image on a Modbus TCP server, as one
+//!   block of holding and input registers ([`register_map`]) or through a
+//!   PLC's own per-signal map ([`modbus::map`]).
 //!
 //! The crate does not sequence a hole (the `cell` crate's workflow does),
 //! or compute normals from laser distances; the only sockets it opens are the
