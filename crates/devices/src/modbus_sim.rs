@@ -758,6 +758,89 @@ mod tests {
         }
     }
 
+    /// The twin under the cell's packed per-signal map.
+    fn mapped_sim() -> ModbusSim {
+        let layout = cell_layout().unwrap();
+        let bus = SimBus::new(&layout, SimConfig::instant(), 3).unwrap();
+        let config = ModbusConfig {
+            map: crate::modbus::map::packed(&layout),
+            ..ModbusConfig::new("127.0.0.1:502".parse().unwrap())
+        };
+        ModbusSim::new(&layout, bus, &config, SimClock::PerPoll).unwrap()
+    }
+
+    #[test]
+    fn a_mapped_poll_runs_one_cycle_at_its_first_read() {
+        let s = mapped_sim();
+        // The packed map's first read run is discrete inputs from 0.
+        let Ok(Response::ReadDiscreteInputs(bits)) = s.respond(Request::ReadDiscreteInputs(0, 4))
+        else {
+            panic!("the first discrete inputs read");
+        };
+        assert_eq!(bits.len(), 4);
+        assert_eq!(s.polls(), 1);
+        assert!(s.respond(Request::ReadDiscreteInputs(1, 2)).is_ok());
+        assert_eq!(s.polls(), 1);
+        // Outputs are written where the map has them, and only there.
+        assert_eq!(
+            s.respond(Request::WriteMultipleCoils(0, Cow::Owned(vec![true]))),
+            Ok(Response::WriteMultipleCoils(0, 1))
+        );
+        assert_eq!(
+            s.respond(Request::WriteSingleCoil(60_000, true)),
+            Err(ExceptionCode::IllegalDataAddress)
+        );
+        // Nor is a register the map does not name.
+        assert_eq!(
+            s.respond(Request::WriteSingleRegister(60_000, 1)),
+            Err(ExceptionCode::IllegalDataAddress)
+        );
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn any_request_to_a_mapped_twin_gets_an_answer(
+            address in proptest::prop_oneof![0u16..120, proptest::prelude::any::<u16>()],
+            count in proptest::prop_oneof![0u16..60, 0u16..3000],
+            words in proptest::collection::vec(proptest::prelude::any::<u16>(), 0..60),
+            bits in proptest::collection::vec(proptest::prelude::any::<bool>(), 0..60),
+            function in 0u8..10,
+        ) {
+            let s = mapped_sim();
+            let request = match function {
+                0 => Request::ReadCoils(address, count),
+                1 => Request::ReadDiscreteInputs(address, count),
+                2 => Request::ReadHoldingRegisters(address, count),
+                3 => Request::ReadInputRegisters(address, count),
+                4 => Request::WriteMultipleCoils(address, Cow::Owned(bits.clone())),
+                5 => Request::WriteSingleCoil(address, count % 2 == 1),
+                6 => Request::WriteMultipleRegisters(address, Cow::Owned(words.clone())),
+                7 => Request::WriteSingleRegister(address, count),
+                8 => Request::MaskWriteRegister(address, count, count),
+                _ => Request::Custom(function, Cow::Owned(vec![0; usize::from(count % 8)])),
+            };
+            match s.respond(request) {
+                Ok(Response::WriteMultipleRegisters(a, n)) => {
+                    let back = s.respond(Request::ReadHoldingRegisters(a, n));
+                    proptest::prop_assert_eq!(back, Ok(Response::ReadHoldingRegisters(words)));
+                }
+                Ok(Response::WriteMultipleCoils(a, n)) => {
+                    let back = s.respond(Request::ReadCoils(a, n));
+                    proptest::prop_assert_eq!(back, Ok(Response::ReadCoils(bits)));
+                }
+                Ok(Response::ReadInputRegisters(w) | Response::ReadHoldingRegisters(w)) => {
+                    proptest::prop_assert_eq!(w.len(), usize::from(count));
+                }
+                Ok(Response::ReadCoils(b) | Response::ReadDiscreteInputs(b)) => {
+                    proptest::prop_assert_eq!(b.len(), usize::from(count));
+                }
+                Ok(Response::WriteSingleRegister(..) | Response::WriteSingleCoil(..)) => {}
+                Ok(other) => proptest::prop_assert!(false, "unexpected {other:?}"),
+                Err(_) => {}
+            }
+        }
+    }
+
     #[test]
     fn layouts_the_backend_refuses_are_refused() {
         let little = cell_layout().unwrap().with_byte_order(ByteOrder::Little);
