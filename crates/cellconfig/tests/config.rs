@@ -927,7 +927,13 @@ fn a_per_signal_modbus_map_parses_and_its_mistakes_are_placed() {
     let placed = |text: &str, key: &str, needle: &str, says: &str| {
         let err = CellConfig::parse(text, path).unwrap_err();
         let shown = err.to_string();
-        let head = format!("/plant/cell.toml:{}: key {key}: ", line_with(text, needle));
+        // The line that starts with the needle (comments may mention it).
+        let line = text
+            .lines()
+            .position(|l| l.starts_with(needle))
+            .map(|i| i + 1)
+            .unwrap_or_else(|| panic!("no line starts with {needle:?}"));
+        let head = format!("/plant/cell.toml:{line}: key {key}: ");
         assert!(shown.starts_with(&head), "got  {shown}\nwant {head}...");
         assert!(shown.contains(says), "{shown} does not say {says:?}");
     };
@@ -961,7 +967,7 @@ fn a_per_signal_modbus_map_parses_and_its_mistakes_are_placed() {
     placed(
         &typo,
         "devices.modbus.map.\"foot1.force_set_n\".scael",
-        "scael",
+        "\"foot1.force_set_n\"",
         "unknown field `scael`",
     );
     // A start beside a map would go unused.
