@@ -31,6 +31,7 @@
 //! ```
 
 use crate::error::DeviceError;
+use crate::process_image::Direction;
 
 /// One fieldbus: runs a bus cycle over the process image's two areas.
 ///
@@ -62,4 +63,29 @@ impl<B: Backend + ?Sized> Backend for Box<B> {
     fn name(&self) -> &str {
         (**self).name()
     }
+}
+
+/// Checks the areas handed to `backend`'s exchange against the lengths its
+/// layout has (`output_bytes`, `input_bytes`): the first mismatch as
+/// [`DeviceError::AreaSize`].
+pub(crate) fn check_area_sizes(
+    backend: &str,
+    (output_bytes, input_bytes): (usize, usize),
+    outputs: &[u8],
+    inputs: &[u8],
+) -> Result<(), DeviceError> {
+    for (direction, expected, actual) in [
+        (Direction::Output, output_bytes, outputs.len()),
+        (Direction::Input, input_bytes, inputs.len()),
+    ] {
+        if expected != actual {
+            return Err(DeviceError::AreaSize {
+                backend: backend.to_owned(),
+                direction,
+                expected,
+                actual,
+            });
+        }
+    }
+    Ok(())
 }

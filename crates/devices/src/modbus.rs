@@ -87,7 +87,7 @@ use serde::{Deserialize, Serialize};
 use tokio_modbus::client::sync::{Client as _, Context};
 use tokio_modbus::{Request, Response, Slave};
 
-use crate::backend::Backend;
+use crate::backend::{Backend, check_area_sizes};
 use crate::error::DeviceError;
 use crate::process_image::{ByteOrder, Direction, Layout, ProcessImage, SignalKind};
 use map::{RegisterMap, SignalMap, Tables};
@@ -591,16 +591,25 @@ impl fmt::Debug for ModbusBackend {
     }
 }
 
-fn check_registers(direction: Direction, start: u16, bytes: usize) -> Result<(), ModbusError> {
+/// The number of registers of an area of `bytes` starting at `start`, if it
+/// fits below register 65536.
+pub(crate) fn area_registers(
+    direction: Direction,
+    start: u16,
+    bytes: usize,
+) -> Result<u16, ModbusError> {
     let registers = bytes.div_ceil(2);
+    let overflow = ModbusError::RegisterOverflow {
+        direction,
+        start,
+        registers,
+    };
     if usize::from(start) + registers > 65_536 {
-        return Err(ModbusError::RegisterOverflow {
-            direction,
-            start,
-            registers,
-        });
+        return Err(overflow);
     }
-    Ok(())
+    // At most 65536 - start, so at most 65536; 65536 only with start 0 and
+    // a 128 KiB area, which `Layout` does not allow.
+    u16::try_from(registers).map_err(|_| overflow)
 }
 
 /// Checks `layout` against the block rule (big-endian, multi-byte signals at
@@ -624,12 +633,13 @@ pub(crate) fn check_block_layout(
             offset_bytes: s.offset_bytes,
         });
     }
-    check_registers(
+    area_registers(
         Direction::Output,
         config.output_start,
         layout.output_bytes(),
     )?;
-    check_registers(Direction::Input, config.input_start, layout.input_bytes())
+    area_registers(Direction::Input, config.input_start, layout.input_bytes())?;
+    Ok(())
 }
 
 impl ModbusBackend {
@@ -1006,19 +1016,8 @@ impl Link {
 
 impl Backend for ModbusBackend {
     fn exchange(&mut self, outputs: &[u8], inputs: &mut [u8]) -> Result<(), DeviceError> {
-        for (direction, expected, actual) in [
-            (Direction::Output, self.output_bytes, outputs.len()),
-            (Direction::Input, self.input_bytes, inputs.len()),
-        ] {
-            if expected != actual {
-                return Err(DeviceError::AreaSize {
-                    backend: self.name.clone(),
-                    direction,
-                    expected,
-                    actual,
-                });
-            }
-        }
+        let sizes = (self.output_bytes, self.input_bytes);
+        check_area_sizes(&self.name, sizes, outputs, inputs)?;
         match self.cycle(outputs) {
             Ok(()) => {
                 if let Some(src) = self.scratch_in.get(..inputs.len()) {

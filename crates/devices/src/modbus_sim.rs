@@ -91,7 +91,7 @@ use crate::backend::Backend;
 use crate::modbus::map::{MAX_READ_BITS, MAX_WRITE_COILS, RegisterMap, Run, Tables};
 use crate::modbus::{
     MAX_READ_REGISTERS, MAX_WRITE_REGISTERS, ModbusConfig, ModbusError, RegisterTable,
-    check_block_layout,
+    area_registers, check_block_layout,
 };
 use crate::process_image::{Direction, Layout, ProcessImage};
 use crate::sim::SimBus;
@@ -153,26 +153,6 @@ impl std::fmt::Debug for ModbusSim {
             .field("polls", &st.polls)
             .finish_non_exhaustive()
     }
-}
-
-/// The number of registers of an area of `bytes`, starting at `start`, if it
-/// fits below 65536.
-fn area_registers(direction: Direction, start: u16, bytes: usize) -> Result<u16, ModbusError> {
-    let registers = bytes.div_ceil(2);
-    if usize::from(start) + registers > 65_536 {
-        return Err(ModbusError::RegisterOverflow {
-            direction,
-            start,
-            registers,
-        });
-    }
-    // At most 65536 - start, so at most 65536; 65536 only with start 0 and
-    // a 128 KiB area, which `Layout` does not allow.
-    u16::try_from(registers).map_err(|_| ModbusError::RegisterOverflow {
-        direction,
-        start,
-        registers,
-    })
 }
 
 /// The byte range of `count` registers from `address` in an area at

@@ -44,14 +44,14 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use crate::backend::Backend;
+use crate::backend::{Backend, check_area_sizes};
 use crate::device::{
     CLAMP_FORCE_N, CSK_DEPTH_MM, DRILL_DEPTH_MM, DRILL_DIAMETER_MM, DRILL_FEED_MM_MIN,
     EMR_ENERGY_J, EmrGun, FASTENER_LENGTH_MM, FastenerFeeder, LaserSensors, LineScanner,
     PressureFoot, Robot, Spindle, ToolMagazine, fault_code,
 };
 use crate::error::DeviceError;
-use crate::process_image::{Direction, Layout, ProcessImage};
+use crate::process_image::{Layout, ProcessImage};
 
 /// Parameters of the simulated devices.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -944,19 +944,8 @@ impl SimBus {
 
 impl Backend for SimBus {
     fn exchange(&mut self, outputs: &[u8], inputs: &mut [u8]) -> Result<(), DeviceError> {
-        for (direction, expected, actual) in [
-            (Direction::Output, self.image.outputs().len(), outputs.len()),
-            (Direction::Input, self.image.inputs().len(), inputs.len()),
-        ] {
-            if expected != actual {
-                return Err(DeviceError::AreaSize {
-                    backend: self.name().to_owned(),
-                    direction,
-                    expected,
-                    actual,
-                });
-            }
-        }
+        let sizes = (self.image.outputs().len(), self.image.inputs().len());
+        check_area_sizes(self.name(), sizes, outputs, inputs)?;
         self.image.outputs_mut().copy_from_slice(outputs);
         self.step_all()?;
         inputs.copy_from_slice(self.image.inputs());

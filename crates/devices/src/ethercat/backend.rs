@@ -37,7 +37,7 @@ use super::config::EthercatConfig;
 use super::sim::SimSegment;
 use super::timing::{CycleTiming, Histogram};
 use super::{AlState, EthercatError};
-use crate::backend::Backend;
+use crate::backend::{Backend, check_area_sizes};
 use crate::error::DeviceError;
 use crate::process_image::{Direction, Layout};
 
@@ -402,19 +402,8 @@ impl EthercatBackend {
 
 impl Backend for EthercatBackend {
     fn exchange(&mut self, outputs: &[u8], inputs: &mut [u8]) -> Result<(), DeviceError> {
-        for (direction, expected, actual) in [
-            (Direction::Output, self.output_bytes, outputs.len()),
-            (Direction::Input, self.input_bytes, inputs.len()),
-        ] {
-            if expected != actual {
-                return Err(DeviceError::AreaSize {
-                    backend: self.name.clone(),
-                    direction,
-                    expected,
-                    actual,
-                });
-            }
-        }
+        let sizes = (self.output_bytes, self.input_bytes);
+        check_area_sizes(&self.name, sizes, outputs, inputs)?;
         match self.cycle_exchange(outputs, inputs) {
             Ok(()) => {
                 self.last_error = None;
