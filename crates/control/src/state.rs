@@ -233,6 +233,24 @@ impl Snapshot {
         parts.join(", ")
     }
 
+    /// Loads a program's holes: datum holes as
+    /// [`HoleStatus::Reference`], the others [`HoleStatus::Planned`], and
+    /// the total counted over the production holes.
+    pub fn load_holes(&mut self, holes: Vec<HoleGeometry>) {
+        self.hole_status = holes
+            .iter()
+            .map(|h| {
+                if h.reference {
+                    HoleStatus::Reference
+                } else {
+                    HoleStatus::Planned
+                }
+            })
+            .collect();
+        self.counts.total = holes.iter().filter(|h| !h.reference).count() as u32;
+        self.holes = Arc::new(holes);
+    }
+
     /// Sets a hole's status by id (no-op for an unknown id).
     pub fn set_hole(&mut self, id: &str, status: HoleStatus) {
         if let Some(i) = self.holes.iter().position(|h| h.id == id)
@@ -255,5 +273,33 @@ impl Snapshot {
 impl Default for Snapshot {
     fn default() -> Self {
         Snapshot::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn loaded_holes_are_planned_and_datums_are_not_counted() {
+        let hole = |id: &str, reference| HoleGeometry {
+            id: id.into(),
+            position_mm: [0.0, 0.0, 0.0],
+            side: 1,
+            reference,
+        };
+        let mut s = Snapshot::new();
+        s.load_holes(vec![hole("D1", true), hole("H1", false), hole("H2", false)]);
+        assert_eq!(
+            s.hole_status,
+            [
+                HoleStatus::Reference,
+                HoleStatus::Planned,
+                HoleStatus::Planned
+            ]
+        );
+        assert_eq!(s.counts.total, 2);
+        s.set_hole("H2", HoleStatus::Done);
+        assert_eq!(s.hole_status[2], HoleStatus::Done);
     }
 }

@@ -11,7 +11,7 @@ use cell::hole::Program;
 use cell::plan::CellLayout;
 use clap::Args;
 use comm::server::{Cell, CellEvent};
-use control::{HoleGeometry, HoleStatus, Hub, RailView, Snapshot, Users};
+use control::{HoleGeometry, Hub, RailView, Snapshot, Users};
 
 use crate::Failure;
 
@@ -71,18 +71,7 @@ pub fn initial_snapshot(
             reference: h.reference,
         })
         .collect();
-    s.hole_status = holes
-        .iter()
-        .map(|h| {
-            if h.reference {
-                HoleStatus::Reference
-            } else {
-                HoleStatus::Planned
-            }
-        })
-        .collect();
-    s.counts.total = holes.iter().filter(|h| !h.reference).count() as u32;
-    s.holes = Arc::new(holes);
+    s.load_holes(holes);
     let travel = layout
         .model
         .rail

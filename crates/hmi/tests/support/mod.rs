@@ -117,19 +117,8 @@ pub fn calibration() -> serde_json::Value {
 /// An idle cell with the panel loaded.
 pub fn snapshot() -> Snapshot {
     let mut s = Snapshot::new();
-    let holes = geometry();
-    s.hole_status = holes
-        .iter()
-        .map(|h| {
-            if h.reference {
-                HoleStatus::Reference
-            } else {
-                HoleStatus::Planned
-            }
-        })
-        .collect();
-    s.counts.total = (COLUMNS * ROWS) as u32;
-    s.holes = Arc::new(holes);
+    s.load_holes(geometry());
+    assert_eq!(s.counts.total as usize, COLUMNS * ROWS);
     s.program = "test-panel".into();
     s.program_loaded = true;
     s.rails = vec![
