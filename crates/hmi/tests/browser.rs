@@ -17,7 +17,7 @@ use std::sync::Arc;
 use control::{CellState, Hub};
 use fantoccini::Locator;
 use serde_json::Value;
-use support::browser::{Browser, docs_dir, screenshot_dir, skipped};
+use support::browser::{Browser, skipped};
 use support::{OPERATOR, VIEWER, bounded, serve, snapshot, spawn_runner};
 use tokio::sync::Semaphore;
 
@@ -263,29 +263,7 @@ async fn the_operator_drives_the_cell_from_the_browser() {
         let errors: Value = b.js("return hmi.errors").await;
         assert_eq!(errors, Value::Array(Vec::new()));
 
-        let shots = screenshot_dir();
-        let docs = docs_dir();
-        for (view, name) in [
-            ("#view-holes", "holes"),
-            ("#view-cell", "cell"),
-            ("#view-robots", "robots"),
-            ("#view-response", "response"),
-            ("#view-calibration", "calibration"),
-            ("#view-journal", "journal"),
-            ("#view-audit", "audit"),
-            ("body", "page"),
-        ] {
-            b.screenshot(view, &shots.join(format!("hmi-{name}.png")))
-                .await;
-            if let Some(d) = &docs
-                && matches!(
-                    name,
-                    "holes" | "cell" | "response" | "calibration" | "journal"
-                )
-            {
-                b.screenshot(view, &d.join(format!("hmi-{name}.png"))).await;
-            }
-        }
+        b.screenshot_views("hmi", |_| None).await;
 
         b.close().await;
         runner.abort();

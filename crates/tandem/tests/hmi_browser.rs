@@ -19,7 +19,7 @@ use std::process::Stdio;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use browser::{Browser, docs_dir, screenshot_dir, skipped};
+use browser::{Browser, skipped};
 use control::{Role, Users};
 use fantoccini::Locator;
 use serde_json::Value;
@@ -309,34 +309,10 @@ async fn drive(url: &str) {
     );
     assert_eq!(b.js("return hmi.errors").await, Value::Array(Vec::new()));
 
-    let shots = screenshot_dir();
-    let docs = docs_dir();
-    for (view, name) in [
-        ("#view-holes", "holes"),
-        ("#view-cell", "cell"),
-        ("#view-robots", "robots"),
-        ("#view-response", "response"),
-        ("#view-calibration", "calibration"),
-        ("#view-journal", "journal"),
-        ("#view-audit", "audit"),
-        ("body", "page"),
-    ] {
-        b.screenshot(view, &shots.join(format!("demo-{name}.png")))
-            .await;
-        if let Some(d) = &docs
-            && matches!(
-                name,
-                "holes" | "cell" | "response" | "calibration" | "journal"
-            )
-        {
-            if name == "calibration" && residuals == 0 {
-                eprintln!(
-                    "docs/hmi-calibration.png left as it is: the demo's calibration report has no per-point residuals"
-                );
-                continue;
-            }
-            b.screenshot(view, &d.join(format!("hmi-{name}.png"))).await;
-        }
-    }
+    b.screenshot_views("demo", |name| {
+        (name == "calibration" && residuals == 0)
+            .then(|| "the demo's calibration report has no per-point residuals".to_owned())
+    })
+    .await;
     b.close().await;
 }

@@ -233,6 +233,42 @@ impl Browser {
         }
         std::fs::write(path, png).unwrap();
     }
+
+    /// Screenshots every view and the whole page into
+    /// [`screenshot_dir`]`/{prefix}-{name}.png`; with [`docs_dir`] set, also
+    /// the views the README shows into `docs/hmi-{name}.png`, but for those
+    /// `leave(name)` gives a reason to leave as they are (printed).
+    pub async fn screenshot_views(&self, prefix: &str, leave: impl Fn(&str) -> Option<String>) {
+        let shots = screenshot_dir();
+        let docs = docs_dir();
+        for (view, name) in [
+            ("#view-holes", "holes"),
+            ("#view-cell", "cell"),
+            ("#view-robots", "robots"),
+            ("#view-response", "response"),
+            ("#view-calibration", "calibration"),
+            ("#view-journal", "journal"),
+            ("#view-audit", "audit"),
+            ("body", "page"),
+        ] {
+            self.screenshot(view, &shots.join(format!("{prefix}-{name}.png")))
+                .await;
+            let Some(d) = &docs else { continue };
+            if !matches!(
+                name,
+                "holes" | "cell" | "response" | "calibration" | "journal"
+            ) {
+                continue;
+            }
+            match leave(name) {
+                Some(why) => eprintln!("docs/hmi-{name}.png left as it is: {why}"),
+                None => {
+                    self.screenshot(view, &d.join(format!("hmi-{name}.png")))
+                        .await
+                }
+            }
+        }
+    }
 }
 
 impl Drop for Browser {
