@@ -677,6 +677,32 @@ fn illegal(id: &str, action: impl Into<String>, why: impl Into<String>) -> Journ
     }
 }
 
+/// The schema version of the journal `conn` has open at `path`: refused if
+/// newer than this build's or below `lowest` (0: a new, empty file is
+/// accepted).
+fn schema_version(conn: &Connection, path: &Path, lowest: i64) -> Result<i64, JournalError> {
+    let version: i64 = conn
+        .query_row("PRAGMA user_version", [], |r| r.get(0))
+        .map_err(|source| JournalError::Open {
+            path: path.to_owned(),
+            source,
+        })?;
+    if version > SCHEMA_VERSION {
+        return Err(JournalError::NewerSchema {
+            path: path.to_owned(),
+            found: version,
+            supported: SCHEMA_VERSION,
+        });
+    }
+    if version < lowest {
+        return Err(JournalError::NotAJournal {
+            path: path.to_owned(),
+            why: format!("schema version {version}"),
+        });
+    }
+    Ok(version)
+}
+
 impl Journal {
     /// Opens the journal at `path`, creating it (and its schema) if the file
     /// is missing or empty. Sets WAL mode and `synchronous=FULL`, checks the
@@ -690,22 +716,7 @@ impl Journal {
         conn.busy_timeout(Duration::from_secs(5))
             .map_err(open_err)?;
         // The first statement reads the header: a file of random bytes fails here.
-        let version: i64 = conn
-            .query_row("PRAGMA user_version", [], |r| r.get(0))
-            .map_err(open_err)?;
-        if version > SCHEMA_VERSION {
-            return Err(JournalError::NewerSchema {
-                path: path.to_owned(),
-                found: version,
-                supported: SCHEMA_VERSION,
-            });
-        }
-        if version < 0 {
-            return Err(JournalError::NotAJournal {
-                path: path.to_owned(),
-                why: format!("schema version {version}"),
-            });
-        }
+        let version = schema_version(&conn, path, 0)?;
         if version == 0 {
             let objects: i64 = conn
                 .query_row("SELECT count(*) FROM sqlite_schema", [], |r| r.get(0))
@@ -754,22 +765,7 @@ impl Journal {
         .map_err(open_err)?;
         conn.busy_timeout(Duration::from_secs(5))
             .map_err(open_err)?;
-        let version: i64 = conn
-            .query_row("PRAGMA user_version", [], |r| r.get(0))
-            .map_err(open_err)?;
-        if version > SCHEMA_VERSION {
-            return Err(JournalError::NewerSchema {
-                path: path.to_owned(),
-                found: version,
-                supported: SCHEMA_VERSION,
-            });
-        }
-        if version < 1 {
-            return Err(JournalError::NotAJournal {
-                path: path.to_owned(),
-                why: format!("schema version {version}"),
-            });
-        }
+        schema_version(&conn, path, 1)?;
         conn.pragma_update(None, "query_only", true)
             .map_err(open_err)?;
         Ok(Journal {
