@@ -103,6 +103,40 @@ pub struct ResidualModel {
 /// of standing out, so a hole is only left out when 4 remain.
 pub const MIN_KEPT: usize = 4;
 
+/// How the slave's tool is placed at a hole.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SlavePlacement {
+    /// From the master's corrected clamp pose through the calibrated relation
+    /// of the two base frames (`base1_from_base2`): the source paper's
+    /// method. The slave's error is the calibration's, both robots' absolute
+    /// error and the rail's, added.
+    Calibration,
+    /// From the slave's own referencing: it measures the datum holes from its
+    /// side with its own line scanner (as the master does from its side),
+    /// corrects the hole's far-side position locally with that fit, and
+    /// aligns its tool to the skin with its own laser sensors before it
+    /// clamps. The base calibration is then only the starting point.
+    #[default]
+    Referenced,
+}
+
+impl SlavePlacement {
+    /// The name in a cell config (`calibration`, `referenced`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SlavePlacement::Calibration => "calibration",
+            SlavePlacement::Referenced => "referenced",
+        }
+    }
+
+    /// The placement named `name` (`calibration` or `referenced`).
+    pub fn from_name(name: &str) -> Option<SlavePlacement> {
+        [SlavePlacement::Calibration, SlavePlacement::Referenced]
+            .into_iter()
+            .find(|p| p.as_str() == name)
+    }
+}
+
 /// What [`reference()`] accepts.
 ///
 /// A datum hole whose residual against the rigid best fit is above

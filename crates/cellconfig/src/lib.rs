@@ -243,6 +243,9 @@ pub struct CellConfig {
     pub devices: DeviceBackend,
     /// `[tolerances]`.
     pub tolerances: Tolerances,
+    /// `[process] slave_placement`: how the slave is placed at a hole
+    /// (default `referenced`).
+    pub slave_placement: cell::process::SlavePlacement,
     /// `[layout]` and `[end_effector]`, as a cell geometry without its
     /// calibration ([`CellConfig::geometry`] adds it).
     pub layout: CellGeometry,
@@ -294,6 +297,14 @@ struct RawFile {
     layout: RawLayout,
     end_effector: RawEndEffector,
     tolerances: RawTolerances,
+    #[serde(default)]
+    process: RawProcess,
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawProcess {
+    slave_placement: Option<String>,
 }
 
 /// A KUKA frame as the file writes it: `{ x, y, z, a, b, c }` (mm, degrees).
@@ -1033,6 +1044,15 @@ impl CellConfig {
         let robots = check_robots(&src, &dir, &server, raw.robot)?;
         let devices = check_devices(&src, raw.devices)?;
         let tolerances = check_tolerances(&src, &raw.tolerances)?;
+        let slave_placement = match raw.process.slave_placement.as_deref() {
+            None => cell::process::SlavePlacement::default(),
+            Some(name) => cell::process::SlavePlacement::from_name(name).ok_or_else(|| {
+                src.invalid(
+                    "process.slave_placement",
+                    format!("{name:?} is not a placement (calibration or referenced)"),
+                )
+            })?,
+        };
         let layout = check_layout(&src, &raw.layout, &raw.end_effector)?;
         let lines = src
             .index
@@ -1047,6 +1067,7 @@ impl CellConfig {
             robots,
             devices,
             tolerances,
+            slave_placement,
             layout,
             lines,
         })

@@ -223,6 +223,20 @@ fn the_other_backends_parse() {
 }
 
 #[test]
+fn the_slave_placement_is_read() {
+    use cell::process::SlavePlacement;
+    let text = edit(
+        &example(),
+        "slave_placement = \"referenced\"",
+        "slave_placement = \"calibration\"",
+    );
+    let c = CellConfig::parse(&text, Path::new("/c/cell.toml")).unwrap();
+    assert_eq!(c.slave_placement, SlavePlacement::Calibration);
+    let c = CellConfig::parse(&example(), Path::new("/c/cell.toml")).unwrap();
+    assert_eq!(c.slave_placement, SlavePlacement::Referenced);
+}
+
+#[test]
 fn optional_keys_take_their_defaults() {
     let text = example()
         .replace("hmi = \"127.0.0.1:8080\"\n", "")
@@ -234,8 +248,10 @@ fn optional_keys_take_their_defaults() {
         .replace("heartbeat_ms = 100\n", "")
         .replace("lost_after_beats = 3\n", "")
         .replace("encoding = \"binary\"\n", "")
-        .replace("controller = \"127.0.0.1\"\n", "");
+        .replace("controller = \"127.0.0.1\"\n", "")
+        .replace("slave_placement = \"referenced\"\n", "");
     let c = CellConfig::parse(&text, Path::new("/c/cell.toml")).unwrap();
+    assert_eq!(c.slave_placement, cell::process::SlavePlacement::Referenced);
     assert_eq!((c.cell.hmi, c.cell.opcua), (None, None));
     assert_eq!(c.cell.pki, Path::new("/c/pki"));
     assert_eq!(c.server.heartbeat, Duration::from_millis(100));
@@ -623,6 +639,13 @@ const CASES: &[Case] = &[
         key: "cell.layout",
         line_needle: "layout =",
         says: "unknown field `layout`",
+    },
+    Case {
+        old: "slave_placement = \"referenced\"",
+        new: "slave_placement = \"master\"",
+        key: "process.slave_placement",
+        line_needle: "slave_placement =",
+        says: "not a placement (calibration or referenced)",
     },
     Case {
         old: "\n[cell]\n",

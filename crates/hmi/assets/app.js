@@ -543,7 +543,11 @@ async function loadJournal() {
 
 // The server sends each hole's columns in table order (the CSV header's):
 // the page takes the columns and their order from the first row.
-const JOURNAL_DIGITS = { normal_x: 4, normal_y: 4, normal_z: 4, normal_deviation_deg: 3 };
+const JOURNAL_DIGITS = {
+  normal_x: 4, normal_y: 4, normal_z: 4, normal_deviation_deg: 3,
+  truth_position_mm: 3, truth_normal_deg: 3, truth_slave_position_mm: 3,
+  truth_slave_normal_deg: 3, truth_coaxiality_mm: 3, truth_coaxiality_deg: 3,
+};
 
 function renderJournal() {
   const table = $('journal-table');

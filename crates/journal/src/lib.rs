@@ -33,9 +33,16 @@
 //! - `events` (version 2): the cell's event log, one row per operator
 //!   command (accepted or refused) with a UTC timestamp and a JSON detail.
 //!
+//! Version 3 adds the pressure-foot change as a step (`foot_change`, on the
+//! hole it comes before, as referencing is) and the holes' `truth_*`
+//! columns: where the twin's truth says both tools were while the master
+//! drilled (position and axis of each tool on its side, and the two tools'
+//! coaxiality). A real cell leaves them empty.
+//!
 //! A journal written by a newer schema version is refused; an empty file is
-//! initialised; a version 1 journal is upgraded in place (version 2 only adds
-//! `events`).
+//! initialised; a version 1 or 2 journal is upgraded in place, in one
+//! transaction (version 2 adds `events`; version 3 adds the `truth_*`
+//! columns and rebuilds `steps` with the new step allowed).
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -50,7 +57,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 /// The schema version this build writes and reads.
-pub const SCHEMA_VERSION: i64 = 2;
+pub const SCHEMA_VERSION: i64 = 3;
 
 /// The `meta` key under which the journal keeps the plan it was given.
 const PLAN_KEY: &str = "journal.plan";
@@ -116,9 +123,47 @@ CREATE TABLE events (
 );
 ";
 
+/// Version 3: the twin's truth per hole, and the foot change as a step
+/// (SQLite cannot change a CHECK, so `steps` is rebuilt with its rows).
+const SCHEMA_V3: &str = "
+ALTER TABLE holes ADD COLUMN slave_normal_deviation_deg REAL;
+ALTER TABLE holes ADD COLUMN truth_position_mm REAL;
+ALTER TABLE holes ADD COLUMN truth_normal_deg REAL;
+ALTER TABLE holes ADD COLUMN truth_slave_position_mm REAL;
+ALTER TABLE holes ADD COLUMN truth_slave_normal_deg REAL;
+ALTER TABLE holes ADD COLUMN truth_coaxiality_mm REAL;
+ALTER TABLE holes ADD COLUMN truth_coaxiality_deg REAL;
+CREATE TABLE steps_v3 (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    hole_id TEXT NOT NULL REFERENCES holes(id),
+    step TEXT NOT NULL CHECK (step IN
+        ('approach','reference','foot_change','normal','clamp','drill','countersink','insert',
+         'rivet','unclamp')),
+    phase TEXT NOT NULL CHECK (phase IN ('begun','done','failed')),
+    at TEXT NOT NULL,
+    detail TEXT CHECK (detail IS NULL OR json_valid(detail))
+);
+INSERT INTO steps_v3 (id, hole_id, step, phase, at, detail)
+    SELECT id, hole_id, step, phase, at, detail FROM steps ORDER BY id;
+DROP TABLE steps;
+ALTER TABLE steps_v3 RENAME TO steps;
+CREATE INDEX steps_hole ON steps(hole_id, id);
+";
+
+/// The columns of `holes` version 3 added.
+const V3_COLUMNS: [&str; 7] = [
+    "slave_normal_deviation_deg",
+    "truth_position_mm",
+    "truth_normal_deg",
+    "truth_slave_position_mm",
+    "truth_slave_normal_deg",
+    "truth_coaxiality_mm",
+    "truth_coaxiality_deg",
+];
+
 /// Every column of `holes`, in table order: the fields of [`HoleRecord`]
 /// (by name and in this order), the CSV header, the keys of the JSON form.
-pub const HOLE_COLUMNS: [&str; 26] = [
+pub const HOLE_COLUMNS: [&str; 33] = [
     "id",
     "seq",
     "state",
@@ -145,6 +190,13 @@ pub const HOLE_COLUMNS: [&str; 26] = [
     "finished_at",
     "tool_serial",
     "head_serial",
+    "slave_normal_deviation_deg",
+    "truth_position_mm",
+    "truth_normal_deg",
+    "truth_slave_position_mm",
+    "truth_slave_normal_deg",
+    "truth_coaxiality_mm",
+    "truth_coaxiality_deg",
 ];
 
 /// Errors of the journal. None of them leaves a partial write behind.
@@ -222,6 +274,9 @@ pub enum Step {
     Approach,
     /// Reference the hole position (vision / datum).
     Reference,
+    /// Change the pressure feet for a new drilling side (journaled on the
+    /// hole it comes before).
+    FootChange,
     /// Measure and correct the surface normal.
     Normal,
     /// Clamp the stack between the two end effectors.
@@ -240,9 +295,10 @@ pub enum Step {
 
 impl Step {
     /// All steps, in process order.
-    pub const ALL: [Step; 9] = [
+    pub const ALL: [Step; 10] = [
         Step::Approach,
         Step::Reference,
+        Step::FootChange,
         Step::Normal,
         Step::Clamp,
         Step::Drill,
@@ -257,6 +313,7 @@ impl Step {
         match self {
             Step::Approach => "approach",
             Step::Reference => "reference",
+            Step::FootChange => "foot_change",
             Step::Normal => "normal",
             Step::Clamp => "clamp",
             Step::Drill => "drill",
@@ -433,6 +490,24 @@ pub struct Measurements {
     pub tool_serial: Option<String>,
     /// Serial of the end effector head.
     pub head_serial: Option<String>,
+    /// Deviation of the slave's measured normal from its tool axis after its
+    /// own alignment (degrees), when the slave aligns itself.
+    pub slave_normal_deviation_deg: Option<f64>,
+    /// The twin's truth: the master tool point's distance from the true hole (mm).
+    pub truth_position_mm: Option<f64>,
+    /// The twin's truth: the master tool axis's angle from the true hole axis (degrees).
+    pub truth_normal_deg: Option<f64>,
+    /// The twin's truth: the slave tool point's distance from the true hole
+    /// on the far side (mm).
+    pub truth_slave_position_mm: Option<f64>,
+    /// The twin's truth: the slave tool axis's angle from the true hole axis
+    /// on the far side (degrees).
+    pub truth_slave_normal_deg: Option<f64>,
+    /// The twin's truth: lateral offset of the slave's tool axis from the
+    /// master's tool point (mm).
+    pub truth_coaxiality_mm: Option<f64>,
+    /// The twin's truth: angle between the two tool axes (degrees).
+    pub truth_coaxiality_deg: Option<f64>,
 }
 
 /// One measured value, borrowed from [`Measurements`].
@@ -487,7 +562,7 @@ impl Measurements {
     /// quantities, which the validation, the step detail and the update of
     /// the hole's columns all go through. A field added to the struct and
     /// not here does not compile (the pattern names every field).
-    fn fields(&self) -> [(&'static str, Measured<'_>); 14] {
+    fn fields(&self) -> [(&'static str, Measured<'_>); 21] {
         use Measured::{Number, Text, Vector};
         let Measurements {
             e1_robot1_mm,
@@ -504,6 +579,13 @@ impl Measurements {
             rivet_energy_j,
             tool_serial,
             head_serial,
+            slave_normal_deviation_deg,
+            truth_position_mm,
+            truth_normal_deg,
+            truth_slave_position_mm,
+            truth_slave_normal_deg,
+            truth_coaxiality_mm,
+            truth_coaxiality_deg,
         } = self;
         [
             ("e1_robot1_mm", Number(*e1_robot1_mm)),
@@ -520,6 +602,16 @@ impl Measurements {
             ("rivet_energy_j", Number(*rivet_energy_j)),
             ("tool_serial", Text(tool_serial.as_deref())),
             ("head_serial", Text(head_serial.as_deref())),
+            (
+                "slave_normal_deviation_deg",
+                Number(*slave_normal_deviation_deg),
+            ),
+            ("truth_position_mm", Number(*truth_position_mm)),
+            ("truth_normal_deg", Number(*truth_normal_deg)),
+            ("truth_slave_position_mm", Number(*truth_slave_position_mm)),
+            ("truth_slave_normal_deg", Number(*truth_slave_normal_deg)),
+            ("truth_coaxiality_mm", Number(*truth_coaxiality_mm)),
+            ("truth_coaxiality_deg", Number(*truth_coaxiality_deg)),
         ]
     }
 
@@ -613,6 +705,20 @@ pub struct HoleRecord {
     pub tool_serial: Option<String>,
     /// End effector head serial.
     pub head_serial: Option<String>,
+    /// The slave's normal deviation after its own alignment (degrees).
+    pub slave_normal_deviation_deg: Option<f64>,
+    /// The twin's truth: master tool position error (mm).
+    pub truth_position_mm: Option<f64>,
+    /// The twin's truth: master tool axis error (degrees).
+    pub truth_normal_deg: Option<f64>,
+    /// The twin's truth: slave tool position error on the far side (mm).
+    pub truth_slave_position_mm: Option<f64>,
+    /// The twin's truth: slave tool axis error on the far side (degrees).
+    pub truth_slave_normal_deg: Option<f64>,
+    /// The twin's truth: coaxiality offset of the two tools (mm).
+    pub truth_coaxiality_mm: Option<f64>,
+    /// The twin's truth: angle between the two tool axes (degrees).
+    pub truth_coaxiality_deg: Option<f64>,
 }
 
 impl HoleRecord {
@@ -687,6 +793,9 @@ pub struct Recovery {
 pub struct Journal {
     conn: Connection,
     path: PathBuf,
+    /// The schema version of the file (older ones are read as they are by
+    /// [`Journal::open_for_reading`]; [`Journal::open`] upgrades them).
+    version: i64,
 }
 
 fn illegal(id: &str, action: impl Into<String>, why: impl Into<String>) -> JournalError {
@@ -764,6 +873,7 @@ impl Journal {
         let mut journal = Journal {
             conn,
             path: path.to_owned(),
+            version: SCHEMA_VERSION,
         };
         journal.init_schema(version)?;
         Ok(journal)
@@ -785,12 +895,13 @@ impl Journal {
         .map_err(open_err)?;
         conn.busy_timeout(Duration::from_secs(5))
             .map_err(open_err)?;
-        schema_version(&conn, path, 1)?;
+        let version = schema_version(&conn, path, 1)?;
         conn.pragma_update(None, "query_only", true)
             .map_err(open_err)?;
         Ok(Journal {
             conn,
             path: path.to_owned(),
+            version,
         })
     }
 
@@ -819,13 +930,20 @@ impl Journal {
             }
             tx.execute_batch(SCHEMA)?;
             tx.execute_batch(SCHEMA_V2)?;
+            tx.execute_batch(SCHEMA_V3)?;
             tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
             tx.commit()?;
             return Ok(());
         }
+        // Upgrades in place, in the same transaction: all or nothing.
         if version_now == 1 {
-            // Upgrade in place: version 2 only adds the event log.
+            // Version 2 only adds the event log.
             tx.execute_batch(SCHEMA_V2)?;
+        }
+        if version_now <= 2 {
+            tx.execute_batch(SCHEMA_V3)?;
+        }
+        if version_now < SCHEMA_VERSION {
             tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
         }
         for table in ["holes", "steps", "meta", "events"] {
@@ -1125,11 +1243,28 @@ impl Journal {
             .optional()?)
     }
 
+    /// The select list of [`HOLE_COLUMNS`]: a journal older than version 3
+    /// (read, not upgraded) has none of the columns version 3 added, and
+    /// reads them as NULL.
+    fn hole_select(&self) -> String {
+        HOLE_COLUMNS
+            .iter()
+            .map(|c| {
+                if self.version < 3 && V3_COLUMNS.contains(c) {
+                    format!("NULL AS {c}")
+                } else {
+                    (*c).to_owned()
+                }
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
     /// Every hole, every column, in seq order.
     pub fn holes(&self) -> Result<Vec<HoleRecord>, JournalError> {
         let mut stmt = self.conn.prepare(&format!(
             "SELECT {} FROM holes ORDER BY seq",
-            HOLE_COLUMNS.join(", ")
+            self.hole_select()
         ))?;
         let mut rows = stmt.query([])?;
         let mut out = Vec::new();
@@ -1143,7 +1278,7 @@ impl Journal {
     pub fn hole(&self, id: &str) -> Result<HoleRecord, JournalError> {
         let mut stmt = self.conn.prepare(&format!(
             "SELECT {} FROM holes WHERE id = ?1",
-            HOLE_COLUMNS.join(", ")
+            self.hole_select()
         ))?;
         let mut rows = stmt.query([id])?;
         match rows.next()? {
@@ -1396,9 +1531,13 @@ fn check_begin(step: Step, drill_count: u32, log: &[(Step, Phase)]) -> Result<()
         return Err("the hole was unclamped after drilling; only complete_hole may follow".into());
     }
     match step {
-        Step::Approach | Step::Reference | Step::Normal | Step::Clamp if drilled => Err(format!(
-            "drilling has begun on this hole; {step} may not follow it"
-        )),
+        Step::Approach | Step::Reference | Step::FootChange | Step::Normal | Step::Clamp
+            if drilled =>
+        {
+            Err(format!(
+                "drilling has begun on this hole; {step} may not follow it"
+            ))
+        }
         Step::Drill if drilled => Err(format!(
             "the hole has already been drilled (drill_count {drill_count}); a hole is never drilled twice"
         )),
@@ -1479,6 +1618,13 @@ mod tests {
             rivet_energy_j: Some(12.5),
             tool_serial: Some("DRL-1".into()),
             head_serial: Some("HEAD-2".into()),
+            slave_normal_deviation_deg: Some(0.015625),
+            truth_position_mm: Some(0.125),
+            truth_normal_deg: Some(0.0625),
+            truth_slave_position_mm: Some(0.375),
+            truth_slave_normal_deg: Some(0.03125),
+            truth_coaxiality_mm: Some(0.0875),
+            truth_coaxiality_deg: Some(0.046875),
         }
     }
 
@@ -1526,6 +1672,13 @@ mod tests {
             finished_at: None,
             tool_serial: None,
             head_serial: None,
+            slave_normal_deviation_deg: None,
+            truth_position_mm: None,
+            truth_normal_deg: None,
+            truth_slave_position_mm: None,
+            truth_slave_normal_deg: None,
+            truth_coaxiality_mm: None,
+            truth_coaxiality_deg: None,
         };
         let text = serde_json::to_string(&record).unwrap();
         let at: Vec<usize> = HOLE_COLUMNS
@@ -1556,7 +1709,7 @@ mod tests {
         sorted.sort_unstable();
         assert_eq!(sorted, serde_names);
         let columns = m.columns();
-        assert_eq!(columns.len(), 18);
+        assert_eq!(columns.len(), 25);
         for (c, _) in &columns {
             assert!(
                 HOLE_COLUMNS.contains(&c.as_str()),
@@ -1724,5 +1877,69 @@ mod tests {
             .query_row("PRAGMA user_version", [], |r| r.get(0))
             .unwrap();
         assert_eq!(v, SCHEMA_VERSION);
+    }
+
+    #[test]
+    fn a_version_2_journal_is_read_as_it_is_and_upgraded_with_its_steps() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("journal.sqlite");
+        {
+            // A version 2 journal as an older build wrote it, one step logged.
+            let conn = Connection::open(&path).unwrap();
+            conn.execute_batch(SCHEMA).unwrap();
+            conn.execute_batch(SCHEMA_V2).unwrap();
+            conn.pragma_update(None, "user_version", 2).unwrap();
+            conn.execute(
+                "INSERT INTO holes (id, seq, master, state) VALUES ('H1', 0, 1, 'in_progress')",
+                [],
+            )
+            .unwrap();
+            conn.execute(
+                "INSERT INTO steps (hole_id, step, phase, at, detail) \
+                 VALUES ('H1', 'approach', 'begun', '2026-01-01T00:00:00.000Z', '{}')",
+                [],
+            )
+            .unwrap();
+            // The old CHECK refuses the new step.
+            assert!(
+                conn.execute(
+                    "INSERT INTO steps (hole_id, step, phase, at) \
+                     VALUES ('H1', 'foot_change', 'begun', 'x')",
+                    [],
+                )
+                .is_err()
+            );
+        }
+        // A reader neither upgrades it nor fails on the missing truth columns.
+        let r = Journal::open_for_reading(&path).unwrap();
+        let h = r.hole("H1").unwrap();
+        assert_eq!(h.truth_coaxiality_mm, None);
+        drop(r);
+        let v: i64 = Connection::open(&path)
+            .unwrap()
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(v, 2, "a reader upgraded the journal");
+
+        let mut j = Journal::open(&path).unwrap();
+        let steps = j.steps("H1").unwrap();
+        assert_eq!(steps.len(), 1);
+        assert_eq!(steps[0].step, Step::Approach);
+        j.finish_step("H1", Step::Approach, &Measurements::default())
+            .unwrap();
+        j.begin_step("H1", Step::FootChange, &json!({})).unwrap();
+        j.finish_step(
+            "H1",
+            Step::FootChange,
+            &Measurements {
+                truth_coaxiality_mm: Some(0.05),
+                ..Measurements::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(j.hole("H1").unwrap().truth_coaxiality_mm, Some(0.05));
+        let steps = j.steps("H1").unwrap();
+        assert_eq!(steps.len(), 4);
+        assert!(steps.windows(2).all(|w| w[0].seq < w[1].seq));
     }
 }

@@ -50,6 +50,7 @@ fn measurements(step: Step) -> Measurements {
             m.e1_robot2_mm = Some(2500.75);
         }
         Step::Reference => m.corrected = Some([10.0, 20.5, -0.25]),
+        Step::FootChange => {}
         Step::Normal => {
             m.normal = Some([0.0, 0.0, 1.0]);
             m.normal_deviation_deg = Some(0.4);
@@ -62,6 +63,7 @@ fn measurements(step: Step) -> Measurements {
         Step::Drill => {
             m.drill_depth_mm = Some(3.4);
             m.tool_serial = Some("DRL-0042".into());
+            m.truth_coaxiality_mm = Some(0.0625);
         }
         Step::Countersink => m.countersink_depth_mm = Some(0.9),
         Step::Insert => m.fastener = Some("NAS1097AD5".into()),
@@ -118,12 +120,13 @@ fn full_life_of_a_hole() {
     assert_eq!(h.rivet_energy_j, Some(12.5));
     assert_eq!(h.tool_serial.as_deref(), Some("DRL-0042"));
     assert_eq!(h.head_serial.as_deref(), Some("HEAD-7"));
+    assert_eq!(h.truth_coaxiality_mm, Some(0.0625));
     assert_eq!(h.result.as_deref(), Some("ok"));
     assert!(h.started_at.is_some() && h.finished_at.is_some());
     assert!(h.started_at <= h.finished_at);
 
     let steps = j.steps("H00000").unwrap();
-    assert_eq!(steps.len(), 18);
+    assert_eq!(steps.len(), 2 * Step::ALL.len());
     for (i, s) in steps.iter().enumerate() {
         assert_eq!(s.step, Step::ALL[i / 2]);
         assert_eq!(
@@ -141,7 +144,7 @@ fn full_life_of_a_hole() {
             .all(|w| w[0].seq < w[1].seq && w[0].at <= w[1].at)
     );
     assert_eq!(steps[0].detail, json!({ "cmd": "approach" }));
-    assert_eq!(steps[15].detail["rivet_energy_j"], json!(12.5));
+    assert_eq!(steps[17].detail["rivet_energy_j"], json!(12.5));
 
     let records = j.holes().unwrap();
     assert_eq!(records.len(), 3);

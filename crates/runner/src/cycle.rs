@@ -8,8 +8,8 @@ use cell::hole::{Hole, Program};
 use cell::layout::CellGeometry;
 use cell::plan::{Plan, PlanOptions, PlannedHole, backed_off, flange_targets};
 use cell::process::{
-    Referencing, ReferencingLimits, correct_normal, normal_from_distances, reference, slave_pose,
-    surface_point,
+    Referencing, ReferencingLimits, SlavePlacement, correct_normal, normal_from_distances,
+    reference, slave_pose, surface_point,
 };
 use cell::tolerances::Tolerances;
 use comm::server::{Cell, CellEvent};
@@ -83,11 +83,10 @@ pub struct Move {
     pub config: ArmConfig,
 }
 
-/// The master's rail position for the batch of step `i`: the median of the
-/// planned positions, so that datum holes and holes are reached from one place.
-pub fn batch_rail_position(plan: &Plan, i: usize) -> f64 {
-    let master = plan.steps[i].master;
-    let k = usize::from(master) - 1;
+/// Robot `k`'s (0 or 1) rail position for the batch of step `i`: the median
+/// of its planned positions, so that datum holes and holes are reached from
+/// one place.
+pub fn batch_rail_position(plan: &Plan, i: usize, k: usize) -> f64 {
     let batch = plan.batches.iter().find(|b| b.holes.contains(&i));
     let mut e: Vec<f64> = match batch {
         Some(b) => b.holes.iter().map(|&j| plan.steps[j].e1_mm[k]).collect(),
@@ -142,6 +141,33 @@ pub struct Runner<'a, B: Backend, W: World<B>> {
     open: Option<(String, Step)>,
     /// What each robot was last commanded to.
     commanded: [Option<Move>; 2],
+    /// How the slave is placed at a hole.
+    slave_placement: SlavePlacement,
+}
+
+/// The referencing of a batch: the master's, and the slave's when it
+/// references itself ([`SlavePlacement::Referenced`]).
+#[derive(Debug, Clone)]
+struct Batch {
+    master: Referencing,
+    slave: Option<Referencing>,
+    /// The slave's rail position for the batch.
+    slave_e1_mm: f64,
+}
+
+/// `hole` as robot `k` (0 or 1) sees it: on its side of the skin, its normal
+/// pointing at that robot.
+fn seen_from(hole: &Hole, k: usize) -> Hole {
+    let side = k as u8 + 1;
+    if hole.side == side {
+        return hole.clone();
+    }
+    Hole {
+        position: hole.position - hole.normal.into_inner() * hole.stack_mm,
+        normal: -hole.normal,
+        side,
+        ..hole.clone()
+    }
 }
 
 impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
@@ -174,7 +200,15 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             modelled_s: 0.0,
             open: None,
             commanded: [None, None],
+            slave_placement: SlavePlacement::default(),
         }
+    }
+
+    /// The runner placing the slave by `placement` (default
+    /// [`SlavePlacement::Referenced`]).
+    pub fn with_slave_placement(mut self, placement: SlavePlacement) -> Self {
+        self.slave_placement = placement;
+        self
     }
 
     /// A within-limits arm configuration for robot `k` at `flange_in_world`
@@ -424,20 +458,14 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             journal,
             first_hole,
             Step::Reference,
-            &json!({"master": k + 1, "e1_mm": batch_e1}),
+            &json!({"robot": k + 1, "e1_mm": batch_e1}),
         )?;
         let standoff = self.geometry.end_effector.approach_standoff_mm;
         let lasers = self.geometry.end_effector.lasers_in_tool;
         let mut nominal = Vec::new();
         let mut measured = Vec::new();
         for h in program.reference_holes() {
-            let mut seen_from = h.clone();
-            if k == 1 {
-                seen_from.position = h.position - h.normal.into_inner() * h.stack_mm;
-                seen_from.normal = -h.normal;
-                seen_from.side = 2;
-            }
-            let t = flange_targets(&seen_from, &self.geometry)
+            let t = flange_targets(&seen_from(h, k), &self.geometry)
                 .map_err(|e| RunnerError::World(e.to_string()))?;
             let at = backed_off(&t.master_in_world, standoff);
             // From the batch's rail position when it reaches, so that the
@@ -553,19 +581,25 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     /// The master's clamp pose for a hole, corrected by the referencing: the
     /// rigid part moves the panel, the residual model shifts the hole by what
     /// the rigid fit left at the datum holes around it.
+    ///
+    /// `k` is the robot (0 or 1) and `correction` its own referencing: the
+    /// master's clamp pose on the drilling side, or the slave's on the far
+    /// side (its datum holes were measured from there).
     fn corrected_clamp_pose(
         &self,
         hole: &Hole,
+        k: usize,
         correction: &Referencing,
     ) -> Result<Isometry3<f64>, RunnerError> {
-        let nominal_point = self.geometry.world_from_panel * hole.position;
+        let seen = seen_from(hole, k);
+        let nominal_point = self.geometry.world_from_panel * seen.position;
         let shift = correction
             .residual_model
             .map(|r| r.at(&nominal_point))
             .unwrap_or_else(Vector3::zeros);
         let mut g = self.geometry.clone();
         g.world_from_panel = correction.measured_from_nominal * g.world_from_panel;
-        let t = flange_targets(hole, &g).map_err(|e| RunnerError::World(e.to_string()))?;
+        let t = flange_targets(&seen, &g).map_err(|e| RunnerError::World(e.to_string()))?;
         Ok(Translation3::from(shift) * t.master_in_world)
     }
 
@@ -619,36 +653,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         e1m: f64,
     ) -> Result<Option<Vector3>, RunnerError> {
         self.begin(journal, &hole.id, Step::Normal, &json!({}))?;
-        let ee = self.geometry.end_effector;
-        let lasers = ee.lasers_in_tool;
-        let pivot = ee.tool_length_mm + ee.approach_standoff_mm;
-        let mut deviation = 0.0;
-        let mut normal_in_tool = Unit::new_normalize(-Vector3::x());
-        for attempt in 0..3 {
-            let d = self.read_lasers(m)?;
-            let n = normal_from_distances(&lasers, &d)?;
-            normal_in_tool = n;
-            deviation = n.angle(&Unit::new_normalize(-Vector3::x())).to_degrees();
-            if deviation < 0.05 || attempt == 2 {
-                break;
-            }
-            let Move {
-                flange_in_world: believed,
-                joints_deg: q,
-                ..
-            } = self.commanded[m]
-                .ok_or_else(|| RunnerError::World("the master has not been moved".into()))?;
-            let (corrected, _) = correct_normal(&believed, &n, pivot);
-            let mv = self.plan_move(
-                m,
-                corrected,
-                e1m,
-                MotionType::Lin,
-                Some(&q),
-                "the corrected normal",
-            )?;
-            self.move_robots(&[mv]).await?;
-        }
+        let (normal_in_tool, deviation) = self.align_normal(m, e1m).await?;
         self.process_time(self.times.normal_measure_s).await;
         if deviation > self.tol.normal_limit_deg {
             journal.fail_step(
@@ -673,10 +678,54 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         Ok(Some(normal_world))
     }
 
+    /// Robot `k`, at the standoff, measures the skin's normal with its laser
+    /// sensors and turns its tool about the hole point on the skin until the
+    /// axis is normal (at most three measurements). Returns the last
+    /// measured normal in the tool frame and its deviation from the tool
+    /// axis (degrees).
+    async fn align_normal(
+        &mut self,
+        k: usize,
+        e1: f64,
+    ) -> Result<(Unit<Vector3>, f64), RunnerError> {
+        let ee = self.geometry.end_effector;
+        let lasers = ee.lasers_in_tool;
+        let pivot = ee.tool_length_mm + ee.approach_standoff_mm;
+        let mut deviation = 0.0;
+        let mut normal_in_tool = Unit::new_normalize(-Vector3::x());
+        for attempt in 0..3 {
+            let d = self.read_lasers(k)?;
+            let n = normal_from_distances(&lasers, &d)?;
+            normal_in_tool = n;
+            deviation = n.angle(&Unit::new_normalize(-Vector3::x())).to_degrees();
+            if deviation < 0.05 || attempt == 2 {
+                break;
+            }
+            let Move {
+                flange_in_world: believed,
+                joints_deg: q,
+                ..
+            } = self.commanded[k]
+                .ok_or_else(|| RunnerError::World(format!("robot {} has not been moved", k + 1)))?;
+            let (corrected, _) = correct_normal(&believed, &n, pivot);
+            let mv = self.plan_move(
+                k,
+                corrected,
+                e1,
+                MotionType::Lin,
+                Some(&q),
+                "the corrected normal",
+            )?;
+            self.move_robots(&[mv]).await?;
+        }
+        Ok((normal_in_tool, deviation))
+    }
+
     /// Clamp: the master advances to the skin along its corrected axis; the
-    /// slave is placed from the master's corrected clamp pose through the
-    /// calibration, approaches at the standoff and advances; both feet clamp
-    /// within the force band.
+    /// slave is placed ([`SlavePlacement`]) either from the master's
+    /// corrected clamp pose through the calibration, or from its own
+    /// referencing and laser normal; it approaches at the standoff and
+    /// advances; both feet clamp within the force band.
     async fn clamp(
         &mut self,
         journal: &mut Journal,
@@ -684,6 +733,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         step: &PlannedHole,
         m: usize,
         e1m: f64,
+        batch: &Batch,
     ) -> Result<(), RunnerError> {
         let s = 1 - m;
         let force = self.tol.clamp_force_n;
@@ -707,29 +757,64 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         )?;
         self.move_robots(&[mv]).await?;
 
-        let master_in_base = self.geometry.world_from_base(m, e1m).inverse() * contact;
-        let e1s = step.e1_mm[s];
-        let slave_from_master = self.geometry.base_from_base(s, e1s, m, e1m)?;
-        let slave_in_base = slave_pose(
-            &master_in_base,
-            &slave_from_master,
-            ee.tool_length_mm,
-            hole.stack_mm,
-        );
-        let slave_contact = self.geometry.world_from_base(s, e1s) * slave_in_base;
         let planned = step.joints_deg[s];
-        let slave_at = backed_off(&slave_contact, ee.approach_standoff_mm);
         let what = format!("the far side of hole {}", hole.id);
-        let mv = self.plan_move(s, slave_at, e1s, MotionType::Ptp, Some(&planned), &what)?;
-        self.move_robots(&[mv]).await?;
-        let mv = self.plan_move(
-            s,
-            slave_contact,
-            e1s,
-            MotionType::Lin,
-            Some(&mv.joints_deg),
-            &what,
-        )?;
+        let slave_normal_deg = match &batch.slave {
+            None => {
+                let master_in_base = self.geometry.world_from_base(m, e1m).inverse() * contact;
+                let e1s = step.e1_mm[s];
+                let slave_from_master = self.geometry.base_from_base(s, e1s, m, e1m)?;
+                let slave_in_base = slave_pose(
+                    &master_in_base,
+                    &slave_from_master,
+                    ee.tool_length_mm,
+                    hole.stack_mm,
+                );
+                let slave_contact = self.geometry.world_from_base(s, e1s) * slave_in_base;
+                let slave_at = backed_off(&slave_contact, ee.approach_standoff_mm);
+                let mv =
+                    self.plan_move(s, slave_at, e1s, MotionType::Ptp, Some(&planned), &what)?;
+                self.move_robots(&[mv]).await?;
+                None
+            }
+            Some(own) => {
+                let slave_contact = self.corrected_clamp_pose(hole, s, own)?;
+                let slave_at = backed_off(&slave_contact, ee.approach_standoff_mm);
+                // The batch's rail position when the hole is in reach from
+                // there (as its datum holes were measured), else the planner's.
+                let e1s = if self
+                    .solve(s, &slave_at, batch.slave_e1_mm, Some(&planned))
+                    .is_some()
+                {
+                    batch.slave_e1_mm
+                } else {
+                    step.e1_mm[s]
+                };
+                let mv =
+                    self.plan_move(s, slave_at, e1s, MotionType::Ptp, Some(&planned), &what)?;
+                self.move_robots(&[mv]).await?;
+                let (_, deviation) = self.align_normal(s, e1s).await?;
+                if deviation > self.tol.normal_limit_deg {
+                    return Err(RunnerError::World(format!(
+                        "the far side of hole {}: robot {}'s normal stays {deviation:.3} deg off \
+                         (limit {} deg)",
+                        hole.id,
+                        s + 1,
+                        self.tol.normal_limit_deg
+                    )));
+                }
+                Some(deviation)
+            }
+        };
+        let Move {
+            flange_in_world: slave_at,
+            e1_mm: e1s,
+            joints_deg: q_s,
+            ..
+        } = self.commanded[s]
+            .ok_or_else(|| RunnerError::World("the slave has not been moved".into()))?;
+        let slave_contact = backed_off(&slave_at, -ee.approach_standoff_mm);
+        let mv = self.plan_move(s, slave_contact, e1s, MotionType::Lin, Some(&q_s), &what)?;
         self.move_robots(&[mv]).await?;
 
         let d = &mut self.devices;
@@ -761,6 +846,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             &Measurements {
                 clamp_force_robot1_n: Some(forces[0]),
                 clamp_force_robot2_n: Some(forces[1]),
+                slave_normal_deviation_deg: slave_normal_deg,
                 stack_mm: stack,
                 e1_robot1_mm: Some(e_r1),
                 e1_robot2_mm: Some(e_r2),
@@ -769,13 +855,15 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         )
     }
 
-    /// Drill (the irreversible step) and countersink.
+    /// Drill (the irreversible step) and countersink. While the master
+    /// drills, both tools clamped, the world scores them against its truth
+    /// (the twin only); the scores are journaled with the drill step.
     async fn drill(
         &mut self,
         journal: &mut Journal,
         hole: &Hole,
         m: usize,
-    ) -> Result<(), RunnerError> {
+    ) -> Result<Option<Score>, RunnerError> {
         self.begin(
             journal,
             &hole.id,
@@ -789,6 +877,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         };
         let drilled = self.spindle_op(m, "drill", |s, img| s.start_drill(img, params))?;
         let corrected = self.tool(m)?.translation.vector;
+        let score = self.world.score(m, hole)?;
         self.process_time(self.times.drill_countersink_s * 2.0 / 3.0)
             .await;
         self.finish(
@@ -798,6 +887,12 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             &Measurements {
                 drill_depth_mm: Some(f64::from(drilled.depth_mm)),
                 corrected: Some([corrected.x, corrected.y, corrected.z]),
+                truth_position_mm: score.map(|s| s.master.position_mm),
+                truth_normal_deg: score.map(|s| s.master.normal_deg),
+                truth_slave_position_mm: score.map(|s| s.slave.position_mm),
+                truth_slave_normal_deg: score.map(|s| s.slave.normal_deg),
+                truth_coaxiality_mm: score.map(|s| s.coaxiality_mm),
+                truth_coaxiality_deg: score.map(|s| s.coaxiality_deg),
                 ..Measurements::default()
             },
         )?;
@@ -818,7 +913,8 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 countersink_depth_mm: Some(f64::from(sunk.csk_mm)),
                 ..Measurements::default()
             },
-        )
+        )?;
+        Ok(score)
     }
 
     /// Fastener feed and insertion.
@@ -931,7 +1027,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         plan: &Plan,
         index: usize,
         program: &Program,
-        correction: &Referencing,
+        batch: &Batch,
         batch_e1: f64,
     ) -> Result<Option<HoleResult>, RunnerError> {
         let step = &plan.steps[index];
@@ -946,16 +1042,15 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let modelled_before = self.modelled_s;
         self.hub
             .publish(|snap| snap.set_hole(&hole.id, HoleStatus::Active));
-        let clamp_pose = self.corrected_clamp_pose(hole, correction)?;
+        let clamp_pose = self.corrected_clamp_pose(hole, m, &batch.master)?;
         let e1m = self
             .approach(journal, hole, step, m, &clamp_pose, batch_e1)
             .await?;
         if self.normal(journal, hole, m, e1m).await?.is_none() {
             return Ok(None);
         }
-        self.clamp(journal, hole, step, m, e1m).await?;
-        self.drill(journal, hole, m).await?;
-        let score = self.world.score(m, hole)?;
+        self.clamp(journal, hole, step, m, e1m, batch).await?;
+        let score = self.drill(journal, hole, m).await?;
         self.insert(journal, hole).await?;
         self.rivet(journal, hole, m).await?;
         self.unclamp(journal, hole).await?;
@@ -1107,7 +1202,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let mut results = Vec::new();
         let mut references = Vec::new();
         let mut current_master = None;
-        let mut correction: Option<Referencing> = None;
+        let mut batch: Option<Batch> = None;
         let mut run_index = 0usize;
         let mut held: Option<String> = None;
         self.publish_journal(journal)?;
@@ -1135,7 +1230,8 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 ));
                 break;
             }
-            let batch_e1 = batch_rail_position(plan, i);
+            let k = usize::from(st.master) - 1;
+            let batch_e1 = batch_rail_position(plan, i, k);
             if current_master != Some(st.master) {
                 let master = st.master;
                 self.hub.publish(|s| {
@@ -1148,7 +1244,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                     }
                 });
                 if current_master.is_some()
-                    && let Err(e) = self.change_feet(journal, st.master).await
+                    && let Err(e) = self.change_feet(journal, &st.id, st.master).await
                 {
                     held = Some(
                         self.hold(journal, &format!("held before hole {}", st.id), &e)
@@ -1156,21 +1252,10 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                     );
                     break;
                 }
-                let k = usize::from(st.master) - 1;
-                let near = st.joints_deg[k];
-                match self
-                    .reference(journal, &st.id, k, program, batch_e1, &near)
-                    .await
-                {
-                    Ok(r) => {
-                        references.push(json!({
-                            "master": st.master,
-                            "rigid_max_mm": r.max_mm,
-                            "rms_after_model_mm": r.rms_after_model_mm,
-                            "max_after_model_mm": r.max_after_model_mm,
-                            "excluded": r.excluded,
-                        }));
-                        correction = Some(r);
+                match self.reference_batch(journal, plan, i, program).await {
+                    Ok((b, found)) => {
+                        references.extend(found);
+                        batch = Some(b);
                         current_master = Some(st.master);
                     }
                     Err(e) => {
@@ -1180,7 +1265,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                     }
                 }
             }
-            let Some(c) = correction.clone() else {
+            let Some(c) = batch.clone() else {
                 break;
             };
             self.world.before_hole(run_index, &mut self.devices);
@@ -1227,46 +1312,91 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         })
     }
 
+    /// The referencing of the batch of step `i`, journaled on its hole: the
+    /// master measures the datum holes from its side; with
+    /// [`SlavePlacement::Referenced`] the slave does too, from the far side.
+    /// Returns the batch and each fit's summary for the report.
+    async fn reference_batch(
+        &mut self,
+        journal: &mut Journal,
+        plan: &Plan,
+        i: usize,
+        program: &Program,
+    ) -> Result<(Batch, Vec<Value>), RunnerError> {
+        let st = &plan.steps[i];
+        let m = usize::from(st.master) - 1;
+        let s = 1 - m;
+        let summary = |r: &Referencing, k: usize, role: &str| {
+            json!({
+                "robot": k + 1,
+                "role": role,
+                "rigid_max_mm": r.max_mm,
+                "rms_after_model_mm": r.rms_after_model_mm,
+                "max_after_model_mm": r.max_after_model_mm,
+                "excluded": r.excluded,
+            })
+        };
+        let master_e1 = batch_rail_position(plan, i, m);
+        let master = self
+            .reference(journal, &st.id, m, program, master_e1, &st.joints_deg[m])
+            .await?;
+        let mut found = vec![summary(&master, m, "master")];
+        let slave_e1_mm = batch_rail_position(plan, i, s);
+        let slave = match self.slave_placement {
+            SlavePlacement::Calibration => None,
+            SlavePlacement::Referenced => {
+                let r = self
+                    .reference(journal, &st.id, s, program, slave_e1_mm, &st.joints_deg[s])
+                    .await?;
+                found.push(summary(&r, s, "slave"));
+                Some(r)
+            }
+        };
+        Ok((
+            Batch {
+                master,
+                slave,
+                slave_e1_mm,
+            },
+            found,
+        ))
+    }
+
     /// A master/slave switch changes the pressure feet at the tool magazine:
-    /// tool 1 is the drilling foot, tool 2 the clamping one. Journaled as an
-    /// event (the change belongs to no hole).
-    async fn change_feet(&mut self, journal: &mut Journal, master: u8) -> Result<(), RunnerError> {
+    /// tool 1 is the drilling foot, tool 2 the clamping one. Journaled as a
+    /// `foot_change` step on `next_hole`, the hole it comes before (as a
+    /// batch's referencing is); a failure leaves the step open for the safe
+    /// state to mark failed.
+    async fn change_feet(
+        &mut self,
+        journal: &mut Journal,
+        next_hole: &str,
+        master: u8,
+    ) -> Result<(), RunnerError> {
         let tool = if master == 1 { 1 } else { 2 };
-        journal.log_event(
-            "foot_change",
-            &json!({"phase": "begun", "master": master, "tool": tool}).to_string(),
+        self.begin(
+            journal,
+            next_hole,
+            Step::FootChange,
+            &json!({"master": master, "tool": tool}),
         )?;
-        self.hub.publish(|s| {
-            s.current_step = Some("pressure-foot change".into());
-        });
-        let op = || RunnerError::device("pressure-foot change");
         let d = &mut self.devices;
-        let done = (|| {
+        (|| {
             d.magazine.request(&mut d.image, tool)?;
             d.cycle_until(DEVICE_CYCLES, "pressure-foot change", |d| {
                 d.magazine.is_done(&d.image)
             })?;
             d.magazine.finish(&mut d.image)?;
             d.cycle()
-        })();
-        match done {
-            Ok(()) => {
-                self.process_time(self.times.role_switch_s).await;
-                journal.log_event(
-                    "foot_change",
-                    &json!({"phase": "done", "master": master, "tool": tool}).to_string(),
-                )?;
-                Ok(())
-            }
-            Err(e) => {
-                journal.log_event(
-                    "foot_change",
-                    &json!({"phase": "failed", "master": master, "reason": e.to_string()})
-                        .to_string(),
-                )?;
-                Err(op()(e))
-            }
-        }
+        })()
+        .map_err(RunnerError::device("pressure-foot change"))?;
+        self.process_time(self.times.role_switch_s).await;
+        self.finish(
+            journal,
+            next_hole,
+            Step::FootChange,
+            &Measurements::default(),
+        )
     }
 }
 

@@ -34,4 +34,4 @@ pub mod world;
 pub use cycle::{HoleResult, Move, Outcome, Runner, batch_rail_position, planned_rows};
 pub use error::RunnerError;
 pub use pace::Pace;
-pub use world::{RealCell, Score, World};
+pub use world::{RealCell, Score, ToolScore, World};

@@ -7,13 +7,28 @@ use crate::{Move, RunnerError};
 use cell::hole::Hole;
 use devices::{Backend, Devices};
 
-/// Where a robot's tool really was at a hole (the twin only knows).
+/// Where one robot's tool really was at a hole, on its side of the skin.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Score {
+pub struct ToolScore {
     /// Distance of the true tool point from the true hole (mm).
     pub position_mm: f64,
     /// Angle of the true tool axis from the true hole axis (degrees).
     pub normal_deg: f64,
+}
+
+/// Where both tools really were at a hole, clamped, while the master
+/// drilled (the twin only knows).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Score {
+    /// The drilling (master) tool on its side.
+    pub master: ToolScore,
+    /// The slave's tool on the far side.
+    pub slave: ToolScore,
+    /// Lateral offset of the slave's tool axis from the master's tool point,
+    /// in the plane normal to the master's axis (mm).
+    pub coaxiality_mm: f64,
+    /// Angle between the two tool axes (degrees; 0 when they face each other).
+    pub coaxiality_deg: f64,
 }
 
 /// The world around the controller.
@@ -31,12 +46,12 @@ pub trait World<B: Backend> {
     /// Called before the `n`-th hole of this run (fault injection in tests).
     fn before_hole(&mut self, _n: usize, _devices: &mut Devices<B>) {}
 
-    /// Robot `k`'s tool against the truth at `hole` now, when the world
-    /// knows the truth.
+    /// Both tools against the truth at `hole` now (robot `master`, 0 or 1,
+    /// drilling), when the world knows the truth.
     ///
     /// # Errors
     /// [`RunnerError::World`] when the truth cannot be read.
-    fn score(&mut self, _k: usize, _hole: &Hole) -> Result<Option<Score>, RunnerError> {
+    fn score(&mut self, _master: usize, _hole: &Hole) -> Result<Option<Score>, RunnerError> {
         Ok(None)
     }
 }

@@ -65,6 +65,20 @@ pub struct HoleScore {
     pub normal_deg: f64,
 }
 
+/// Both tools at one hole against the truth ([`Twin::score_pair`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PairScore {
+    /// The drilling (master) tool on its side.
+    pub master: HoleScore,
+    /// The other (slave) tool on the far side of the skin.
+    pub slave: HoleScore,
+    /// Lateral offset of the slave's tool axis from the master's tool point
+    /// (mm), see [`coaxiality`].
+    pub coaxiality_mm: f64,
+    /// Angle between the two tool axes (degrees), 0 when they face each other.
+    pub coaxiality_deg: f64,
+}
+
 /// The digital twin of one cell.
 #[derive(Debug, Clone)]
 pub struct Twin {
@@ -244,20 +258,121 @@ impl Twin {
     /// from the side `hole.side` drills from.
     ///
     /// # Errors
-    /// [`SimError`] when the panel has no hole of that id.
+    /// [`SimError::UnknownHole`] when the panel has no hole of that id.
     pub fn score(&mut self, k: usize, hole: &Hole) -> Result<HoleScore, SimError> {
+        let tool = self.true_tool(k);
+        self.score_tool(&tool, hole, hole.side)
+    }
+
+    /// Both tools at `hole` now, the master (`master`, 0 or 1) drilling from
+    /// `hole.side` and the other robot on the far side, against the truth:
+    /// each tool's position and axis error on its own side of the skin, and
+    /// how coaxial the two tools are. Each tool is read once (one draw of
+    /// its repeatability noise), so the three figures describe the same
+    /// instant.
+    ///
+    /// The coaxiality offset is where the slave's tool axis crosses the plane
+    /// through the master's tool point normal to the master's axis, measured
+    /// from the master's tool point (mm); the angle is between the slave's
+    /// axis and the master's axis reversed (degrees): both 0 when the two
+    /// tools face each other on one line.
+    ///
+    /// # Errors
+    /// [`SimError::UnknownHole`] when the panel has no hole of that id.
+    pub fn score_pair(&mut self, master: usize, hole: &Hole) -> Result<PairScore, SimError> {
+        let master_tool = self.true_tool(master);
+        let slave_tool = self.true_tool(1 - master);
+        let far_side = if hole.side == 1 { 2 } else { 1 };
+        let (coaxiality_mm, coaxiality_deg) = coaxiality(&master_tool, &slave_tool);
+        Ok(PairScore {
+            master: self.score_tool(&master_tool, hole, hole.side)?,
+            slave: self.score_tool(&slave_tool, hole, far_side)?,
+            coaxiality_mm,
+            coaxiality_deg,
+        })
+    }
+
+    /// A tool frame against the true hole `hole.id`, seen from `side`.
+    fn score_tool(
+        &self,
+        tool: &Isometry3<f64>,
+        hole: &Hole,
+        side: u8,
+    ) -> Result<HoleScore, SimError> {
         let (p, n) = self.panel.hole_true_in_world(&hole.id)?;
-        let (true_point, true_normal): (Point3, Vector3) = if hole.side == 1 {
+        let (true_point, true_normal): (Point3, Vector3) = if side == 1 {
             (p, n.into_inner())
         } else {
             (p - n.into_inner() * hole.stack_mm, -n.into_inner())
         };
-        let tool = self.true_tool(k);
         let tcp = Point3::from(tool.translation.vector);
         let axis = tool.rotation * Vector3::x();
         Ok(HoleScore {
             position_mm: (tcp - true_point).norm(),
             normal_deg: axis.angle(&-true_normal).to_degrees(),
         })
+    }
+}
+
+/// How far two tools facing each other are from one common axis: the
+/// lateral offset (mm) of `slave`'s axis from `master`'s tool point, in the
+/// plane through that point normal to `master`'s axis, and the angle
+/// (degrees) between `slave`'s axis and `master`'s reversed. Tool axes are
+/// the frames' X. Axes at right angles (never met by two clamped tools)
+/// give an infinite offset.
+pub fn coaxiality(master: &Isometry3<f64>, slave: &Isometry3<f64>) -> (f64, f64) {
+    let a_m = master.rotation * Vector3::x();
+    let a_s = slave.rotation * Vector3::x();
+    let p_m = master.translation.vector;
+    let p_s = slave.translation.vector;
+    let angle = a_s.angle(&-a_m).to_degrees();
+    let cos = a_s.dot(&a_m);
+    if cos.abs() < 1e-9 {
+        return (f64::INFINITY, angle);
+    }
+    let t = (p_m - p_s).dot(&a_m) / cos;
+    let crossing = p_s + a_s * t;
+    ((crossing - p_m).norm(), angle)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    /// A tool at `p` whose axis (X) points along `axis`.
+    fn tool(p: [f64; 3], axis: Vector3) -> Isometry3<f64> {
+        let r = UnitQuaternion::rotation_between(&Vector3::x(), &axis).unwrap_or_else(|| {
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
+        });
+        Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), r)
+    }
+
+    #[test]
+    fn tools_facing_each_other_on_one_line_are_coaxial() {
+        // The master at the skin looking +X, the slave 3 mm on looking -X.
+        let m = tool([100.0, 20.0, 5.0], Vector3::x());
+        let s = tool([103.0, 20.0, 5.0], -Vector3::x());
+        let (mm, deg) = coaxiality(&m, &s);
+        assert!(mm < 1e-9 && deg < 1e-9, "{mm} mm, {deg} deg");
+    }
+
+    #[test]
+    fn a_sideways_slave_is_off_by_its_offset_and_a_tilted_one_by_its_crossing() {
+        let m = tool([0.0, 0.0, 0.0], Vector3::x());
+        let s = tool([3.0, 0.12, -0.05], -Vector3::x());
+        let (mm, deg) = coaxiality(&m, &s);
+        assert!((mm - 0.13).abs() < 1e-9, "{mm}");
+        assert!(deg < 1e-9);
+        // Tilted by 1 deg about -Z, through a point 0.1 mm aside (+Y): its
+        // axis, (-cos, +sin, 0), crosses the master's plane 3 mm back at
+        // 0.1 + 3 tan(1 deg) mm from the tool point.
+        let a = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -1f64.to_radians());
+        let s = tool([3.0, 0.1, 0.0], a * -Vector3::x());
+        let (mm, deg) = coaxiality(&m, &s);
+        let want = 0.1 + 3.0 * 1f64.to_radians().tan();
+        assert!((mm - want).abs() < 1e-9, "{mm} against {want}");
+        assert!((deg - 1.0).abs() < 1e-9, "{deg}");
     }
 }

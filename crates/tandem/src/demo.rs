@@ -297,7 +297,8 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             config.tolerances,
             times,
             Pace::from_speed(factor),
-        );
+        )
+        .with_slave_placement(config.slave_placement);
         let bar = indicatif::ProgressBar::new(plan.steps.len() as u64);
         bar.set_style(
             indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} holes {msg}")
@@ -317,7 +318,10 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         let outcome = run
             .run_program(&mut journal, &plan, &program, |id, r| {
                 if let Some(s) = r.and_then(|r| r.score) {
-                    bar.set_message(format!("{id} at {:.3} mm", s.position_mm));
+                    bar.set_message(format!(
+                        "{id} at {:.3} mm, tools {:.3} mm apart",
+                        s.master.position_mm, s.coaxiality_mm
+                    ));
                 }
                 bar.inc(1);
             })
@@ -345,16 +349,17 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
     };
     let records = journal.holes().map_err(Failure::other)?;
     let count = |s: journal::HoleState| records.iter().filter(|r| r.state == s).count();
-    let pos: Vec<f64> = results
-        .iter()
-        .filter_map(|r| r.score)
-        .map(|s| s.position_mm)
-        .collect();
-    let nrm: Vec<f64> = results
-        .iter()
-        .filter_map(|r| r.score)
-        .map(|s| s.normal_deg)
-        .collect();
+    // The truth of every drilled hole, from the journal (a resumed run
+    // counts the holes drilled before the stop too), in drilling order.
+    let truth = |f: fn(&journal::HoleRecord) -> Option<f64>| -> Vec<f64> {
+        records.iter().filter_map(f).collect()
+    };
+    let pos = truth(|r| r.truth_position_mm);
+    let nrm = truth(|r| r.truth_normal_deg);
+    let slave_pos = truth(|r| r.truth_slave_position_mm);
+    let slave_nrm = truth(|r| r.truth_slave_normal_deg);
+    let coax = truth(|r| r.truth_coaxiality_mm);
+    let coax_deg = truth(|r| r.truth_coaxiality_deg);
     let mean = |v: &[f64]| {
         if v.is_empty() {
             0.0
@@ -373,6 +378,10 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         "holes_skipped": count(journal::HoleState::Skipped),
         "position_error_mm": {"mean": mean(&pos), "max": max(&pos)},
         "normal_error_deg": {"mean": mean(&nrm), "max": max(&nrm)},
+        "slave_position_error_mm": {"mean": mean(&slave_pos), "max": max(&slave_pos)},
+        "slave_normal_error_deg": {"mean": mean(&slave_nrm), "max": max(&slave_nrm)},
+        "coaxiality_mm": {"mean": mean(&coax), "max": max(&coax)},
+        "coaxiality_deg": {"mean": mean(&coax_deg), "max": max(&coax_deg)},
         "cycle_s_mean": mean(&cycle),
         "cycle_s_journal_mean": mean(&journal_cycle),
         "cell": config.cell.name,
@@ -391,25 +400,48 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         (serde_json::to_string_pretty(&report).unwrap_or_default() + "\n").as_bytes(),
     )?;
     if !pos.is_empty() {
-        let pts: Vec<(f64, f64)> = pos
-            .iter()
-            .enumerate()
-            .map(|(i, v)| (i as f64 + 1.0, *v))
-            .collect();
-        let limit = [plot::Limit {
-            label: "0.25 mm budget",
-            value: 0.25,
-        }];
+        let numbered = |v: &[f64]| -> Vec<(f64, f64)> {
+            v.iter()
+                .enumerate()
+                .map(|(i, v)| (i as f64 + 1.0, *v))
+                .collect()
+        };
+        let (master_pts, slave_pts, coax_pts) =
+            (numbered(&pos), numbered(&slave_pos), numbered(&coax));
         plot::line_chart(
             &out.join("position_error.png"),
             "Hole position error against the twin's truth",
             "hole (drilling order)",
             "error (mm)",
-            &[plot::LineSeries {
-                label: "position error",
-                points: &pts,
+            &[
+                plot::LineSeries {
+                    label: "master (drilling side)",
+                    points: &master_pts,
+                },
+                plot::LineSeries {
+                    label: "slave (far side)",
+                    points: &slave_pts,
+                },
+            ],
+            &[plot::Limit {
+                label: "0.25 mm budget",
+                value: 0.25,
             }],
-            &limit,
+        )
+        .map_err(|e| Failure::other(format!("plot: {e}")))?;
+        plot::line_chart(
+            &out.join("coaxiality.png"),
+            "Coaxiality of the two tools against the twin's truth",
+            "hole (drilling order)",
+            "slave axis from the master's tool point (mm)",
+            &[plot::LineSeries {
+                label: "coaxiality",
+                points: &coax_pts,
+            }],
+            &[plot::Limit {
+                label: "paper: 0.144 mm max",
+                value: 0.144,
+            }],
         )
         .map_err(|e| Failure::other(format!("plot: {e}")))?;
     }
@@ -439,6 +471,20 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         "  normal error against truth: mean {:.3} deg, max {:.3} deg",
         mean(&nrm),
         max(&nrm)
+    );
+    outln!(
+        "  slave (far side) position error against truth: mean {:.3} mm, max {:.3} mm; axis mean {:.3} deg, max {:.3} deg",
+        mean(&slave_pos),
+        max(&slave_pos),
+        mean(&slave_nrm),
+        max(&slave_nrm)
+    );
+    outln!(
+        "  coaxiality of the two tools: mean {:.3} mm, max {:.3} mm (paper: 0.109 mean, 0.144 max); axes mean {:.3} deg, max {:.3} deg apart",
+        mean(&coax),
+        max(&coax),
+        mean(&coax_deg),
+        max(&coax_deg)
     );
     outln!(
         "  modelled cycle per hole: {:.1} s ({:.1} s from the journal's timestamps, scaled back); master/slave switches: {}",

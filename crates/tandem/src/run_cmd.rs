@@ -156,6 +156,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         );
     }
     let tol = loaded.config.tolerances;
+    let slave_placement = loaded.config.slave_placement;
     let (image_layout, bus) = backend(&loaded)?;
     let devices = Devices::new(&image_layout, bus).map_err(Failure::other)?;
     let calibration = loaded
@@ -220,7 +221,8 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
             tol,
             times,
             Pace::Devices,
-        );
+        )
+        .with_slave_placement(slave_placement);
         let outcome = run
             .run_program(&mut journal, &plan, &program, |id, r| {
                 if r.is_some() {

@@ -11,7 +11,7 @@
 use cell::hole::Hole;
 use devices::{Devices, Robot};
 use devices_sim::{Fault, Noise, SimBus};
-use runner::{Move, RunnerError, Score, World};
+use runner::{Move, RunnerError, Score, ToolScore, World};
 use sim::twin::Twin;
 
 /// A fault to inject before a hole.
@@ -90,14 +90,20 @@ impl World<SimBus> for TwinWorld {
         }
     }
 
-    fn score(&mut self, k: usize, hole: &Hole) -> Result<Option<Score>, RunnerError> {
+    fn score(&mut self, master: usize, hole: &Hole) -> Result<Option<Score>, RunnerError> {
         let s = self
             .twin
-            .score(k, hole)
+            .score_pair(master, hole)
             .map_err(|e| RunnerError::World(format!("twin truth: {e}")))?;
+        let tool = |t: sim::twin::HoleScore| ToolScore {
+            position_mm: t.position_mm,
+            normal_deg: t.normal_deg,
+        };
         Ok(Some(Score {
-            position_mm: s.position_mm,
-            normal_deg: s.normal_deg,
+            master: tool(s.master),
+            slave: tool(s.slave),
+            coaxiality_mm: s.coaxiality_mm,
+            coaxiality_deg: s.coaxiality_deg,
         }))
     }
 }

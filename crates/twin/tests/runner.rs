@@ -155,13 +155,18 @@ async fn run_cell(text: &str, holes: usize, seed: u64) -> (Vec<runner::HoleResul
         config.tolerances,
         times,
         Pace::Devices,
-    );
+    )
+    .with_slave_placement(config.slave_placement);
     let outcome = run
         .run_program(&mut journal, &p, &program, |_, _| {})
         .await
         .unwrap();
     assert_eq!(outcome.held, None);
-    assert_eq!(outcome.references.len(), 2, "one referencing per master");
+    assert_eq!(
+        outcome.references.len(),
+        4,
+        "one referencing per robot and batch"
+    );
     (outcome.results, journal)
 }
 
@@ -172,10 +177,40 @@ fn check(results: &[runner::HoleResult], journal: &Journal, holes: usize) {
     assert!(records.iter().all(|r| r.drill_count == 1));
     assert_eq!(results.len(), holes);
     for r in results {
-        let s = r.score.unwrap();
+        let s = r.score.unwrap().master;
         assert!(s.position_mm < 0.3, "position error {} mm", s.position_mm);
         assert!(s.normal_deg < 0.1, "normal error {} deg", s.normal_deg);
         assert!(r.modelled_s > 10.0, "modelled cycle {} s", r.modelled_s);
+    }
+    // Both tools are scored while clamped, and the scores are journaled.
+    for (r, rec) in results.iter().zip(&records) {
+        let s = r.score.unwrap();
+        assert!(s.slave.position_mm.is_finite() && s.coaxiality_mm.is_finite());
+        assert!(
+            s.coaxiality_deg < 1.0,
+            "tool axes {} deg apart",
+            s.coaxiality_deg
+        );
+        assert_eq!(rec.truth_coaxiality_mm, Some(s.coaxiality_mm));
+        assert_eq!(rec.truth_slave_position_mm, Some(s.slave.position_mm));
+    }
+    // A master/slave switch changes the feet: a journaled step on the first
+    // hole of the new side, before its referencing.
+    let switch = records
+        .windows(2)
+        .find(|w| w[0].master != w[1].master)
+        .map(|w| &w[1].id);
+    if let Some(id) = switch {
+        let steps: Vec<Step> = journal.steps(id).unwrap().iter().map(|s| s.step).collect();
+        assert_eq!(
+            &steps[..4],
+            &[
+                Step::FootChange,
+                Step::FootChange,
+                Step::Reference,
+                Step::Reference
+            ]
+        );
     }
     // Referencing is journaled on each batch's first hole, before its approach.
     let first = &records[0].id;
