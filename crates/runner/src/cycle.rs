@@ -153,6 +153,23 @@ struct Batch {
     slave: Option<Referencing>,
     /// The slave's rail position for the batch.
     slave_e1_mm: f64,
+    /// The arm configuration each robot (by index) measured its datum holes
+    /// in; `None` for a slave that did not reference itself.
+    configs: [Option<ArmConfig>; 2],
+}
+
+/// A referencing's summary for the report: the robot, its role, the hole it
+/// was journaled on, and the fit's residuals.
+fn summary(r: &Referencing, k: usize, role: &str, hole: &str) -> Value {
+    json!({
+        "robot": k + 1,
+        "role": role,
+        "before_hole": hole,
+        "rigid_max_mm": r.max_mm,
+        "rms_after_model_mm": r.rms_after_model_mm,
+        "max_after_model_mm": r.max_after_model_mm,
+        "excluded": r.excluded,
+    })
 }
 
 /// `hole` as robot `k` (0 or 1) sees it: on its side of the skin, its normal
@@ -212,7 +229,11 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     }
 
     /// A within-limits arm configuration for robot `k` at `flange_in_world`
-    /// from `e1`: the one nearest `near` (the planner's, or the last one).
+    /// from `e1`: the one nearest `near` (the planner's, or the last one),
+    /// in `near`'s own arm configuration (KUKA Status and Turn) when the
+    /// pose can be reached in it: a robot's absolute error differs from one
+    /// configuration to another, and the referencing corrects only the one
+    /// it measured in.
     fn solve(
         &self,
         k: usize,
@@ -220,19 +241,74 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         e1: f64,
         near: Option<&[f64; 6]>,
     ) -> Option<[f64; 6]> {
-        let in_base = self.geometry.world_from_base(k, e1).inverse() * flange_in_world;
+        let solutions = self.solutions(k, flange_in_world, e1);
+        let want = near.map(|n| self.geometry.model.arm_config(n));
+        let same: Vec<[f64; 6]> = solutions
+            .iter()
+            .copied()
+            .filter(|q| Some(self.geometry.model.arm_config(q)) == want)
+            .collect();
+        let pool = if same.is_empty() { solutions } else { same };
         let distance = |q: &[f64; 6]| -> f64 {
             near.map_or(0.0, |n| {
                 q.iter().zip(n).map(|(a, b)| (a - b) * (a - b)).sum::<f64>()
             })
         };
+        pool.into_iter()
+            .min_by(|a, b| distance(a).total_cmp(&distance(b)))
+    }
+
+    /// Every within-limits joint solution of robot `k` at `flange_in_world`
+    /// from `e1`.
+    fn solutions(&self, k: usize, flange_in_world: &Isometry3<f64>, e1: f64) -> Vec<[f64; 6]> {
+        let in_base = self.geometry.world_from_base(k, e1).inverse() * flange_in_world;
         self.geometry
             .model
             .inverse(&in_base)
             .into_iter()
             .filter(|s| s.within_limits)
             .map(|s| s.joints_deg)
-            .min_by(|a, b| distance(a).total_cmp(&distance(b)))
+            .collect()
+    }
+
+    /// The rail position nearest the batch's `batch_e1` (itself, or up to
+    /// 2 m from it in 100 mm steps, within the travel) from which robot `k`
+    /// reaches `flange_in_world` in the arm configuration of `near`: datum
+    /// holes and holes are then reached from (nearly) one place in one
+    /// configuration, so that the rail's straightness and the arm's error
+    /// are the same at both. `None` when there is none.
+    fn rail_position_near(
+        &self,
+        k: usize,
+        flange_in_world: &Isometry3<f64>,
+        batch_e1: f64,
+        near: &[f64; 6],
+    ) -> Option<f64> {
+        std::iter::once(0.0)
+            .chain((1..=20).flat_map(|i| [f64::from(i) * 100.0, -f64::from(i) * 100.0]))
+            .map(|d| batch_e1 + d)
+            .filter(|e| {
+                self.geometry
+                    .model
+                    .rail
+                    .is_none_or(|r| (r.min_mm..=r.max_mm).contains(e))
+            })
+            .find(|e| self.reaches_in_config(k, flange_in_world, *e, near))
+    }
+
+    /// Whether robot `k` reaches `flange_in_world` from `e1` in the arm
+    /// configuration of `near`.
+    fn reaches_in_config(
+        &self,
+        k: usize,
+        flange_in_world: &Isometry3<f64>,
+        e1: f64,
+        near: &[f64; 6],
+    ) -> bool {
+        let want = self.geometry.model.arm_config(near);
+        self.solutions(k, flange_in_world, e1)
+            .iter()
+            .any(|q| self.geometry.model.arm_config(q) == want)
     }
 
     /// A move of robot `k` to `flange_in_world` at `e1`, in the arm
@@ -468,11 +544,13 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             let t = flange_targets(&seen_from(h, k), &self.geometry)
                 .map_err(|e| RunnerError::World(e.to_string()))?;
             let at = backed_off(&t.master_in_world, standoff);
-            // From the batch's rail position when it reaches, so that the
-            // rail's own straightness error is the same as at the holes;
-            // from the best rail position for the hole when it does not.
-            let e1 = if self.solve(k, &at, batch_e1, Some(near)).is_some() {
-                batch_e1
+            // From the batch's rail position when it reaches in the batch's
+            // arm configuration, so that the rail's own straightness error
+            // and the arm's error are those of the holes; else from the
+            // nearest rail position that does (within 2 m), else from the
+            // best rail position for the hole.
+            let e1 = if let Some(e1) = self.rail_position_near(k, &at, batch_e1, near) {
+                e1
             } else {
                 let seed = self.commanded[k].map(|c| (c.e1_mm, c.joints_deg));
                 self.geometry
@@ -622,13 +700,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let standoff = self.geometry.end_effector.approach_standoff_mm;
         let at = backed_off(clamp_pose, standoff);
         let planned = step.joints_deg[m];
-        // The batch's rail position when the hole is in reach from there
-        // (as the datum holes were measured), else the planner's.
-        let e1m = if self.solve(m, &at, batch_e1, Some(&planned)).is_some() {
-            batch_e1
-        } else {
-            step.e1_mm[m]
-        };
+        let e1m = self
+            .rail_position_near(m, &at, batch_e1, &planned)
+            .unwrap_or(step.e1_mm[m]);
         let mv = self.plan_move(
             m,
             at,
@@ -780,16 +854,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             Some(own) => {
                 let slave_contact = self.corrected_clamp_pose(hole, s, own)?;
                 let slave_at = backed_off(&slave_contact, ee.approach_standoff_mm);
-                // The batch's rail position when the hole is in reach from
-                // there (as its datum holes were measured), else the planner's.
-                let e1s = if self
-                    .solve(s, &slave_at, batch.slave_e1_mm, Some(&planned))
-                    .is_some()
-                {
-                    batch.slave_e1_mm
-                } else {
-                    step.e1_mm[s]
-                };
+                let e1s = self
+                    .rail_position_near(s, &slave_at, batch.slave_e1_mm, &planned)
+                    .unwrap_or(step.e1_mm[s]);
                 let mv =
                     self.plan_move(s, slave_at, e1s, MotionType::Ptp, Some(&planned), &what)?;
                 self.move_robots(&[mv]).await?;
@@ -1265,9 +1332,23 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                     }
                 }
             }
-            let Some(c) = batch.clone() else {
+            let Some(mut c) = batch.clone() else {
                 break;
             };
+            match self
+                .rereference_if_needed(journal, plan, i, program, &mut c)
+                .await
+            {
+                Ok(found) => {
+                    references.extend(found);
+                    batch = Some(c.clone());
+                }
+                Err(e) => {
+                    let context = format!("held before hole {}", st.id);
+                    held = Some(self.hold(journal, &context, &e).await);
+                    break;
+                }
+            }
             self.world.before_hole(run_index, &mut self.devices);
             run_index += 1;
             match self.run_hole(journal, plan, i, program, &c, batch_e1).await {
@@ -1326,21 +1407,11 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let st = &plan.steps[i];
         let m = usize::from(st.master) - 1;
         let s = 1 - m;
-        let summary = |r: &Referencing, k: usize, role: &str| {
-            json!({
-                "robot": k + 1,
-                "role": role,
-                "rigid_max_mm": r.max_mm,
-                "rms_after_model_mm": r.rms_after_model_mm,
-                "max_after_model_mm": r.max_after_model_mm,
-                "excluded": r.excluded,
-            })
-        };
         let master_e1 = batch_rail_position(plan, i, m);
         let master = self
             .reference(journal, &st.id, m, program, master_e1, &st.joints_deg[m])
             .await?;
-        let mut found = vec![summary(&master, m, "master")];
+        let mut found = vec![summary(&master, m, "master", &st.id)];
         let slave_e1_mm = batch_rail_position(plan, i, s);
         let slave = match self.slave_placement {
             SlavePlacement::Calibration => None,
@@ -1348,18 +1419,69 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 let r = self
                     .reference(journal, &st.id, s, program, slave_e1_mm, &st.joints_deg[s])
                     .await?;
-                found.push(summary(&r, s, "slave"));
+                found.push(summary(&r, s, "slave", &st.id));
                 Some(r)
             }
         };
+        let mut configs = [None, None];
+        configs[m] = Some(self.geometry.model.arm_config(&st.joints_deg[m]));
+        if slave.is_some() {
+            configs[s] = Some(self.geometry.model.arm_config(&st.joints_deg[s]));
+        }
         Ok((
             Batch {
                 master,
                 slave,
                 slave_e1_mm,
+                configs,
             },
             found,
         ))
+    }
+
+    /// A hole the planner reaches in another arm configuration than the one
+    /// its robot measured the datum holes in is referenced again, in the
+    /// planner's configuration, before it (journaled on the hole): a robot's
+    /// absolute error differs from one configuration to the next, and the
+    /// commanded configuration stays the planner's. Returns each new fit's
+    /// summary.
+    async fn rereference_if_needed(
+        &mut self,
+        journal: &mut Journal,
+        plan: &Plan,
+        i: usize,
+        program: &Program,
+        batch: &mut Batch,
+    ) -> Result<Vec<Value>, RunnerError> {
+        let st = &plan.steps[i];
+        let m = usize::from(st.master) - 1;
+        let mut found = Vec::new();
+        for k in [m, 1 - m] {
+            let Some(referenced) = batch.configs[k] else {
+                continue;
+            };
+            let planned = self.geometry.model.arm_config(&st.joints_deg[k]);
+            if planned == referenced {
+                continue;
+            }
+            let e1 = if k == m {
+                batch_rail_position(plan, i, m)
+            } else {
+                batch.slave_e1_mm
+            };
+            let r = self
+                .reference(journal, &st.id, k, program, e1, &st.joints_deg[k])
+                .await?;
+            let role = if k == m { "master" } else { "slave" };
+            found.push(summary(&r, k, role, &st.id));
+            if k == m {
+                batch.master = r;
+            } else {
+                batch.slave = Some(r);
+            }
+            batch.configs[k] = Some(planned);
+        }
+        Ok(found)
     }
 
     /// A master/slave switch changes the pressure feet at the tool magazine:

@@ -8,6 +8,8 @@
 //!
 //! Used by `tandem demo` and by the runner's in-process tests.
 
+pub mod trial;
+
 use cell::hole::Hole;
 use devices::{Devices, Robot};
 use devices_sim::{Fault, Noise, SimBus};

@@ -5,54 +5,12 @@
 //! rails, the rails 0.3 m further apart, robot 2's rail yawed 0.3 deg).
 #![allow(clippy::unwrap_used, missing_docs)]
 
-use std::collections::HashMap;
 use std::path::Path;
-use std::time::Duration;
 
-use cell::plan::{PlanOptions, plan};
 use cellconfig::CellConfig;
-use comm::client::{ClientConfig, Robot};
-use comm::link::Encoding;
-use comm::server::{Cell, ServerConfig};
-use devices::{Devices, cell_layout};
-use devices_sim::{SimBus, SimConfig};
-use journal::{HoleState, Journal, Step};
-use kin::RobotModel;
-use proto::auth::Psk;
-use proto::msg::{MotionType, MoveCommand, RobotState, Status};
-use runner::{Pace, Runner};
-use sim::robot::{ErrorModel, SimRobot};
-use sim::twin::{TWIN_CELL_TOML, Twin, TwinSpec};
-use twin::TwinWorld;
-
-/// A robot controller standing in for a KUKA: it reaches what it is told
-/// in its own base (its errors are the twin's mirror's business).
-struct InstantRobot(SimRobot);
-
-impl Robot for InstantRobot {
-    fn start_move(&mut self, m: &MoveCommand) -> Result<Duration, (u16, String)> {
-        let target = self.0.nominal_world_from_base_at(m.e1_mm) * m.target.to_isometry();
-        let moved = match m.motion {
-            MotionType::Ptp => self.0.move_ptp(&target, Some(m.e1_mm), m.config),
-            MotionType::Lin => self.0.move_lin(&target, Some(m.e1_mm), m.config),
-        };
-        moved
-            .map(|_| Duration::ZERO)
-            .map_err(|e| (1, e.to_string()))
-    }
-
-    fn status(&mut self) -> Status {
-        Status {
-            joints_deg: self.0.joints_deg(),
-            pose: Default::default(),
-            e1_mm: self.0.e1_mm(),
-            state: RobotState::Idle,
-            error_code: 0,
-        }
-    }
-
-    fn stop(&mut self) {}
-}
+use journal::{HoleState, Step};
+use sim::twin::{TWIN_CELL_TOML, TwinSpec};
+use twin::trial::run_trial;
 
 /// The moved cell: the twin's text with the panel 2 m further along the
 /// rails, robot 2's rail 0.3 m further away and yawed 0.3 deg.
@@ -76,89 +34,14 @@ pub fn moved_twin_text() -> String {
     out
 }
 
-async fn run_cell(text: &str, holes: usize, seed: u64) -> (Vec<runner::HoleResult>, Journal) {
-    let dir = tempfile::tempdir().unwrap();
+async fn run_cell(
+    dir: &tempfile::TempDir,
+    text: &str,
+    holes: usize,
+    seed: u64,
+) -> twin::trial::TrialOutcome {
     let config = CellConfig::parse(text, Path::new("cell.toml")).unwrap();
-    let mut twin = Twin::new(&config.layout, &TwinSpec::new(seed)).unwrap();
-    let (files, _) = twin.tracker_session().unwrap();
-    let session = dir.path().join("session");
-    sim::session::write(&session, &files).unwrap();
-    let s = calib::session::calibrate_session(
-        &session,
-        &calib::pair::PairOptions::default(),
-        "twin",
-        "test",
-    )
-    .unwrap();
-    let geometry = config
-        .geometry_from(&s.calibration, &dir.path().join("calibration.json"))
-        .unwrap();
-    let program = twin.program(holes);
-    let times = PlanOptions::default();
-    let p = plan(&program, &geometry, &times).unwrap();
-    let mut journal = Journal::open(&dir.path().join("journal.sqlite")).unwrap();
-    journal
-        .plan_holes(&runner::planned_rows(&p, &program))
-        .unwrap();
-
-    let keys: HashMap<u16, Psk> = [1u16, 2]
-        .iter()
-        .map(|a| (*a, Psk::new(&[*a as u8 + 7; 32]).unwrap()))
-        .collect();
-    let server = ServerConfig {
-        keys: keys.clone(),
-        heartbeat: Duration::from_millis(50),
-        ..ServerConfig::default()
-    };
-    let cell = Cell::start(
-        tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap(),
-        None,
-        server,
-    )
-    .unwrap();
-    for a in [1u16, 2] {
-        let c = ClientConfig {
-            server: cell.local_addr(),
-            address: a,
-            key: keys.get(&a).cloned(),
-            encoding: Encoding::Binary,
-            status_every: 5,
-        };
-        let model = RobotModel::kr500_r2830().unwrap();
-        let mut robot = InstantRobot(SimRobot::new(
-            model,
-            nalgebra::Isometry3::identity(),
-            &ErrorModel::none(),
-            u64::from(a),
-        ));
-        tokio::spawn(async move {
-            let _ = comm::client::run(&c, &mut robot).await;
-        });
-    }
-    cell.wait_for_robots(&[1, 2], Duration::from_secs(10))
-        .await
-        .unwrap();
-
-    let layout = cell_layout().unwrap();
-    let bus = SimBus::new(&layout, SimConfig::instant(), seed).unwrap();
-    let devices = Devices::new(&layout, bus).unwrap();
-    let hub = control::Hub::new(control::Snapshot::new());
-    hub.command(control::Command::Start, &control::Identity::local())
-        .unwrap();
-    let world = TwinWorld::new(twin, Vec::new(), Box::new(|| {}));
-    let run = Runner::new(
-        &cell,
-        devices,
-        world,
-        hub,
-        geometry,
-        config.tolerances,
-        times,
-        Pace::Devices,
-    )
-    .with_slave_placement(config.slave_placement);
-    let outcome = run
-        .run_program(&mut journal, &p, &program, |_, _| {})
+    let outcome = run_trial(&config, &TwinSpec::new(seed), holes, dir.path())
         .await
         .unwrap();
     assert_eq!(outcome.held, None);
@@ -167,10 +50,12 @@ async fn run_cell(text: &str, holes: usize, seed: u64) -> (Vec<runner::HoleResul
         4,
         "one referencing per robot and batch"
     );
-    (outcome.results, journal)
+    outcome
 }
 
-fn check(results: &[runner::HoleResult], journal: &Journal, holes: usize) {
+fn check(outcome: &twin::trial::TrialOutcome, holes: usize) {
+    let journal = &outcome.journal;
+    let results = &outcome.results;
     let records = journal.holes().unwrap();
     assert_eq!(records.len(), holes);
     assert!(records.iter().all(|r| r.state == HoleState::Done));
@@ -221,12 +106,54 @@ fn check(results: &[runner::HoleResult], journal: &Journal, holes: usize) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn runner_drills_the_twin_cell_in_process() {
-    let (results, journal) = run_cell(TWIN_CELL_TOML, 4, 2016).await;
-    check(&results, &journal, 4);
+    let dir = tempfile::tempdir().unwrap();
+    check(&run_cell(&dir, TWIN_CELL_TOML, 4, 2016).await, 4);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn runner_drills_a_moved_cell_in_process() {
-    let (results, journal) = run_cell(&moved_twin_text(), 4, 7).await;
-    check(&results, &journal, 4);
+    let dir = tempfile::tempdir().unwrap();
+    check(&run_cell(&dir, &moved_twin_text(), 4, 7).await, 4);
+}
+
+/// The mean and the largest coaxiality offset of a run (mm).
+fn coaxiality(outcome: &twin::trial::TrialOutcome) -> (f64, f64) {
+    let v: Vec<f64> = outcome
+        .results
+        .iter()
+        .map(|r| r.score.unwrap().coaxiality_mm)
+        .collect();
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    (mean, v.iter().copied().fold(0.0, f64::max))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slave_that_references_itself_meets_the_master_where_the_calibration_alone_does_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let referenced = run_cell(&dir, TWIN_CELL_TOML, 6, 2016).await;
+    let dir = tempfile::tempdir().unwrap();
+    let text = TWIN_CELL_TOML.replace(
+        "slave_placement = \"referenced\"",
+        "slave_placement = \"calibration\"",
+    );
+    let config = CellConfig::parse(&text, Path::new("cell.toml")).unwrap();
+    let by_calibration = run_trial(&config, &TwinSpec::new(2016), 6, dir.path())
+        .await
+        .unwrap();
+    assert_eq!(by_calibration.held, None);
+    assert_eq!(
+        by_calibration.references.len(),
+        2,
+        "the slave placed through the calibration does not reference itself"
+    );
+    let (ref_mean, ref_max) = coaxiality(&referenced);
+    let (cal_mean, _) = coaxiality(&by_calibration);
+    // Through the calibration the slave carries both robots' absolute error
+    // (1-2 mm each on the twin); referenced from its own side it does not.
+    assert!(cal_mean > 0.5, "through the calibration: {cal_mean} mm");
+    assert!(ref_max < 0.3, "referenced: up to {ref_max} mm");
+    assert!(
+        ref_mean < cal_mean / 3.0,
+        "{ref_mean} against {cal_mean} mm"
+    );
 }
