@@ -28,6 +28,24 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 20)]
         sessions: u64,
     },
+    /// Dual-robot accuracy on the twin, across seeds: each way of placing
+    /// the slave, the master's and the slave's hole position and the two
+    /// tools' coaxiality against the twin's truth (the runner in process,
+    /// the robots over loopback sockets, as `tandem demo` runs it).
+    Accuracy {
+        /// Twins (seeds 1..=N).
+        #[arg(long, default_value_t = 5)]
+        seeds: u64,
+        /// Production holes per run.
+        #[arg(long, default_value_t = 120)]
+        holes: usize,
+        /// The cell description (default: the shipped twin cell).
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Prediction honesty (Monte Carlo) and registration speed.
     Calib {
         /// Monte Carlo trials per point set.
@@ -49,6 +67,12 @@ pub enum BenchCommand {
 pub fn run(cmd: BenchCommand) -> Result<(), Failure> {
     match cmd {
         BenchCommand::Twin { sessions } => twin(sessions)?,
+        BenchCommand::Accuracy {
+            seeds,
+            holes,
+            config,
+            json,
+        } => accuracy(seeds, holes, config.as_deref(), json)?,
         BenchCommand::Comm {
             robots,
             rounds,
@@ -366,4 +390,135 @@ async fn raw_echo(robots: u16, rounds: usize, size: usize) -> Result<Vec<f64>, F
     }
     drop(children);
     Ok(out)
+}
+
+/// The mean and the largest of `v` (0 for none).
+fn mean_max(v: &[f64]) -> (f64, f64) {
+    if v.is_empty() {
+        return (0.0, 0.0);
+    }
+    (
+        v.iter().sum::<f64>() / v.len() as f64,
+        v.iter().copied().fold(f64::MIN, f64::max),
+    )
+}
+
+/// `tandem bench accuracy`: every placement of the slave on the same twins.
+fn accuracy(
+    seeds: u64,
+    holes: usize,
+    config: Option<&std::path::Path>,
+    json: bool,
+) -> Result<(), Failure> {
+    use cell::process::SlavePlacement;
+    use serde_json::json;
+
+    if seeds == 0 || holes == 0 {
+        return Err(Failure::input("--seeds and --holes must be at least 1"));
+    }
+    let (base, _) = crate::config_cmd::cell_description(config)?;
+    let methods = [
+        (
+            "nominal robots, slave through the calibration (the paper's)",
+            SlavePlacement::Calibration,
+        ),
+        (
+            "nominal robots, slave referenced from its side",
+            SlavePlacement::Referenced,
+        ),
+    ];
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| Failure::other(format!("the async runtime: {e}")))?;
+    let mut rows = Vec::new();
+    for (name, placement) in methods {
+        let (mut pos, mut slave, mut coax, mut coax_deg) = (vec![], vec![], vec![], vec![]);
+        let mut held = Vec::new();
+        let mut per_seed = Vec::new();
+        for seed in 1..=seeds {
+            let mut cfg = base.clone();
+            cfg.slave_placement = placement;
+            let dir = tempfile::tempdir()
+                .map_err(|e| Failure::other(format!("a temporary folder: {e}")))?;
+            let spec = sim::twin::TwinSpec::new(seed);
+            let outcome = runtime
+                .block_on(twin::trial::run_trial(&cfg, &spec, holes, dir.path()))
+                .map_err(|e| Failure::other(format!("seed {seed}, {name}: {e}")))?;
+            if let Some(h) = &outcome.held {
+                held.push(json!({"seed": seed, "held": h}));
+            }
+            let scores: Vec<runner::Score> =
+                outcome.results.iter().filter_map(|r| r.score).collect();
+            let c: Vec<f64> = scores.iter().map(|s| s.coaxiality_mm).collect();
+            let (c_mean, c_max) = mean_max(&c);
+            per_seed.push(json!({"seed": seed, "holes": scores.len(), "coaxiality_mm": {"mean": c_mean, "max": c_max}}));
+            pos.extend(scores.iter().map(|s| s.master.position_mm));
+            slave.extend(scores.iter().map(|s| s.slave.position_mm));
+            coax.extend(c);
+            coax_deg.extend(scores.iter().map(|s| s.coaxiality_deg));
+        }
+        let stat = |v: &[f64]| {
+            let (mean, max) = mean_max(v);
+            json!({"mean": mean, "max": max})
+        };
+        rows.push(json!({
+            "method": name,
+            "slave_placement": placement.as_str(),
+            "holes": pos.len(),
+            "position_error_mm": stat(&pos),
+            "slave_position_error_mm": stat(&slave),
+            "coaxiality_mm": stat(&coax),
+            "coaxiality_deg": stat(&coax_deg),
+            "held": held,
+            "seeds": per_seed,
+        }));
+    }
+    if json {
+        let report = json!({"seeds": seeds, "holes_per_run": holes, "cell": base.cell.name, "methods": rows});
+        outln!(
+            "{}",
+            serde_json::to_string_pretty(&report).unwrap_or_default()
+        );
+        return Ok(());
+    }
+    outln!(
+        "Dual-robot accuracy on the twin of {:?}: seeds 1..={seeds}, {holes} holes each, against the twin's truth",
+        base.cell.name
+    );
+    outln!(
+        "  {:<62} {:>6} {:>15} {:>15} {:>15} {:>9} {:>5}",
+        "method",
+        "holes",
+        "master mm",
+        "slave mm",
+        "coaxial mm",
+        "axes deg",
+        "held"
+    );
+    let f = |v: &serde_json::Value, k: &str| -> String {
+        format!(
+            "{:.3} / {:.3}",
+            v[k]["mean"].as_f64().unwrap_or(f64::NAN),
+            v[k]["max"].as_f64().unwrap_or(f64::NAN)
+        )
+    };
+    for r in &rows {
+        outln!(
+            "  {:<62} {:>6} {:>15} {:>15} {:>15} {:>9.3} {:>5}",
+            r["method"].as_str().unwrap_or(""),
+            r["holes"],
+            f(r, "position_error_mm"),
+            f(r, "slave_position_error_mm"),
+            f(r, "coaxiality_mm"),
+            r["coaxiality_deg"]["max"].as_f64().unwrap_or(f64::NAN),
+            r["held"].as_array().map_or(0, Vec::len)
+        );
+    }
+    outln!(
+        "  figures are mean / max over every drilled hole of every seed; axes: the largest angle between the tools"
+    );
+    outln!("  the paper (second, tracker-corrected positioning): coaxiality 0.109 mean, 0.144 max");
+    Ok(())
 }

@@ -969,6 +969,35 @@ fn bench_calib_rejects_empty_runs() {
 }
 
 #[test]
+fn bench_accuracy_scores_both_tools_for_each_placement() {
+    let out = ok(&[
+        "bench", "accuracy", "--seeds", "1", "--holes", "3", "--json",
+    ]);
+    let v: Value = serde_json::from_str(&out).unwrap();
+    let methods = v["methods"].as_array().unwrap();
+    let placements: Vec<&str> = methods
+        .iter()
+        .map(|m| m["slave_placement"].as_str().unwrap())
+        .collect();
+    assert_eq!(placements, ["calibration", "referenced"]);
+    for m in methods {
+        assert_eq!(m["holes"], 3, "{m}");
+        for k in [
+            "position_error_mm",
+            "slave_position_error_mm",
+            "coaxiality_mm",
+        ] {
+            let (mean, max) = (
+                m[k]["mean"].as_f64().unwrap(),
+                m[k]["max"].as_f64().unwrap(),
+            );
+            assert!(mean > 0.0 && mean <= max, "{k}: {m}");
+        }
+    }
+    input_error(&["bench", "accuracy", "--seeds", "0"], &["--seeds"]);
+}
+
+#[test]
 fn help() {
     let out = ok(&["--help"]);
     assert!(out.contains("calib") && out.contains("bench"), "{out}");
