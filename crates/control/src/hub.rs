@@ -475,7 +475,7 @@ mod tests {
         let hub = Hub::new(Snapshot::new());
         let rx = hub.subscribe();
         hub.publish(|s| s.current_hole = Some("H1".into()));
-        hub.publish(|s| s.current_step = Some("drill".into()));
+        hub.publish(|s| s.current_step = Some(journal::Step::Drill));
         let s = rx.borrow().clone();
         assert_eq!(s.seq, 2);
         assert!(s.changed_at_us > 0);

@@ -186,8 +186,9 @@ pub struct Snapshot {
     pub program_loaded: bool,
     /// The hole being worked.
     pub current_hole: Option<String>,
-    /// The journal step running at that hole.
-    pub current_step: Option<String>,
+    /// The journal step running at that hole (referencing and pressure-foot
+    /// changes included: they are journaled on the hole they come before).
+    pub current_step: Option<journal::Step>,
     /// Counters.
     pub counts: Counts,
     /// The holes' positions (shared between snapshots; set once).

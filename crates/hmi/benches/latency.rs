@@ -119,7 +119,13 @@ async fn run(clients: usize) -> Figures {
         let hole = 4 + (i as usize % (HOLES - 4));
         hub.publish(|s| {
             s.current_hole = Some(format!("H{hole}"));
-            s.current_step = Some(["drill", "countersink", "rivet"][i as usize % 3].into());
+            s.current_step = Some(
+                [
+                    journal::Step::Drill,
+                    journal::Step::Countersink,
+                    journal::Step::Rivet,
+                ][i as usize % 3],
+            );
             s.hole_status[hole] = if i % 2 == 0 {
                 HoleStatus::Active
             } else {

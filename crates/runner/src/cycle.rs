@@ -352,7 +352,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         self.open = Some((id.to_string(), step));
         self.hub.publish(|s| {
             s.current_hole = Some(id.to_string());
-            s.current_step = Some(step.as_str().to_string());
+            s.current_step = Some(step);
         });
         Ok(())
     }

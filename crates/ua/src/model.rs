@@ -211,7 +211,7 @@ pub fn values(s: &Snapshot) -> Vec<(String, Variant)> {
     ));
     out.push((
         "Cell.CurrentStep".into(),
-        text(s.current_step.as_deref().unwrap_or("")),
+        text(s.current_step.map_or("", journal::Step::as_str)),
     ));
     out.push(("Cell.HolesTotal".into(), Variant::UInt32(s.counts.total)));
     out.push(("Cell.HolesDone".into(), Variant::UInt32(s.counts.done)));

@@ -110,7 +110,7 @@ async fn runner(hub: Hub, holes: u32, step: Duration) {
         }
         hub.publish(|s| {
             s.current_hole = Some(format!("H{:03}", i + 1));
-            s.current_step = Some("drill".into());
+            s.current_step = Some(journal::Step::Drill);
             for r in &mut s.robots {
                 r.joints_deg[0] = f64::from(i);
                 r.e1_mm = 100.0 * f64::from(i);

@@ -293,7 +293,7 @@ pub fn spawn_runner(
             let master = if h.side == 1 { 0 } else { 1 };
             hub.publish(|s| {
                 s.current_hole = Some(h.id.clone());
-                s.current_step = Some("drill".into());
+                s.current_step = Some(journal::Step::Drill);
                 s.hole_status[*i] = HoleStatus::Active;
                 for (k, r) in s.robots.iter_mut().enumerate() {
                     r.role = Some(if k == master {
@@ -332,7 +332,7 @@ pub fn spawn_runner(
             }
             hub.publish(|s| {
                 s.hole_status[*i] = outcome;
-                s.current_step = Some("unclamp".into());
+                s.current_step = Some(journal::Step::Unclamp);
                 match outcome {
                     HoleStatus::Skipped => s.counts.skipped += 1,
                     HoleStatus::NeedsInspection => s.counts.needs_inspection += 1,
