@@ -117,11 +117,27 @@ impl RobotModel {
             file: file.into(),
             message: e.to_string(),
         })?;
+        m.check(file, "")?;
+        Ok(m)
+    }
+
+    /// Checks every value of a model already in memory (what [`RobotModel::parse`]
+    /// checks after reading); `file` names it in errors, `prefix` goes
+    /// before each field's name (for a model inside another file).
+    pub fn check(&self, file: &str, prefix: &str) -> Result<(), ModelError> {
+        let m = self;
         let bad = |field: &str, problem: String| ModelError::Value {
             file: file.into(),
-            field: field.into(),
+            field: format!("{prefix}{field}"),
             problem,
         };
+        Self::check_fields(m, bad)
+    }
+
+    fn check_fields(
+        m: &RobotModel,
+        bad: impl Fn(&str, String) -> ModelError,
+    ) -> Result<(), ModelError> {
         if m.format != FORMAT {
             return Err(bad(
                 "format",
@@ -213,7 +229,7 @@ impl RobotModel {
                 ));
             }
         }
-        Ok(m)
+        Ok(())
     }
 
     /// Whether controller joint values are within the software limits.
