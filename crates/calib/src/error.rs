@@ -9,6 +9,9 @@ pub enum CalibError {
     /// A tracker file could not be read.
     #[error(transparent)]
     Tracker(#[from] TrackerError),
+    /// A robot pose file could not be read.
+    #[error(transparent)]
+    Poses(#[from] crate::poses::PoseFileError),
     /// The geometry of a file's points does not allow the computation.
     #[error("{file}: {source}")]
     Geometry {

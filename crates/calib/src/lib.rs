@@ -6,6 +6,8 @@
 //!   mode, the predicted error over the cell and warnings;
 //! - [`rail`]: the seventh axis' direction and straightness;
 //! - [`validate`]: the coincidence test and ISO 9283 figures;
+//! - [`robot`]: kinematic identification of one robot from a target
+//!   measured at many poses ([`poses`]: the pose file);
 //! - [`session`]: all of these from one folder of tracker files;
 //! - [`calfile`]: the versioned calibration file the cell reads;
 //! - [`tracker`]: the tracker point-file reader; [`report`]: text and JSON.
@@ -33,8 +35,10 @@ pub mod instrument;
 pub mod matching;
 pub mod montecarlo;
 pub mod pair;
+pub mod poses;
 pub mod rail;
 pub mod report;
+pub mod robot;
 pub mod session;
 pub mod tracker;
 pub mod validate;
