@@ -14,6 +14,7 @@ use crate::base::BaseReport;
 use crate::calfile::rows;
 use crate::pair::PairReport;
 use crate::rail::RailReport;
+use crate::robot::{RobotIdReport, Validation};
 use crate::validate::ValidateReport;
 
 fn kuka_json(iso: &Isometry3<f64>) -> Value {
@@ -334,4 +335,116 @@ pub fn validate_text(r: &ValidateReport) -> String {
         }
     }
     o
+}
+
+/// The check-file comparison of a robot identification: the identified and
+/// the nominal model against the same poses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotCheck {
+    /// The identified model (with its identified target).
+    pub identified: Validation,
+    /// The nominal model (with the target it fits best on the identification poses).
+    pub nominal: Validation,
+}
+
+fn validation_json(v: &Validation) -> Value {
+    json!({"mean_mm": v.mean_mm, "max_mm": v.max_mm, "rms_mm": v.rms_mm, "points": v.points})
+}
+
+/// `tandem calib robot --json`.
+pub fn robot_json(r: &RobotIdReport, check: Option<&RobotCheck>) -> Value {
+    let o = &r.observability;
+    let t = r.target_in_flange_mm;
+    let mut v = json!({
+        "parameters": r.parameters.iter().map(|p| json!({
+            "name": p.name,
+            "unit": p.unit,
+            "nominal": p.nominal,
+            "identified": p.identified,
+            "sigma": p.sigma,
+        })).collect::<Vec<_>>(),
+        "rms_before_mm": r.rms_before_mm,
+        "rms_after_mm": r.rms_after_mm,
+        "max_after_mm": r.max_after_mm,
+        "unidentifiable": r.unidentifiable,
+        "redundant": r.redundant,
+        "observability": {
+            "o1": o.o1,
+            "condition_number": o.condition_number,
+            "singular_min": o.singular_min,
+            "singular_max": o.singular_max,
+            "poses": o.poses,
+            "parameters": o.parameters,
+        },
+        "target_in_flange_mm": [t.x, t.y, t.z],
+        "iterations": r.iterations,
+    });
+    if let Some(c) = check {
+        v["validation"] = validation_json(&c.identified);
+        v["validation_nominal"] = validation_json(&c.nominal);
+    }
+    v
+}
+
+/// `tandem calib robot` as text.
+pub fn robot_text(r: &RobotIdReport, check: Option<&RobotCheck>) -> String {
+    let mut s = String::new();
+    let o = &r.observability;
+    let _ = writeln!(
+        s,
+        "Kinematic identification: {} poses, {} parameters, {} iterations",
+        o.poses, o.parameters, r.iterations
+    );
+    let _ = writeln!(
+        s,
+        "RMS residual: {:.4} mm nominal -> {:.4} mm identified (max {:.4} mm)",
+        r.rms_before_mm, r.rms_after_mm, r.max_after_mm
+    );
+    let _ = writeln!(
+        s,
+        "{:<14} {:>14} {:>14} {:>12} {:>10}",
+        "parameter", "nominal", "identified", "change", "sigma"
+    );
+    for p in &r.parameters {
+        let _ = writeln!(
+            s,
+            "{:<14} {:>14.5} {:>14.5} {:>12.5} {:>10.5} {}",
+            p.name,
+            p.nominal,
+            p.identified,
+            p.identified - p.nominal,
+            p.sigma,
+            p.unit
+        );
+    }
+    let _ = writeln!(
+        s,
+        "Observability: O1 {:.4} (larger is better), condition number {:.1} \
+         (lengths in mm, angles in mrad)",
+        o.o1, o.condition_number
+    );
+    if r.unidentifiable.is_empty() {
+        let _ = writeln!(s, "Every parameter of the minimal set is identified.");
+    } else {
+        let _ = writeln!(
+            s,
+            "Not identifiable from these poses (kept nominal): {}; add poses that move them",
+            r.unidentifiable.join(", ")
+        );
+    }
+    let _ = writeln!(
+        s,
+        "Redundant for a target on the flange (kept nominal): {}",
+        r.redundant.join(", ")
+    );
+    if let Some(c) = check {
+        for (what, v) in [("identified", &c.identified), ("nominal", &c.nominal)] {
+            let _ = writeln!(
+                s,
+                "Check poses, {what} model: mean {:.4} mm, max {:.4} mm, RMS {:.4} mm ({} points)",
+                v.mean_mm, v.max_mm, v.rms_mm, v.points
+            );
+        }
+    }
+    s
 }

@@ -7,11 +7,14 @@
 //! - [`sensors`]: the pressure foot's laser displacement sensors and the 2D
 //!   line scanner;
 //! - [`session`]: the tracker session generator behind `tandem sim tracker-session`;
+//! - [`robot_session`]: the pose files of a robot's kinematic identification,
+//!   measured on the twin's robot, and both robots identified in process;
 //! - [`twin`]: the twin of a cell built from its geometry (`data/cell/twin.toml`
 //!   is the shipped one): robots, panel, sensors, tracker session, scoring.
 
 pub mod panel;
 pub mod robot;
+pub mod robot_session;
 pub mod sensors;
 pub mod session;
 pub mod tracker;

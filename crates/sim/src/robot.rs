@@ -128,6 +128,15 @@ pub enum SimError {
         /// What is wrong.
         problem: String,
     },
+    /// A calibration step of a generated session failed (its own
+    /// measurements could not be calibrated).
+    #[error("{what}: {problem}")]
+    Calibration {
+        /// The step (for example "robot 1 base frame").
+        what: String,
+        /// The calibration's error.
+        problem: String,
+    },
     /// A motion duration could not be computed.
     #[error("motion: {0}")]
     Motion(#[from] MotionError),

@@ -102,7 +102,11 @@ pub struct SessionTruth {
 /// station: 3.2 m behind the rail, 2.5 m back along it, 1.45 m up, turned
 /// 0.52 rad about Z. Station 2 likewise from robot 2's base. Each side has
 /// its own station (the panel is between them); they move with the cell.
-fn tracker_stations(robots: &[SimRobot; 2], station_e1_mm: f64, seed: u64) -> [SimTracker; 2] {
+pub(crate) fn tracker_stations(
+    robots: &[SimRobot; 2],
+    station_e1_mm: f64,
+    seed: u64,
+) -> [SimTracker; 2] {
     let offsets = [
         ((-3200.0, -2500.0, 1450.0), 0.52),
         ((-3116.4, -2611.2, 1375.7), 0.535),
