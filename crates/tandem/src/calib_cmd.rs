@@ -6,14 +6,17 @@ use calib::base::{BaseInput, calibrate_base};
 use calib::calfile::{CalibrationFile, FORMAT, InstrumentRecord, VERSION, rows};
 use calib::instrument::{DEFAULT_RANGE_M, TrackerModel};
 use calib::pair::{PairOptions, Workspace, calibrate_pair};
+use calib::poses::read_pose_file;
 use calib::rail::calibrate_rail;
 use calib::report;
+use calib::robot::{IdOptions, identify, validate_model};
 use calib::session::{calibrate_session, pair_record, robot_record};
 use calib::tracker::read_tracker_file;
 use calib::validate::validate;
 use clap::{Args, Subcommand};
 use geom::Point3;
 use geom::fit::{fit_circle, fit_plane};
+use kin::chain::ChainModel;
 
 use crate::{Failure, plots};
 
@@ -71,6 +74,24 @@ pub enum CalibCommand {
         calibration: PathBuf,
         #[command(flatten)]
         out: Output,
+    },
+    /// Kinematic identification of one robot from a target measured at many poses.
+    Robot {
+        /// The identification poses (`name,a1,a2,a3,a4,a5,a6,x,y,z`).
+        #[arg(long)]
+        poses: PathBuf,
+        /// Independent poses to check the identified model against.
+        #[arg(long)]
+        check: Option<PathBuf>,
+        /// Write the identified model here (a file the cell config can name).
+        #[arg(long = "out")]
+        out_file: Option<PathBuf>,
+        /// The nominal robot model file (default: the shipped KR 500 R2830).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
     },
     /// Everything, from a folder of tracker files named as `tandem sim tracker-session` writes them.
     Session {
@@ -333,6 +354,19 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
                 plots::validate,
             )?;
         }
+        CalibCommand::Robot {
+            poses,
+            check,
+            out_file,
+            model,
+            json,
+        } => robot(
+            &poses,
+            check.as_deref(),
+            out_file.as_deref(),
+            model.as_deref(),
+            json,
+        )?,
         CalibCommand::Session {
             dir,
             fit,
@@ -392,6 +426,50 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
                     outln!("\nCalibration file written: {}", path.display());
                 }
             }
+        }
+    }
+    Ok(())
+}
+
+/// `tandem calib robot`.
+fn robot(
+    poses: &Path,
+    check: Option<&Path>,
+    out_file: Option<&Path>,
+    model: Option<&Path>,
+    json: bool,
+) -> Result<(), Failure> {
+    let nominal = match model {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| Failure::input(format!("{}: cannot read: {e}", path.display())))?;
+            kin::RobotModel::parse(&path.display().to_string(), &text).map_err(Failure::input)?
+        }
+        None => kin::RobotModel::kr500_r2830().map_err(Failure::other)?,
+    };
+    let file = poses.display().to_string();
+    let measured = read_pose_file(poses).map_err(Failure::input)?;
+    let r = identify(&file, &measured, &nominal, &IdOptions::default())?;
+    let check = match check {
+        Some(path) => {
+            let points = read_pose_file(path).map_err(Failure::input)?;
+            let start = ChainModel::from_nominal(&nominal);
+            Some(report::RobotCheck {
+                identified: validate_model(&r.model, &r.target_in_flange_mm, &points),
+                nominal: validate_model(&start, &r.nominal_target_in_flange_mm, &points),
+            })
+        }
+        None => None,
+    };
+    if let Some(path) = out_file {
+        calib::calfile::write_atomic(path, r.model.to_json().as_bytes())?;
+    }
+    if json {
+        print_json(&report::robot_json(&r, check.as_ref()));
+    } else {
+        out!("{}", report::robot_text(&r, check.as_ref()));
+        if let Some(path) = out_file {
+            outln!("Identified model written: {}", path.display());
         }
     }
     Ok(())

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use clap::Subcommand;
+use sim::robot_session::{RobotSessionSpec, generate_robot_session};
 use sim::session::{SessionSpec, generate, write};
 
 use crate::Failure;
@@ -16,6 +17,28 @@ pub enum SimCommand {
         #[arg(long)]
         out: PathBuf,
         /// Seed of everything random.
+        #[arg(long, default_value_t = 2016)]
+        seed: u64,
+        /// The cell whose twin to measure (default: the shipped twin cell).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Write the pose files of one robot's kinematic identification,
+    /// measured on the twin's robot, and its truth.
+    RobotSession {
+        /// The robot: 1 or 2.
+        #[arg(long)]
+        robot: usize,
+        /// Poses of the identification set.
+        #[arg(long, default_value_t = 300)]
+        poses: usize,
+        /// Poses of the independent check set.
+        #[arg(long = "check-poses", default_value_t = 100)]
+        check_poses: usize,
+        /// Folder to write into (created if needed; files in it are replaced).
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of everything random (the twin's: `tandem demo --seed`).
         #[arg(long, default_value_t = 2016)]
         seed: u64,
         /// The cell whose twin to measure (default: the shipped twin cell).
@@ -45,6 +68,44 @@ pub fn run(cmd: SimCommand) -> Result<(), Failure> {
             outln!(
                 "calibrate it with: tandem calib session {} --out calibration.json",
                 out.display()
+            );
+        }
+        SimCommand::RobotSession {
+            robot,
+            poses,
+            check_poses,
+            out,
+            seed,
+            config,
+        } => {
+            if !(robot == 1 || robot == 2) {
+                return Err(Failure::input(format!("--robot: {robot} is not 1 or 2")));
+            }
+            if poses == 0 || check_poses == 0 {
+                return Err(Failure::input(
+                    "--poses and --check-poses must be at least 1",
+                ));
+            }
+            let (config, _) = crate::config_cmd::cell_description(config.as_deref())?;
+            let spec = RobotSessionSpec::new(robot, poses, check_poses, seed);
+            let s = generate_robot_session(&config.layout, &spec).map_err(Failure::other)?;
+            write(&out, &s.files)?;
+            let e = s.tracker_from_base_true.inverse() * s.tracker_from_base_estimated;
+            outln!(
+                "robot {robot} session (seed {seed}) written to {}: {} identification poses, {} check poses",
+                out.display(),
+                s.poses.len(),
+                s.check.len()
+            );
+            outln!(
+                "simulated robot's absolute accuracy: {:.2} mm RMS; estimated base off by {:.3} mm, {:.4} deg",
+                s.accuracy_mm,
+                e.translation.vector.norm(),
+                e.rotation.angle().to_degrees()
+            );
+            outln!(
+                "identify it with: tandem calib robot --poses {d}/robot{robot}_poses.csv --check {d}/robot{robot}_check.csv --out robot{robot}.json",
+                d = out.display()
             );
         }
     }
