@@ -25,10 +25,21 @@
 //! - Tool: the flange frame moved `tool_length_mm` along flange X; the tool
 //!   axis (flange X) points into the skin.
 //! - Panel: the program's hole coordinates; `world_from_panel` places it.
+//!
+//! # Identified robot models
+//!
+//! `model` is the nominal model the robot controllers believe. A robot may
+//! also have an identified model ([`CellGeometry::identified_models`],
+//! `tandem calib robot --out`), a [`ChainModel`] whose base is the robot's
+//! calibrated base frame. [`CellGeometry::command_in_base`] then solves the
+//! joints with the identified model and commands the pose the nominal model
+//! maps to them (pose pre-compensation), so the controller's own inverse
+//! kinematics lands on the identified joints.
 
 use geom::{Point3, Vector3};
 use kin::RobotModel;
 use kin::body::EndEffector;
+use kin::chain::ChainModel;
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion};
 
 /// A bad number or frame in a cell geometry.
@@ -158,6 +169,19 @@ pub struct CellGeometry {
     pub end_effector: EndEffectorGeometry,
     /// Smallest allowed surface distance between the two robots' capsules (mm).
     pub min_clearance_mm: f64,
+    /// Each robot's identified kinematic model, robot 1 first; `None`: the
+    /// robot is commanded through `model` alone (see the module documentation).
+    pub identified_models: [Option<ChainModel>; 2],
+}
+
+/// What to command a robot for a flange pose ([`CellGeometry::command_in_base`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Commanded {
+    /// The joints the robot should reach (degrees).
+    pub joints_deg: [f64; 6],
+    /// The flange pose to command, in the robot's base (what the nominal
+    /// model maps to `joints_deg`).
+    pub flange_in_base: Isometry3<f64>,
 }
 
 /// A rail frame with no straightness table, along the model's axis.
@@ -188,6 +212,24 @@ impl CellGeometry {
         }
         if !isometry_finite(&self.world_from_panel) {
             return Err(bad("world_from_panel", "not finite"));
+        }
+        for (k, chain) in self.identified_models.iter().enumerate() {
+            if let Some(c) = chain {
+                let n = &c.nominal;
+                if n.opw_mm != self.model.opw_mm
+                    || n.offsets_deg != self.model.offsets_deg
+                    || n.sign_corrections != self.model.sign_corrections
+                    || n.limits_deg != self.model.limits_deg
+                {
+                    return Err(bad(
+                        format!("identified_models[{k}]"),
+                        format!(
+                            "identified for a robot whose nominal model ({}) is not the cell's ({})",
+                            n.name, self.model.name
+                        ),
+                    ));
+                }
+            }
         }
         if let Some(b) = &self.base1_from_base2
             && !isometry_finite(b)
@@ -302,6 +344,63 @@ impl CellGeometry {
     /// nominal: how the robot itself places its base (what it is commanded in).
     pub fn world_from_base(&self, k: usize, e1_mm: f64) -> Isometry3<f64> {
         self.world_from_rail[k] * self.model.rail_from_base(e1_mm)
+    }
+
+    /// What to command robot `k` (0 or 1) for its flange to be at
+    /// `flange_in_base`: the within-limit joints nearest `near` (the first
+    /// solution without), solved with the identified model when the robot
+    /// has one, and the pose the nominal model maps to them. Without an
+    /// identified model that pose is `flange_in_base` itself. `None` when
+    /// no solution is within the limits.
+    pub fn command_in_base(
+        &self,
+        k: usize,
+        flange_in_base: &Isometry3<f64>,
+        near: Option<&[f64; 6]>,
+    ) -> Option<Commanded> {
+        let distance = |q: &[f64; 6]| -> f64 {
+            near.map_or(0.0, |n| {
+                q.iter().zip(n).map(|(a, b)| (a - b) * (a - b)).sum::<f64>()
+            })
+        };
+        let nearest = |all: Vec<[f64; 6]>| {
+            all.into_iter()
+                .min_by(|a, b| distance(a).total_cmp(&distance(b)))
+        };
+        match self.identified_models.get(k).and_then(Option::as_ref) {
+            Some(chain) => nearest(chain.inverse(flange_in_base)).map(|q| Commanded {
+                joints_deg: q,
+                flange_in_base: self.model.forward(&q),
+            }),
+            None => nearest(
+                self.model
+                    .inverse(flange_in_base)
+                    .into_iter()
+                    .filter(|s| s.within_limits)
+                    .map(|s| s.joints_deg)
+                    .collect(),
+            )
+            .map(|q| Commanded {
+                joints_deg: q,
+                flange_in_base: *flange_in_base,
+            }),
+        }
+    }
+
+    /// The flange pose robot `k` reaches at `joints_deg` and rail position
+    /// `e1_mm`, in the world, as the cell believes it: through the
+    /// identified model when the robot has one, else the nominal model.
+    pub fn believed_flange_in_world(
+        &self,
+        k: usize,
+        joints_deg: &[f64; 6],
+        e1_mm: f64,
+    ) -> Isometry3<f64> {
+        let in_base = match self.identified_models.get(k).and_then(Option::as_ref) {
+            Some(chain) => chain.forward(joints_deg),
+            None => self.model.forward(joints_deg),
+        };
+        self.world_from_base(k, e1_mm) * in_base
     }
 
     /// Robot `k`'s base at `e1_mm` in its base at the calibration station,

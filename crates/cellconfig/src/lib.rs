@@ -108,6 +108,7 @@ use control::{Users, UsersError};
 use devices_modbus::{ModbusBackend, ModbusConfig};
 use geom::frame::Kuka;
 use kin::RobotModel;
+use kin::chain::ChainModel;
 use nalgebra::{Isometry3, Point3, Unit, Vector3};
 use proto::auth::Psk;
 use proto::msg::Address;
@@ -169,6 +170,9 @@ pub struct RobotSettings {
     /// The controller's IP. For an EKI robot the allowlist entry (required);
     /// for a binary robot, when given, the only IP it may connect from.
     pub controller: Option<IpAddr>,
+    /// Its identified kinematic model file (`tandem calib robot --out`), if
+    /// any; [`CellConfig::load_files`] reads it into the geometry.
+    pub identified_model: Option<PathBuf>,
     /// Its table's path in the file, `robot[0]` or `robot[1]`, for messages.
     pub table: String,
 }
@@ -417,6 +421,8 @@ struct RawRobot {
     key_file: Option<PathBuf>,
     #[serde(default)]
     controller: Option<IpAddr>,
+    #[serde(default)]
+    identified_model: Option<PathBuf>,
 }
 
 #[derive(Deserialize, Clone, Copy, PartialEq, Eq)]
@@ -713,11 +719,17 @@ fn check_robots(
                 Encoding::Eki
             }
         };
+        let identified_model = r
+            .identified_model
+            .as_ref()
+            .map(|p| resolve(src, dir, &key("identified_model"), p))
+            .transpose()?;
         robots.push(RobotSettings {
             address: r.address,
             encoding,
             key_file,
             controller: r.controller,
+            identified_model,
             table,
         });
     }
@@ -927,6 +939,7 @@ fn check_layout(
         },
         min_clearance_mm: raw.min_clearance_mm,
         model,
+        identified_models: [None, None],
     };
     g.validate()
         .map_err(|e| src.invalid(&geometry_key(&e.field), e.problem))?;
@@ -1124,6 +1137,39 @@ impl CellConfig {
         Psk::parse_key_file(&text).map_err(|e| self.referenced(key, file, e.to_string()))
     }
 
+    /// Each robot's identified kinematic model, robot 1 first, read from the
+    /// file its `identified_model` key names (`None` without the key).
+    ///
+    /// # Errors
+    /// [`ConfigError::Referenced`] naming `robot[i].identified_model` and
+    /// the file when it cannot be read or is not a chain model file.
+    pub fn identified_models(&self) -> Result<[Option<ChainModel>; 2], ConfigError> {
+        let mut out = [None, None];
+        for r in &self.robots {
+            let Some(file) = &r.identified_model else {
+                continue;
+            };
+            let key = format!("{}.identified_model", r.table);
+            let text = std::fs::read_to_string(file)
+                .map_err(|e| self.referenced(&key, file, format!("cannot read: {e}")))?;
+            let model = ChainModel::parse(&file.display().to_string(), &text).map_err(|e| {
+                // The model's own message names the file first; keep the rest.
+                let msg = e.to_string();
+                let prefix = format!("{}: ", file.display());
+                let what = msg.strip_prefix(&prefix).unwrap_or(&msg).to_owned();
+                self.referenced(&key, file, what)
+            })?;
+            let k = if r.address == 1 { 0 } else { 1 };
+            // The geometry's own check: identified for the cell's robot model.
+            let mut g = self.layout.clone();
+            g.identified_models[k] = Some(model.clone());
+            g.validate()
+                .map_err(|e| self.referenced(&key, file, e.problem))?;
+            out[k] = Some(model);
+        }
+        Ok(out)
+    }
+
     /// Reads and checks every file the config names: each binary robot's
     /// key file (two robots may not share a key), the users file (at least
     /// one user when an HMI or OPC UA server is configured) and the
@@ -1208,7 +1254,8 @@ impl CellConfig {
             ));
         }
 
-        let geometry = self.geometry(&calibration)?;
+        let mut geometry = self.geometry(&calibration)?;
+        geometry.identified_models = self.identified_models()?;
         Ok(LoadedConfig {
             config: self,
             server,

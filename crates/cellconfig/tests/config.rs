@@ -1045,3 +1045,78 @@ fn a_per_signal_modbus_map_parses_and_its_mistakes_are_placed() {
         "not used with a [devices.modbus.map]",
     );
 }
+
+// ------------------------------------------------ identified robot models
+
+/// The example with robot 2's identified model named, and that model file.
+fn identified_dir(model: &str) -> tempfile::TempDir {
+    let dir = cell_dir();
+    let text = edit(
+        &example(),
+        "key_file = \"keys/robot2.key\"\n",
+        "key_file = \"keys/robot2.key\"\nidentified_model = \"robot2.json\"\n",
+    );
+    std::fs::write(dir.path().join("cell.toml"), text).unwrap();
+    std::fs::write(dir.path().join("robot2.json"), model).unwrap();
+    dir
+}
+
+fn perturbed_chain() -> kin::chain::ChainModel {
+    let mut c = kin::chain::ChainModel::from_nominal(&kin::RobotModel::kr500_r2830().unwrap());
+    c.joints[2].zero_deg += 0.02;
+    c.joints[1].frame.rotation_deg[0] += 0.01;
+    c
+}
+
+#[test]
+fn an_identified_model_is_read_into_the_geometry() {
+    let chain = perturbed_chain();
+    let dir = identified_dir(&chain.to_json());
+    let loaded = CellConfig::load(&dir.path().join("cell.toml")).unwrap();
+    assert_eq!(loaded.geometry.identified_models[0], None);
+    assert_eq!(loaded.geometry.identified_models[1], Some(chain));
+    assert!(
+        loaded.config.robots[1]
+            .identified_model
+            .as_ref()
+            .is_some_and(|p| p.ends_with("robot2.json"))
+    );
+}
+
+#[test]
+fn a_bad_identified_model_is_named_with_its_key_and_field() {
+    let chain = perturbed_chain();
+    let mut v: serde_json::Value = serde_json::from_str(&chain.to_json()).unwrap();
+    v["joints"][2]["zero_deg"] = serde_json::json!("zero");
+    let dir = identified_dir(&v.to_string());
+    let shown = load_err(dir.path()).to_string();
+    assert!(shown.contains("key robot[1].identified_model: "), "{shown}");
+    assert!(shown.contains("robot2.json: "), "{shown}");
+
+    let mut v: serde_json::Value = serde_json::from_str(&chain.to_json()).unwrap();
+    v["joints"][2]["zero_deg"] = serde_json::json!(1000.0);
+    let dir = identified_dir(&v.to_string());
+    let shown = load_err(dir.path()).to_string();
+    assert!(shown.contains("key robot[1].identified_model: "), "{shown}");
+    assert!(shown.contains("joints[2].zero_deg: must be"), "{shown}");
+
+    // Identified for another robot.
+    let mut other = chain.clone();
+    other.nominal.opw_mm.c2 += 100.0;
+    other.nominal.name = "a longer arm".into();
+    let dir = identified_dir(&other.to_json());
+    let shown = load_err(dir.path()).to_string();
+    assert!(shown.contains("key robot[1].identified_model: "), "{shown}");
+    assert!(
+        shown.contains("(a longer arm) is not the cell's"),
+        "{shown}"
+    );
+
+    let dir = identified_dir("");
+    std::fs::remove_file(dir.path().join("robot2.json")).unwrap();
+    let shown = load_err(dir.path()).to_string();
+    assert!(
+        shown.contains("key robot[1].identified_model: ") && shown.contains("cannot read"),
+        "{shown}"
+    );
+}

@@ -70,7 +70,9 @@ pub struct Outcome {
 pub struct Move {
     /// Robot index (0 or 1).
     pub k: usize,
-    /// Target flange pose in the world.
+    /// The flange pose commanded, in the world: pre-compensated for the
+    /// nominal model when the robot has an identified model
+    /// (`CellGeometry::command_in_base`).
     pub flange_in_world: Isometry3<f64>,
     /// Rail position (mm).
     pub e1_mm: f64,
@@ -178,31 +180,45 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     }
 
     /// A within-limits arm configuration for robot `k` at `flange_in_world`
-    /// from `e1`: the one nearest `near` (the planner's, or the last one).
+    /// from `e1`: the one nearest `near` (the planner's, or the last one),
+    /// solved with the robot's identified model when it has one, and the
+    /// flange pose to command for it (`CellGeometry::command_in_base`).
     fn solve(
         &self,
         k: usize,
         flange_in_world: &Isometry3<f64>,
         e1: f64,
         near: Option<&[f64; 6]>,
-    ) -> Option<[f64; 6]> {
-        let in_base = self.geometry.world_from_base(k, e1).inverse() * flange_in_world;
-        let distance = |q: &[f64; 6]| -> f64 {
-            near.map_or(0.0, |n| {
-                q.iter().zip(n).map(|(a, b)| (a - b) * (a - b)).sum::<f64>()
-            })
+    ) -> Option<([f64; 6], Isometry3<f64>)> {
+        let base = self.geometry.world_from_base(k, e1);
+        let c = self
+            .geometry
+            .command_in_base(k, &(base.inverse() * flange_in_world), near)?;
+        // Pre-compensated for the nominal model when the robot has an
+        // identified one; the pose itself otherwise.
+        let commanded = if self.geometry.identified_models[k].is_some() {
+            base * c.flange_in_base
+        } else {
+            *flange_in_world
         };
-        self.geometry
-            .model
-            .inverse(&in_base)
-            .into_iter()
-            .filter(|s| s.within_limits)
-            .map(|s| s.joints_deg)
-            .min_by(|a, b| distance(a).total_cmp(&distance(b)))
+        Some((c.joints_deg, commanded))
+    }
+
+    /// Where the cell believes robot `m.k`'s flange is after move `m`: the
+    /// commanded pose, or, with an identified model, that model at the
+    /// move's joints (the commanded pose is then pre-compensated).
+    fn believed(&self, m: &Move) -> Isometry3<f64> {
+        if self.geometry.identified_models[m.k].is_some() {
+            self.geometry
+                .believed_flange_in_world(m.k, &m.joints_deg, m.e1_mm)
+        } else {
+            m.flange_in_world
+        }
     }
 
     /// A move of robot `k` to `flange_in_world` at `e1`, in the arm
-    /// configuration nearest `near`.
+    /// configuration nearest `near`. Its `flange_in_world` is what is
+    /// commanded (see [`Runner::solve`]).
     fn plan_move(
         &self,
         k: usize,
@@ -213,16 +229,16 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         what: &str,
     ) -> Result<Move, RunnerError> {
         let near = near.or(self.commanded[k].as_ref().map(|c| &c.joints_deg));
-        let joints_deg = self
-            .solve(k, &flange_in_world, e1_mm, near)
-            .ok_or_else(|| RunnerError::Unreachable {
-                robot: k as u8 + 1,
-                what: what.to_string(),
-                e1_mm,
-            })?;
+        let (joints_deg, commanded) =
+            self.solve(k, &flange_in_world, e1_mm, near)
+                .ok_or_else(|| RunnerError::Unreachable {
+                    robot: k as u8 + 1,
+                    what: what.to_string(),
+                    e1_mm,
+                })?;
         Ok(Move {
             k,
-            flange_in_world,
+            flange_in_world: commanded,
             e1_mm,
             motion,
             joints_deg,
@@ -265,7 +281,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     fn tool(&self, k: usize) -> Result<Isometry3<f64>, RunnerError> {
         let c = self.commanded[k]
             .ok_or_else(|| RunnerError::World(format!("robot {} has not been moved yet", k + 1)))?;
-        Ok(c.flange_in_world * self.geometry.end_effector.flange_from_tool())
+        Ok(self.believed(&c) * self.geometry.end_effector.flange_from_tool())
     }
 
     /// Moves robots together; returns the modelled duration.
@@ -632,12 +648,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             if deviation < 0.05 || attempt == 2 {
                 break;
             }
-            let Move {
-                flange_in_world: believed,
-                joints_deg: q,
-                ..
-            } = self.commanded[m]
+            let c = self.commanded[m]
                 .ok_or_else(|| RunnerError::World("the master has not been moved".into()))?;
+            let (believed, q) = (self.believed(&c), c.joints_deg);
             let (corrected, _) = correct_normal(&believed, &n, pivot);
             let mv = self.plan_move(
                 m,
@@ -690,12 +703,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let (lo, hi) = self.tol.clamp_band_n;
         self.begin(journal, &hole.id, Step::Clamp, &json!({"force_n": force}))?;
         let ee = self.geometry.end_effector;
-        let Move {
-            flange_in_world: approach,
-            joints_deg: q,
-            ..
-        } = self.commanded[m]
+        let c = self.commanded[m]
             .ok_or_else(|| RunnerError::World("the master has not been moved".into()))?;
+        let (approach, q) = (self.believed(&c), c.joints_deg);
         let contact = backed_off(&approach, -ee.approach_standoff_mm);
         let mv = self.plan_move(
             m,
@@ -907,7 +917,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let mut retract = Vec::new();
         for k in 0..2 {
             if let Some(c) = self.commanded[k] {
-                let back = backed_off(&c.flange_in_world, standoff);
+                let back = backed_off(&self.believed(&c), standoff);
                 retract.push(self.plan_move(
                     k,
                     back,

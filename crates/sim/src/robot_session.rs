@@ -1,7 +1,7 @@
 //! The robot session generator: the pose files a kinematic identification
 //! reads (`tandem sim robot-session`, `tandem calib robot`), measured on the
 //! twin's own robot, and the identification of both robots of a cell in
-//! process ([`identify_cell`]).
+//! process ([`identify_robots`], [`identify_cell`]).
 //!
 //! For robot N of a cell and a seed: the twin's robots (the ones
 //! `sim::twin::Twin` drills with for that cell and seed) measure the tracker
@@ -294,4 +294,26 @@ pub fn identify_robots(
         })
     };
     Ok([one(1)?, one(2)?])
+}
+
+/// `geometry` with both robots' identified models set
+/// ([`CellGeometry::identified_models`]) from their sessions on the twin
+/// under `seed` ([`identify_robots`], `poses` poses each): what a bench
+/// compares against the nominal cell in process.
+///
+/// # Errors
+/// As [`identify_robots`].
+pub fn identify_cell(
+    geometry: &CellGeometry,
+    seed: u64,
+    poses: usize,
+) -> Result<CellGeometry, SimError> {
+    let [r1, r2] = identify_robots(geometry, seed, poses)?;
+    let mut g = geometry.clone();
+    g.identified_models = [Some(r1.model), Some(r2.model)];
+    g.validate().map_err(|e| SimError::InvalidSpec {
+        field: e.field,
+        problem: e.problem,
+    })?;
+    Ok(g)
 }
