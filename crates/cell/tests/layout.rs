@@ -112,3 +112,63 @@ fn the_slave_is_right_at_a_non_zero_standoff() {
         "{gap}"
     );
 }
+
+#[test]
+fn an_identified_model_is_commanded_pre_compensated_for_the_nominal_one() {
+    let mut g = twin();
+    let q0 = [10.0, -80.0, 95.0, 20.0, 45.0, -30.0];
+    let want = g.model.forward(&q0);
+    // Without an identified model: the nominal solution and the pose itself.
+    let plain = g.command_in_base(1, &want, Some(&q0)).unwrap();
+    assert_eq!(plain.flange_in_base, want);
+    assert!(
+        plain
+            .joints_deg
+            .iter()
+            .zip(&q0)
+            .all(|(a, b)| (a - b).abs() < 1e-9)
+    );
+
+    let mut chain = kin::chain::ChainModel::from_nominal(&g.model);
+    chain.joints[1].zero_deg += 0.03;
+    chain.joints[2].frame.position_mm[2] += 0.8;
+    chain.joints[3].frame.rotation_deg[0] += 0.02;
+    chain.base_from_root.position_mm[0] += 0.3;
+    g.identified_models[1] = Some(chain.clone());
+    g.validate().unwrap();
+    let c = g.command_in_base(1, &want, Some(&q0)).unwrap();
+    // The identified model puts the flange on the pose at those joints ...
+    let reached = chain.forward(&c.joints_deg);
+    assert!((reached.translation.vector - want.translation.vector).norm() < 1e-6);
+    assert!(reached.rotation.angle_to(&want.rotation) < 1e-9);
+    // ... the commanded pose is where the nominal model puts them ...
+    let d = (c.flange_in_base.translation.vector - want.translation.vector).norm();
+    assert!(d > 0.3, "pre-compensation of {d} mm");
+    // ... so the controller's own inverse kinematics lands on them.
+    let config = g.model.arm_config(&c.joints_deg);
+    let s = g
+        .model
+        .inverse_in_config(&c.flange_in_base, config, &c.joints_deg)
+        .unwrap();
+    assert!(
+        s.joints_deg
+            .iter()
+            .zip(&c.joints_deg)
+            .all(|(a, b)| (a - b).abs() < 1e-6)
+    );
+    let believed = g.believed_flange_in_world(1, &c.joints_deg, 15000.0);
+    let expected = g.world_from_base(1, 15000.0) * want;
+    assert!((believed.translation.vector - expected.translation.vector).norm() < 1e-6);
+    // Robot 1 has none.
+    assert_eq!(
+        g.command_in_base(0, &want, Some(&q0))
+            .unwrap()
+            .flange_in_base,
+        want
+    );
+    // A model identified for another robot is refused.
+    let mut other = chain;
+    other.nominal.opw_mm.a1 += 10.0;
+    g.identified_models[1] = Some(other);
+    assert!(g.validate().unwrap_err().field == "identified_models[1]");
+}

@@ -76,7 +76,15 @@ pub fn moved_twin_text() -> String {
     out
 }
 
-async fn run_cell(text: &str, holes: usize, seed: u64) -> (Vec<runner::HoleResult>, Journal) {
+/// Runs `holes` holes of the twin of `text` under `seed`; with `identified`,
+/// each robot is commanded through its model identified on the twin
+/// (`sim::robot_session::identify_cell`, 200 poses).
+async fn run_cell(
+    text: &str,
+    holes: usize,
+    seed: u64,
+    identified: bool,
+) -> (Vec<runner::HoleResult>, Journal) {
     let dir = tempfile::tempdir().unwrap();
     let config = CellConfig::parse(text, Path::new("cell.toml")).unwrap();
     let mut twin = Twin::new(&config.layout, &TwinSpec::new(seed)).unwrap();
@@ -90,9 +98,14 @@ async fn run_cell(text: &str, holes: usize, seed: u64) -> (Vec<runner::HoleResul
         "test",
     )
     .unwrap();
-    let geometry = config
+    let mut geometry = config
         .geometry_from(&s.calibration, &dir.path().join("calibration.json"))
         .unwrap();
+    if identified {
+        geometry.identified_models = sim::robot_session::identify_cell(&config.layout, seed, 200)
+            .unwrap()
+            .identified_models;
+    }
     let program = twin.program(holes);
     let times = PlanOptions::default();
     let p = plan(&program, &geometry, &times).unwrap();
@@ -186,12 +199,27 @@ fn check(results: &[runner::HoleResult], journal: &Journal, holes: usize) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn runner_drills_the_twin_cell_in_process() {
-    let (results, journal) = run_cell(TWIN_CELL_TOML, 4, 2016).await;
+    let (results, journal) = run_cell(TWIN_CELL_TOML, 4, 2016, false).await;
     check(&results, &journal, 4);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn runner_drills_a_moved_cell_in_process() {
-    let (results, journal) = run_cell(&moved_twin_text(), 4, 7).await;
+    let (results, journal) = run_cell(&moved_twin_text(), 4, 7, false).await;
     check(&results, &journal, 4);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn runner_drills_with_identified_robot_models() {
+    let (nominal, _) = run_cell(TWIN_CELL_TOML, 4, 2016, false).await;
+    let (results, journal) = run_cell(TWIN_CELL_TOML, 4, 2016, true).await;
+    check(&results, &journal, 4);
+    let mean = |r: &[runner::HoleResult]| {
+        r.iter().map(|h| h.score.unwrap().position_mm).sum::<f64>() / r.len() as f64
+    };
+    eprintln!(
+        "hole position error, mean of 4: nominal models {:.4} mm, identified models {:.4} mm",
+        mean(&nominal),
+        mean(&results)
+    );
 }
