@@ -24,7 +24,8 @@
 //! # Figures
 //!
 //! `rms_before_mm` is the nominal model with the target offset that fits it
-//! best (linear least squares), `rms_after_mm` the identified model. Each
+//! best (linear least squares; the known one with
+//! [`IdOptions::known_target_mm`]), `rms_after_mm` the identified model. Each
 //! identified parameter's sigma is from the residual variance and
 //! `(J^T J)^-1`. Observability (pose-selection advice) is from the singular
 //! values of the identification Jacobian with lengths in mm and angles in
@@ -59,6 +60,11 @@ pub struct IdOptions {
     pub pose_tolerance: f64,
     /// Largest Levenberg-Marquardt iterations.
     pub max_iterations: usize,
+    /// The target's offset on the flange when it is known (a machined
+    /// adapter; KUKA flange frame, mm): then it is not identified, and the
+    /// flange's own offset along A6 (`flange z`) and A6's zero become
+    /// identifiable. `None`: identified with the rest.
+    pub known_target_mm: Option<[f64; 3]>,
 }
 
 impl Default for IdOptions {
@@ -68,6 +74,7 @@ impl Default for IdOptions {
             structural_tolerance: 1e-7,
             pose_tolerance: 1e-4,
             max_iterations: 100,
+            known_target_mm: None,
         }
     }
 }
@@ -116,6 +123,8 @@ pub fn preference_order() -> Vec<IdParam> {
         JointPosition(3, 0),
         JointPosition(3, 2),
         JointPosition(1, 1),
+        // c4, the flange's offset along A6.
+        FlangePosition(2),
     ]);
     chain.extend((0..3).map(BasePosition));
     chain.extend((0..3).map(BaseRotation));
@@ -342,7 +351,11 @@ pub fn identify(
         }
     }
     let start = ChainModel::from_nominal(nominal);
-    let order = preference_order();
+    let known = options.known_target_mm.map(Vector3::from);
+    let order: Vec<IdParam> = preference_order()
+        .into_iter()
+        .filter(|p| known.is_none() || !matches!(p, IdParam::Target(_)))
+        .collect();
 
     // Structural: random poses, a target off every axis.
     let mut rng = ChaCha8Rng::seed_from_u64(0x5EED);
@@ -356,7 +369,7 @@ pub fn identify(
         })
         .collect();
     let refs: Vec<(&[f64; 6], Point3<f64>)> = random.iter().map(|(q, p)| (q, *p)).collect();
-    let generic = Vector3::new(83.0, 151.0, -37.0);
+    let generic = known.unwrap_or(Vector3::new(83.0, 151.0, -37.0));
     let (_, jac) = linearise(&start, &generic, &refs, &order);
     let structural = independent(&jac, options.structural_tolerance);
     let minimal: Vec<IdParam> = order
@@ -376,7 +389,7 @@ pub fn identify(
         .iter()
         .map(|p| (&p.joints_deg, p.target_in_base))
         .collect();
-    let nominal_target = fit_target(&start, poses);
+    let nominal_target = known.unwrap_or_else(|| fit_target(&start, poses));
     let (r0, jac) = linearise(&start, &nominal_target, &data, &minimal);
     let rms_before_mm = rms(&r0);
     let on_poses = independent(&jac, options.pose_tolerance);

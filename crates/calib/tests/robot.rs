@@ -250,3 +250,37 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn a_known_target_makes_the_flange_offset_and_a6_zero_identifiable() {
+    let m = nominal();
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let joints: Vec<[f64; 6]> = (0..150).map(|_| random_joints(&m, &mut rng)).collect();
+    let target = Vector3::new(60.0, 150.0, 0.0);
+    let mut truth = ChainModel::from_nominal(&m);
+    let flange_z = ChainParam::FlangePosition(2);
+    let a6_zero = ChainParam::JointZero(5);
+    let a3_z = ChainParam::JointPosition(2, 2);
+    truth.set(flange_z, truth.get(flange_z) + 0.7);
+    truth.set(a6_zero, truth.get(a6_zero) + 0.02);
+    truth.set(a3_z, truth.get(a3_z) - 0.5);
+    let data = measure(&truth, &target, &joints);
+    let options = IdOptions {
+        known_target_mm: Some([60.0, 150.0, 0.0]),
+        ..IdOptions::default()
+    };
+    let r = identify("known.csv", &data, &m, &options).unwrap();
+    assert!(r.parameters.iter().all(|p| !p.name.starts_with("target")));
+    for c in [flange_z, a6_zero, a3_z] {
+        let p = r.parameters.iter().find(|p| p.name == c.name()).unwrap();
+        assert!(
+            (p.identified - truth.get(c)).abs() < 1e-7,
+            "{}: {} vs {}",
+            p.name,
+            p.identified,
+            truth.get(c)
+        );
+    }
+    assert_eq!(r.target_in_flange_mm, target);
+    assert!(r.rms_after_mm < 1e-8);
+}

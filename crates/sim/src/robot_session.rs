@@ -269,8 +269,9 @@ pub fn generate_robot_session(
 }
 
 /// Both robots of the twin of `geometry` identified from their sessions
-/// under `seed` (`poses` identification poses each): the reports, robot 1
-/// first.
+/// under `seed` (`poses` identification poses each), the target's offset on
+/// the flange taken as known ([`IdOptions::known_target_mm`]): the reports,
+/// robot 1 first.
 ///
 /// # Errors
 /// As [`generate_robot_session`]; [`SimError::Calibration`] when an
@@ -281,12 +282,20 @@ pub fn identify_robots(
     poses: usize,
 ) -> Result<[RobotIdReport; 2], SimError> {
     let one = |robot: usize| -> Result<RobotIdReport, SimError> {
-        let s = generate_robot_session(geometry, &RobotSessionSpec::new(robot, poses, 1, seed))?;
+        let spec = RobotSessionSpec::new(robot, poses, 1, seed);
+        let s = generate_robot_session(geometry, &spec)?;
+        // The target sits on a machined adapter whose offset is known, so
+        // the flange's own offset along A6 (where the tool mounts) is
+        // identified instead of the target's.
+        let options = IdOptions {
+            known_target_mm: Some(spec.target_in_flange_mm),
+            ..IdOptions::default()
+        };
         identify(
             &format!("robot{robot}_poses.csv"),
             &s.poses,
             &geometry.model,
-            &IdOptions::default(),
+            &options,
         )
         .map_err(|e| SimError::Calibration {
             what: format!("robot {robot} identification"),

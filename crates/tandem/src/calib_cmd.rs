@@ -89,6 +89,11 @@ pub enum CalibCommand {
         /// The nominal robot model file (default: the shipped KR 500 R2830).
         #[arg(long)]
         model: Option<PathBuf>,
+        /// The target's offset on the flange when it is known, x,y,z (mm,
+        /// flange frame); then the flange's offset along A6 is identified
+        /// instead of it.
+        #[arg(long, value_parser = parse_point)]
+        target: Option<[f64; 3]>,
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
@@ -218,6 +223,22 @@ fn parse_box(s: &str) -> Result<Workspace, String> {
         min: Point3::new(x0, y0, z0),
         max: Point3::new(x1, y1, z1),
     })
+}
+
+fn parse_point(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| {
+            t.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("\"{t}\" is not a number"))
+        })
+        .collect::<Result<_, _>>()?;
+    match v[..] {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([x, y, z]),
+        [_, _, _] => Err("numbers must be finite".into()),
+        _ => Err(format!("expected 3 numbers x,y,z, got {}", v.len())),
+    }
 }
 
 fn read(path: &Path) -> Result<(String, Vec<calib::tracker::TrackerPoint>), Failure> {
@@ -359,12 +380,14 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
             check,
             out_file,
             model,
+            target,
             json,
         } => robot(
             &poses,
             check.as_deref(),
             out_file.as_deref(),
             model.as_deref(),
+            target,
             json,
         )?,
         CalibCommand::Session {
@@ -437,6 +460,7 @@ fn robot(
     check: Option<&Path>,
     out_file: Option<&Path>,
     model: Option<&Path>,
+    target: Option<[f64; 3]>,
     json: bool,
 ) -> Result<(), Failure> {
     let nominal = match model {
@@ -449,7 +473,11 @@ fn robot(
     };
     let file = poses.display().to_string();
     let measured = read_pose_file(poses).map_err(Failure::input)?;
-    let r = identify(&file, &measured, &nominal, &IdOptions::default())?;
+    let options = IdOptions {
+        known_target_mm: target,
+        ..IdOptions::default()
+    };
+    let r = identify(&file, &measured, &nominal, &options)?;
     let check = match check {
         Some(path) => {
             let points = read_pose_file(path).map_err(Failure::input)?;

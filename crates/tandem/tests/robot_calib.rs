@@ -111,6 +111,28 @@ fn robot_session_then_identification_end_to_end() {
     let written: Value = serde_json::from_str(&std::fs::read_to_string(&model).unwrap()).unwrap();
     assert_eq!(written["format"], "tandem-chain-model");
 
+    // A known target: not identified, and the flange's offset along A6 is.
+    let v: Value = serde_json::from_str(&ok(&[
+        "calib",
+        "robot",
+        "--poses",
+        &p(d, "robot2_poses.csv"),
+        "--target",
+        "60,150,0",
+        "--json",
+    ]))
+    .unwrap();
+    let names: Vec<&str> = v["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    assert!(
+        names.contains(&"flange z") && !names.contains(&"target x"),
+        "{names:?}"
+    );
+
     // The readable report.
     let text = ok(&["calib", "robot", "--poses", &p(d, "robot2_poses.csv")]);
     assert!(
