@@ -70,7 +70,9 @@ pub struct Outcome {
 pub struct Move {
     /// Robot index (0 or 1).
     pub k: usize,
-    /// Target flange pose in the world.
+    /// The flange pose commanded, in the world: pre-compensated for the
+    /// nominal model when the robot has an identified model
+    /// (`CellGeometry::command_in_base`).
     pub flange_in_world: Isometry3<f64>,
     /// Rail position (mm).
     pub e1_mm: f64,
@@ -231,44 +233,49 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     /// A within-limits arm configuration for robot `k` at `flange_in_world`
     /// from `e1`: the one nearest `near` (the planner's, or the last one),
     /// in `near`'s own arm configuration (KUKA Status and Turn) when the
-    /// pose can be reached in it: a robot's absolute error differs from one
+    /// pose can be reached in it (a robot's absolute error differs from one
     /// configuration to another, and the referencing corrects only the one
-    /// it measured in.
+    /// it measured in); solved with the robot's identified model when it has
+    /// one, with the flange pose to command for it
+    /// (`CellGeometry::command_in_base`).
     fn solve(
         &self,
         k: usize,
         flange_in_world: &Isometry3<f64>,
         e1: f64,
         near: Option<&[f64; 6]>,
-    ) -> Option<[f64; 6]> {
-        let solutions = self.solutions(k, flange_in_world, e1);
-        let want = near.map(|n| self.geometry.model.arm_config(n));
-        let same: Vec<[f64; 6]> = solutions
-            .iter()
-            .copied()
-            .filter(|q| Some(self.geometry.model.arm_config(q)) == want)
-            .collect();
-        let pool = if same.is_empty() { solutions } else { same };
-        let distance = |q: &[f64; 6]| -> f64 {
-            near.map_or(0.0, |n| {
-                q.iter().zip(n).map(|(a, b)| (a - b) * (a - b)).sum::<f64>()
-            })
+    ) -> Option<([f64; 6], Isometry3<f64>)> {
+        let base = self.geometry.world_from_base(k, e1);
+        let c = self
+            .geometry
+            .command_in_base(k, &(base.inverse() * flange_in_world), near)?;
+        // Pre-compensated for the nominal model when the robot has an
+        // identified one; the pose itself otherwise.
+        let commanded = if self.geometry.identified_models[k].is_some() {
+            base * c.flange_in_base
+        } else {
+            *flange_in_world
         };
-        pool.into_iter()
-            .min_by(|a, b| distance(a).total_cmp(&distance(b)))
+        Some((c.joints_deg, commanded))
+    }
+
+    /// Where the cell believes robot `m.k`'s flange is after move `m`: the
+    /// commanded pose, or, with an identified model, that model at the
+    /// move's joints (the commanded pose is then pre-compensated).
+    fn believed(&self, m: &Move) -> Isometry3<f64> {
+        if self.geometry.identified_models[m.k].is_some() {
+            self.geometry
+                .believed_flange_in_world(m.k, &m.joints_deg, m.e1_mm)
+        } else {
+            m.flange_in_world
+        }
     }
 
     /// Every within-limits joint solution of robot `k` at `flange_in_world`
-    /// from `e1`.
+    /// from `e1` (through its identified model when it has one).
     fn solutions(&self, k: usize, flange_in_world: &Isometry3<f64>, e1: f64) -> Vec<[f64; 6]> {
         let in_base = self.geometry.world_from_base(k, e1).inverse() * flange_in_world;
-        self.geometry
-            .model
-            .inverse(&in_base)
-            .into_iter()
-            .filter(|s| s.within_limits)
-            .map(|s| s.joints_deg)
-            .collect()
+        self.geometry.joint_solutions(k, &in_base)
     }
 
     /// The rail position nearest the batch's `batch_e1` (itself, or up to
@@ -312,7 +319,8 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     }
 
     /// A move of robot `k` to `flange_in_world` at `e1`, in the arm
-    /// configuration nearest `near`.
+    /// configuration nearest `near`. Its `flange_in_world` is what is
+    /// commanded (see [`Runner::solve`]).
     fn plan_move(
         &self,
         k: usize,
@@ -323,16 +331,16 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         what: &str,
     ) -> Result<Move, RunnerError> {
         let near = near.or(self.commanded[k].as_ref().map(|c| &c.joints_deg));
-        let joints_deg = self
-            .solve(k, &flange_in_world, e1_mm, near)
-            .ok_or_else(|| RunnerError::Unreachable {
-                robot: k as u8 + 1,
-                what: what.to_string(),
-                e1_mm,
-            })?;
+        let (joints_deg, commanded) =
+            self.solve(k, &flange_in_world, e1_mm, near)
+                .ok_or_else(|| RunnerError::Unreachable {
+                    robot: k as u8 + 1,
+                    what: what.to_string(),
+                    e1_mm,
+                })?;
         Ok(Move {
             k,
-            flange_in_world,
+            flange_in_world: commanded,
             e1_mm,
             motion,
             joints_deg,
@@ -375,7 +383,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     fn tool(&self, k: usize) -> Result<Isometry3<f64>, RunnerError> {
         let c = self.commanded[k]
             .ok_or_else(|| RunnerError::World(format!("robot {} has not been moved yet", k + 1)))?;
-        Ok(c.flange_in_world * self.geometry.end_effector.flange_from_tool())
+        Ok(self.believed(&c) * self.geometry.end_effector.flange_from_tool())
     }
 
     /// Moves robots together; returns the modelled duration.
@@ -775,12 +783,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             if deviation < 0.05 || attempt == 2 {
                 break;
             }
-            let Move {
-                flange_in_world: believed,
-                joints_deg: q,
-                ..
-            } = self.commanded[k]
+            let c = self.commanded[k]
                 .ok_or_else(|| RunnerError::World(format!("robot {} has not been moved", k + 1)))?;
+            let (believed, q) = (self.believed(&c), c.joints_deg);
             let (corrected, _) = correct_normal(&believed, &n, pivot);
             let mv = self.plan_move(
                 k,
@@ -814,12 +819,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let (lo, hi) = self.tol.clamp_band_n;
         self.begin(journal, &hole.id, Step::Clamp, &json!({"force_n": force}))?;
         let ee = self.geometry.end_effector;
-        let Move {
-            flange_in_world: approach,
-            joints_deg: q,
-            ..
-        } = self.commanded[m]
+        let c = self.commanded[m]
             .ok_or_else(|| RunnerError::World("the master has not been moved".into()))?;
+        let (approach, q) = (self.believed(&c), c.joints_deg);
         let contact = backed_off(&approach, -ee.approach_standoff_mm);
         let mv = self.plan_move(
             m,
@@ -873,13 +875,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 Some(deviation)
             }
         };
-        let Move {
-            flange_in_world: slave_at,
-            e1_mm: e1s,
-            joints_deg: q_s,
-            ..
-        } = self.commanded[s]
+        let c = self.commanded[s]
             .ok_or_else(|| RunnerError::World("the slave has not been moved".into()))?;
+        let (slave_at, e1s, q_s) = (self.believed(&c), c.e1_mm, c.joints_deg);
         let slave_contact = backed_off(&slave_at, -ee.approach_standoff_mm);
         let mv = self.plan_move(s, slave_contact, e1s, MotionType::Lin, Some(&q_s), &what)?;
         self.move_robots(&[mv]).await?;
@@ -1070,7 +1068,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let mut retract = Vec::new();
         for k in 0..2 {
             if let Some(c) = self.commanded[k] {
-                let back = backed_off(&c.flange_in_world, standoff);
+                let back = backed_off(&self.believed(&c), standoff);
                 retract.push(self.plan_move(
                     k,
                     back,

@@ -444,7 +444,7 @@ fn accuracy(
                 .map_err(|e| Failure::other(format!("a temporary folder: {e}")))?;
             let spec = sim::twin::TwinSpec::new(seed);
             let outcome = runtime
-                .block_on(twin::trial::run_trial(&cfg, &spec, holes, dir.path()))
+                .block_on(twin::trial::run_trial(&cfg, &spec, holes, None, dir.path()))
                 .map_err(|e| Failure::other(format!("seed {seed}, {name}: {e}")))?;
             if let Some(h) = &outcome.held {
                 held.push(json!({"seed": seed, "held": h}));

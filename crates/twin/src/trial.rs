@@ -118,7 +118,11 @@ impl Robot for InstantRobot {
 
 /// Runs `config`'s cell on its twin under `spec`: the first `holes`
 /// production holes of the twin's panel, with the config's tolerances and
-/// slave placement, the journal and the calibration in `dir`.
+/// slave placement, the journal and the calibration in `dir`. With
+/// `identify_poses`, each robot is first identified on the twin
+/// (`sim::robot_session::identify_cell`, that many tracker-measured poses)
+/// and commanded through its identified model; the config's own identified
+/// models are used otherwise.
 ///
 /// # Errors
 /// [`TrialError`] naming the stage that failed; a run that held is not an
@@ -127,6 +131,7 @@ pub async fn run_trial(
     config: &CellConfig,
     spec: &TwinSpec,
     holes: usize,
+    identify_poses: Option<usize>,
     dir: &Path,
 ) -> Result<TrialOutcome, TrialError> {
     let mut twin = Twin::new(&config.layout, spec)?;
@@ -139,7 +144,11 @@ pub async fn run_trial(
         "twin",
         "trial",
     )?;
-    let geometry = config.geometry_from(&s.calibration, &dir.join("calibration.json"))?;
+    let mut geometry = config.geometry_from(&s.calibration, &dir.join("calibration.json"))?;
+    if let Some(poses) = identify_poses {
+        geometry.identified_models =
+            sim::robot_session::identify_cell(&config.layout, spec.seed, poses)?.identified_models;
+    }
     let program = twin.program(holes);
     let times = PlanOptions::default();
     let p = plan(&program, &geometry, &times)?;

@@ -39,9 +39,10 @@ async fn run_cell(
     text: &str,
     holes: usize,
     seed: u64,
+    identify: Option<usize>,
 ) -> twin::trial::TrialOutcome {
     let config = CellConfig::parse(text, Path::new("cell.toml")).unwrap();
-    let outcome = run_trial(&config, &TwinSpec::new(seed), holes, dir.path())
+    let outcome = run_trial(&config, &TwinSpec::new(seed), holes, identify, dir.path())
         .await
         .unwrap();
     assert_eq!(outcome.held, None);
@@ -107,13 +108,13 @@ fn check(outcome: &twin::trial::TrialOutcome, holes: usize) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn runner_drills_the_twin_cell_in_process() {
     let dir = tempfile::tempdir().unwrap();
-    check(&run_cell(&dir, TWIN_CELL_TOML, 4, 2016).await, 4);
+    check(&run_cell(&dir, TWIN_CELL_TOML, 4, 2016, None).await, 4);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn runner_drills_a_moved_cell_in_process() {
     let dir = tempfile::tempdir().unwrap();
-    check(&run_cell(&dir, &moved_twin_text(), 4, 7).await, 4);
+    check(&run_cell(&dir, &moved_twin_text(), 4, 7, None).await, 4);
 }
 
 /// The mean and the largest coaxiality offset of a run (mm).
@@ -130,14 +131,14 @@ fn coaxiality(outcome: &twin::trial::TrialOutcome) -> (f64, f64) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_slave_that_references_itself_meets_the_master_where_the_calibration_alone_does_not() {
     let dir = tempfile::tempdir().unwrap();
-    let referenced = run_cell(&dir, TWIN_CELL_TOML, 6, 2016).await;
+    let referenced = run_cell(&dir, TWIN_CELL_TOML, 6, 2016, None).await;
     let dir = tempfile::tempdir().unwrap();
     let text = TWIN_CELL_TOML.replace(
         "slave_placement = \"referenced\"",
         "slave_placement = \"calibration\"",
     );
     let config = CellConfig::parse(&text, Path::new("cell.toml")).unwrap();
-    let by_calibration = run_trial(&config, &TwinSpec::new(2016), 6, dir.path())
+    let by_calibration = run_trial(&config, &TwinSpec::new(2016), 6, None, dir.path())
         .await
         .unwrap();
     assert_eq!(by_calibration.held, None);
@@ -156,4 +157,11 @@ async fn a_slave_that_references_itself_meets_the_master_where_the_calibration_a
         ref_mean < cal_mean / 3.0,
         "{ref_mean} against {cal_mean} mm"
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn runner_drills_with_identified_robot_models() {
+    let dir = tempfile::tempdir().unwrap();
+    let outcome = run_cell(&dir, TWIN_CELL_TOML, 4, 2016, Some(200)).await;
+    check(&outcome, 4);
 }
