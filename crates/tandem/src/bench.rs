@@ -417,14 +417,28 @@ fn accuracy(
         return Err(Failure::input("--seeds and --holes must be at least 1"));
     }
     let (base, _) = crate::config_cmd::cell_description(config)?;
+    // Each robot identified from this many tracker-measured poses.
+    const POSES: usize = 300;
     let methods = [
         (
             "nominal robots, slave through the calibration (the paper's)",
             SlavePlacement::Calibration,
+            None,
+        ),
+        (
+            "+ kinematic calibration, slave through the calibration",
+            SlavePlacement::Calibration,
+            Some(POSES),
         ),
         (
             "nominal robots, slave referenced from its side",
             SlavePlacement::Referenced,
+            None,
+        ),
+        (
+            "+ kinematic calibration, slave referenced from its side",
+            SlavePlacement::Referenced,
+            Some(POSES),
         ),
     ];
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -433,7 +447,7 @@ fn accuracy(
         .build()
         .map_err(|e| Failure::other(format!("the async runtime: {e}")))?;
     let mut rows = Vec::new();
-    for (name, placement) in methods {
+    for (name, placement, identify) in methods {
         let (mut pos, mut slave, mut coax, mut coax_deg) = (vec![], vec![], vec![], vec![]);
         let mut held = Vec::new();
         let mut per_seed = Vec::new();
@@ -444,7 +458,7 @@ fn accuracy(
                 .map_err(|e| Failure::other(format!("a temporary folder: {e}")))?;
             let spec = sim::twin::TwinSpec::new(seed);
             let outcome = runtime
-                .block_on(twin::trial::run_trial(&cfg, &spec, holes, None, dir.path()))
+                .block_on(twin::trial::run_trial(&cfg, &spec, holes, identify, dir.path()))
                 .map_err(|e| Failure::other(format!("seed {seed}, {name}: {e}")))?;
             if let Some(h) = &outcome.held {
                 held.push(json!({"seed": seed, "held": h}));
@@ -466,6 +480,7 @@ fn accuracy(
         rows.push(json!({
             "method": name,
             "slave_placement": placement.as_str(),
+            "kinematic_calibration_poses": identify,
             "holes": pos.len(),
             "position_error_mm": stat(&pos),
             "slave_position_error_mm": stat(&slave),

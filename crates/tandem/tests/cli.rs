@@ -979,7 +979,10 @@ fn bench_accuracy_scores_both_tools_for_each_placement() {
         .iter()
         .map(|m| m["slave_placement"].as_str().unwrap())
         .collect();
-    assert_eq!(placements, ["calibration", "referenced"]);
+    assert_eq!(
+        placements,
+        ["calibration", "calibration", "referenced", "referenced"]
+    );
     for m in methods {
         assert_eq!(m["holes"], 3, "{m}");
         for k in [
