@@ -2,6 +2,8 @@
 //!
 //! - [`robot`]: a simulated robot: the nominal model the controller believes
 //!   and a "true" one with perturbed kinematics, plus repeatability noise;
+//! - [`errors`]: the robots' compliance, backlash, rail drive and thermal
+//!   growth, and the summary of every error source of the twin;
 //! - [`tracker`]: a laser tracker measuring from a station with its MPE noise;
 //! - [`panel`]: a fuselage skin section with holes, placed with a fixture error;
 //! - [`sensors`]: the pressure foot's laser displacement sensors and the 2D
@@ -10,6 +12,7 @@
 //! - [`twin`]: the twin of a cell built from its geometry (`data/cell/twin.toml`
 //!   is the shipped one): robots, panel, sensors, tracker session, scoring.
 
+pub mod errors;
 pub mod panel;
 pub mod robot;
 pub mod sensors;

@@ -13,7 +13,14 @@
 //!   laterally (smoothly, with amplitude `rail_straightness_mm`) and tilts with
 //!   the rail's tangent; the controller believes a straight rail;
 //! - every reading of the flange pose ([`SimRobot::flange_in_world`]) adds
-//!   fresh repeatability noise.
+//!   fresh repeatability noise;
+//! - the true joints are the commanded ones plus each gearbox's lost motion
+//!   on the side the joint last approached from ([`Backlash`]) and the
+//!   joints' deflection under gravity and the clamp force ([`Compliance`],
+//!   the clamp force set by [`SimRobot::set_tool_load`]);
+//! - the true carriage position is the commanded E1 plus the rack and
+//!   pinion's cyclic and scale errors ([`RailDrive`]) and the rail's thermal
+//!   growth at the twin's clock ([`Thermal`], [`SimRobot::set_time_s`]).
 //!
 //! Moves return their duration in seconds (from [`kin::motion`]) divided by
 //! [`SimRobot::speed_factor`]; the simulator never sleeps. Everything is
@@ -34,8 +41,10 @@
 //! It also owns [`SimError`], the error type of the whole `sim` crate.
 //!
 //! It does not own the kinematics (in [`kin::opw`]), the choice of a rail
-//! position for a target (in [`kin::rail`]), joint-space interpolation, gravity
-//! deflection, backlash, thermal drift or collisions.
+//! position for a target (in [`kin::rail`]), the physics and figures of the
+//! non-kinematic error sources (in [`crate::errors`]), joint-space
+//! interpolation, the links' own bending, the arm's thermal drift, dynamics
+//! (path deviation while moving) or collisions.
 
 use kin::RobotModel;
 use kin::config::ArmConfig;
@@ -45,6 +54,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
+
+use crate::errors::{Backlash, Compliance, GRAVITY_M_S2, RailDrive, Thermal};
 
 /// Why a simulated operation was refused. Shared by every module of the crate.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -142,21 +153,27 @@ pub const ORIENTATION_NOISE_RAD_PER_MM: f64 = 1.0e-3;
 ///
 /// The defaults are tuned by the crate's tests (`tests/robot.rs`), not
 /// guessed: with them the absolute position accuracy of the true robot
-/// against the nominal model is 1-2 mm RMS over random in-limit joint
-/// configurations (the paper's figure for the KR 500), and the ISO 9283
-/// repeatability `RP = mean(l) + 3 S_l` over 30 cycles is about 0.1 mm
-/// (`RP ~ 3.62 sigma` for an isotropic normal scatter of per-axis `sigma`).
+/// against the nominal model, with its deflection under gravity and its
+/// backlash included, is 1-2 mm RMS over random in-limit joint
+/// configurations (the paper's figure for the KR 500; median 1.55 mm, 36 of
+/// 40 seeds within 1-2 mm), and the ISO 9283 repeatability
+/// `RP = mean(l) + 3 S_l` over 30 cycles is about 0.1 mm (`RP ~ 3.62 sigma`
+/// for an isotropic normal scatter of per-axis `sigma`). The deflection
+/// under gravity alone is 1.3 mm RMS (about 2 mm at the panel, mostly
+/// downwards) and the backlash 0.4 mm RMS, so the kinematic part was tuned
+/// down to `link_sigma_mm = 0.30` (0.58 before those sources were
+/// modelled) to keep the whole in the paper's band.
 ///
 /// Each group of perturbations (the six lengths; the five zero offsets) is
 /// drawn as a vector of length `sigma * sqrt(n)` in a uniformly random
 /// direction: every parameter has standard deviation `sigma`, but the total
 /// size is the same for every seed, so the accuracy of the simulated robots
-/// spreads far less than with independent draws (median 1.47 mm, 94 % of
-/// seeds within 1-2 mm, against about 65 % with independent normal draws of
-/// the same sigmas).
+/// spreads far less than with independent draws.
 ///
 /// `rail_straightness_mm` is an assumption (no published figure for the
-/// cell's rails was found), not a tuned value.
+/// cell's rails was found), not a tuned value. The other sources
+/// ([`Compliance`], [`Backlash`], [`RailDrive`], [`Thermal`]) say where
+/// their figures come from; each is off when `None`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ErrorModel {
     /// Standard deviation of each perturbed OPW length `a1, a2, c1..c4` (mm).
@@ -169,15 +186,27 @@ pub struct ErrorModel {
     pub repeatability_sigma_mm: f64,
     /// Amplitude of the true rail's vertical sag and lateral waviness (mm).
     pub rail_straightness_mm: f64,
+    /// The joints' deflection under gravity and the clamp force.
+    pub compliance: Option<Compliance>,
+    /// The gearboxes' lost motion.
+    pub backlash: Option<Backlash>,
+    /// The rack and pinion's position error along the rail.
+    pub rail_drive: Option<RailDrive>,
+    /// The rail's thermal growth over the shift.
+    pub thermal: Option<Thermal>,
 }
 
 impl Default for ErrorModel {
     fn default() -> Self {
         ErrorModel {
-            link_sigma_mm: 0.58,
+            link_sigma_mm: 0.30,
             joint_zero_sigma_deg: 0.01,
             repeatability_sigma_mm: 0.028,
             rail_straightness_mm: 0.5,
+            compliance: Some(Compliance::default()),
+            backlash: Some(Backlash::default()),
+            rail_drive: Some(RailDrive::default()),
+            thermal: Some(Thermal::default()),
         }
     }
 }
@@ -190,6 +219,23 @@ impl ErrorModel {
             joint_zero_sigma_deg: 0.0,
             repeatability_sigma_mm: 0.0,
             rail_straightness_mm: 0.0,
+            compliance: None,
+            backlash: None,
+            rail_drive: None,
+            thermal: None,
+        }
+    }
+
+    /// The default kinematic errors, repeatability and rail straightness
+    /// only: the twin before compliance, backlash, the rail drive and
+    /// thermal growth were modelled.
+    pub fn kinematic_only() -> Self {
+        ErrorModel {
+            compliance: None,
+            backlash: None,
+            rail_drive: None,
+            thermal: None,
+            ..ErrorModel::default()
         }
     }
 }
@@ -263,10 +309,28 @@ pub struct SimRobot {
     errors: ErrorModel,
     /// Phase of the rail's lateral waviness (rad), drawn from the seed.
     rail_phase: f64,
+    /// Phase of the pinion's cyclic error (rad) and the sign of the rack's
+    /// scale error, drawn from the seed.
+    rack_phase: f64,
+    rack_sign: f64,
+    /// The truth with parts of the arm left off, whose flanges are the
+    /// shoulder, the elbow and the wrist centre (for the load points).
+    arm_points: Box<[RobotModel; 3]>,
+    /// The side each joint last moved towards (+1, -1; 0 before it moved).
+    approach: [f64; 6],
+    /// The twin's clock (s into the run).
+    time_s: f64,
+    /// The pressure foot's clamp force (N) and the tool centre point it
+    /// acts at, flange frame.
+    clamp_force_n: f64,
+    flange_from_tcp: Isometry3<f64>,
     joints_deg: [f64; 6],
     e1_mm: f64,
     rng: ChaCha8Rng,
 }
+
+/// Step of the numerical joint derivatives of the load points (degrees).
+const LOAD_STEP_DEG: f64 = 1e-3;
 
 /// Number of lateral waves of the true rail over its travel.
 const RAIL_WAVES: f64 = 2.0;
@@ -300,8 +364,20 @@ impl SimRobot {
             *offset += d;
         }
         let rail_phase = rng.random_range(0.0..std::f64::consts::TAU);
+        let rack_phase = rng.random_range(0.0..std::f64::consts::TAU);
+        let rack_sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
         let (lo, hi) = rail_travel(&nominal);
         truth.name = format!("{} (simulated truth, seed {seed})", nominal.name);
+        let part = |f: fn(&mut kin::model::Opw)| {
+            let mut m = truth.clone();
+            f(&mut m.opw_mm);
+            m
+        };
+        let arm_points = Box::new([
+            part(|o| (o.a2, o.c2, o.c3, o.c4) = (0.0, 0.0, 0.0, 0.0)),
+            part(|o| (o.a2, o.c3, o.c4) = (0.0, 0.0, 0.0)),
+            part(|o| o.c4 = 0.0),
+        ]);
         SimRobot {
             nominal,
             truth,
@@ -310,6 +386,13 @@ impl SimRobot {
             lin: LinLimits::default(),
             errors: *errors,
             rail_phase,
+            rack_phase,
+            rack_sign,
+            arm_points,
+            approach: [0.0; 6],
+            time_s: 0.0,
+            clamp_force_n: 0.0,
+            flange_from_tcp: Isometry3::identity(),
             joints_deg: HOME_DEG,
             e1_mm: nearest_zero(lo, hi),
             rng,
@@ -382,7 +465,171 @@ impl SimRobot {
         let tangent = axis + slope;
         let tilt = UnitQuaternion::rotation_between(&axis, &tangent)
             .unwrap_or_else(UnitQuaternion::identity);
-        Isometry3::from_parts(Translation3::from(axis * e1_mm + dev), tilt)
+        Isometry3::from_parts(
+            Translation3::from(axis * (e1_mm + self.carriage_error_mm(e1_mm)) + dev),
+            tilt,
+        )
+    }
+
+    /// How far the carriage truly is from the commanded `e1_mm` along the
+    /// rail (mm): the rack and pinion's error plus the rail's thermal growth
+    /// at the twin's clock. 0 with both off.
+    pub fn carriage_error_mm(&self, e1_mm: f64) -> f64 {
+        let drive = self
+            .errors
+            .rail_drive
+            .map_or(0.0, |d| d.error_mm(e1_mm, self.rack_phase, self.rack_sign));
+        let thermal = self
+            .errors
+            .thermal
+            .map_or(0.0, |t| t.growth_mm(e1_mm, self.time_s));
+        drive + thermal
+    }
+
+    /// Sets the twin's clock (s into the run): what the rail's thermal
+    /// growth is evaluated at.
+    pub fn set_time_s(&mut self, time_s: f64) {
+        if time_s.is_finite() {
+            self.time_s = time_s;
+        }
+    }
+
+    /// The twin's clock as this robot last heard it (s).
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// The pressure foot pushes back along the tool's X with `force_n`
+    /// (N; 0 when unclamped) at the tool centre point `flange_from_tcp`.
+    /// A non-finite or negative force counts as 0.
+    pub fn set_tool_load(&mut self, force_n: f64, flange_from_tcp: Isometry3<f64>) {
+        self.clamp_force_n = if force_n.is_finite() && force_n > 0.0 {
+            force_n
+        } else {
+            0.0
+        };
+        self.flange_from_tcp = flange_from_tcp;
+    }
+
+    /// The clamp force the robot carries now (N).
+    pub fn tool_load_n(&self) -> f64 {
+        self.clamp_force_n
+    }
+
+    /// The side each joint last moved towards (+1, -1; 0 before it moved).
+    pub fn approach_directions(&self) -> [f64; 6] {
+        self.approach
+    }
+
+    /// The true joints (link side, degrees) for commanded `joints_deg`: plus
+    /// the lost motion on the side each joint last approached from, plus the
+    /// joints' deflection under gravity and the current clamp force.
+    pub fn true_joints_deg(&self, joints_deg: &[f64; 6]) -> [f64; 6] {
+        let g = self.world_from_base().rotation.inverse_transform_vector(&Vector3::new(
+            0.0,
+            0.0,
+            -GRAVITY_M_S2,
+        ));
+        self.true_joints_with(joints_deg, &self.approach, &g, self.clamp_force_n)
+    }
+
+    /// [`SimRobot::true_joints_deg`] for given approach directions, gravity
+    /// (m/s^2, base frame) and clamp force (N).
+    fn true_joints_with(
+        &self,
+        joints_deg: &[f64; 6],
+        approach: &[f64; 6],
+        gravity_in_base: &Vector3<f64>,
+        clamp_n: f64,
+    ) -> [f64; 6] {
+        let mut q = *joints_deg;
+        if let Some(b) = &self.errors.backlash {
+            for (qi, o) in q.iter_mut().zip(b.offsets_deg(approach)) {
+                *qi += o;
+            }
+        }
+        if let Some(c) = &self.errors.compliance {
+            let d = self.deflection_deg(c, &q, gravity_in_base, clamp_n);
+            for (qi, o) in q.iter_mut().zip(d) {
+                *qi += o;
+            }
+        }
+        q
+    }
+
+    /// The load points in the base frame (mm): upper arm, forearm, wrist
+    /// and end-effector centres of mass, and the tool centre point.
+    fn load_points(&self, c: &Compliance, q: &[f64; 6]) -> [Vector3<f64>; 5] {
+        let [shoulder, elbow, wrist] = &*self.arm_points;
+        let at = |m: &RobotModel| m.forward(q).translation.vector;
+        let (s, e, w) = (at(shoulder), at(elbow), at(wrist));
+        let flange = self.truth.forward(q);
+        let com = flange * nalgebra::Point3::new(c.end_effector_com_mm, 0.0, 0.0);
+        let tcp = flange * nalgebra::Point3::from(self.flange_from_tcp.translation.vector);
+        [
+            (s + e) / 2.0,
+            e + (w - e) * c.forearm_com_fraction,
+            w,
+            com.coords,
+            tcp.coords,
+        ]
+    }
+
+    /// Each joint's deflection (degrees) at joints `q`: its static load
+    /// torque by virtual work (`tau_j = sum F . dp/dq_j` over the masses'
+    /// weights and the clamp force at the tool centre point, A2's gravity
+    /// part less the counterbalance) over its stiffness.
+    fn deflection_deg(
+        &self,
+        c: &Compliance,
+        q: &[f64; 6],
+        gravity_in_base: &Vector3<f64>,
+        clamp_n: f64,
+    ) -> [f64; 6] {
+        let mut out = [0.0; 6];
+        if !(c.gravity || (c.clamp_force && clamp_n > 0.0)) {
+            return out;
+        }
+        let masses = [c.upper_arm_kg, c.forearm_kg, c.wrist_kg, c.end_effector_kg];
+        let tool_x = (self.truth.forward(q) * self.flange_from_tcp).rotation * Vector3::x();
+        let push = -tool_x * clamp_n;
+        let p0 = self.load_points(c, q);
+        // mm per degree to m per rad.
+        let scale = 1e-3 / LOAD_STEP_DEG.to_radians();
+        for (j, o) in out.iter_mut().enumerate() {
+            let mut qh = *q;
+            qh[j] += LOAD_STEP_DEG;
+            let ph = self.load_points(c, &qh);
+            let mut gravity: f64 = masses
+                .iter()
+                .zip(ph.iter().zip(&p0))
+                .map(|(m, (a, b))| m * gravity_in_base.dot(&(a - b)) * scale)
+                .sum();
+            if j == 1 {
+                gravity *= 1.0 - c.counterbalance;
+            }
+            let clamp = push.dot(&(ph[4] - p0[4])) * scale;
+            let tau = if c.gravity { gravity } else { 0.0 }
+                + if c.clamp_force { clamp } else { 0.0 };
+            let k = c.stiffness_nm_per_rad[j];
+            if k.is_finite() && k > 0.0 && tau.is_finite() {
+                *o = (tau / k).to_degrees();
+            }
+        }
+        out
+    }
+
+    /// The approach directions after the joints went from `from` to `to`
+    /// (a joint that did not move keeps its side).
+    fn approach_after(approach: &[f64; 6], from: &[f64; 6], to: &[f64; 6]) -> [f64; 6] {
+        let mut out = *approach;
+        for ((o, a), b) in out.iter_mut().zip(from).zip(to) {
+            let d = b - a;
+            if d.abs() > 1e-9 {
+                *o = d.signum();
+            }
+        }
+        out
     }
 
     /// The true base frame in the world at the current E1.
@@ -402,7 +649,7 @@ impl SimRobot {
 
     /// The true flange pose in the world, without noise.
     pub fn flange_in_world_exact(&self) -> Isometry3<f64> {
-        self.world_from_base() * self.truth.forward(&self.joints_deg)
+        self.world_from_base() * self.truth.forward(&self.true_joints_deg(&self.joints_deg))
     }
 
     /// The true flange pose in the world as one reading finds it: the exact
@@ -502,6 +749,7 @@ impl SimRobot {
         self.check_joints(&joints_deg)?;
         let f = self.check_speed_factor()?;
         let t = self.joint_time(&joints_deg)? / f;
+        self.approach = Self::approach_after(&self.approach, &self.joints_deg, &joints_deg);
         self.joints_deg = joints_deg;
         Ok(t)
     }
@@ -591,6 +839,7 @@ impl SimRobot {
         };
         let joints = best.joints_deg;
         let t = self.joint_time(&joints)?.max(self.rail_time(e1)?) / f;
+        self.approach = Self::approach_after(&self.approach, &self.joints_deg, &joints);
         self.joints_deg = joints;
         self.e1_mm = e1;
         Ok(t)
@@ -641,6 +890,7 @@ impl SimRobot {
             .ceil()
             .clamp(1.0, LIN_MAX_STEPS as f64) as usize;
         let mut q = self.joints_deg;
+        let mut approach = self.approach;
         for k in 1..=steps {
             let s = k as f64 / steps as f64;
             let at = || format!("{:.0} % of the line", s * 100.0);
@@ -670,6 +920,7 @@ impl SimRobot {
                     at()
                 )));
             }
+            approach = Self::approach_after(&approach, &q, &next.joints_deg);
             q = next.joints_deg;
         }
         if let Some(c) = config
@@ -691,6 +942,7 @@ impl SimRobot {
         )?
         .max(self.rail_time(e1)?)
             / f;
+        self.approach = approach;
         self.joints_deg = q;
         self.e1_mm = e1;
         Ok(t)
@@ -743,19 +995,25 @@ impl SimRobot {
     }
 
     /// Absolute position accuracy of the robot arm (mm RMS): the RMS of
-    /// `|truth.forward(q) - nominal.forward(q)|` (flange positions in the
-    /// base frame) over `samples` joint configurations drawn uniformly within
-    /// the limits from `seed`. The rail's straightness is not included. 0 for
-    /// no samples.
+    /// `|truth.forward(q') - nominal.forward(q)|` (flange positions in the
+    /// base frame) over `samples` joint configurations `q` drawn uniformly
+    /// within the limits from `seed`, `q'` the true joints: with the
+    /// backlash of a random approach direction per joint and the deflection
+    /// under gravity (base Z up), without a clamp force. The rail's errors
+    /// are not included. 0 for no samples.
     pub fn absolute_accuracy_mm(&self, samples: usize, seed: u64) -> f64 {
         if samples == 0 {
             return 0.0;
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let gravity = Vector3::new(0.0, 0.0, -GRAVITY_M_S2);
         let mut sum = 0.0;
         for _ in 0..samples {
             let q = random_joints(&self.nominal, &mut rng);
-            let d = self.truth.forward(&q).translation.vector
+            let approach: [f64; 6] =
+                std::array::from_fn(|_| if rng.random::<bool>() { 1.0 } else { -1.0 });
+            let q_true = self.true_joints_with(&q, &approach, &gravity, 0.0);
+            let d = self.truth.forward(&q_true).translation.vector
                 - self.nominal.forward(&q).translation.vector;
             sum += d.norm_squared();
         }

@@ -341,7 +341,7 @@ mod no_panics {
 
         #[test]
         fn odd_error_models_never_panic(a in any_f64(), b in any_f64(), c in any_f64(), d in any_f64()) {
-            let e = ErrorModel { link_sigma_mm: a, joint_zero_sigma_deg: b, repeatability_sigma_mm: c, rail_straightness_mm: d };
+            let e = ErrorModel { link_sigma_mm: a, joint_zero_sigma_deg: b, repeatability_sigma_mm: c, rail_straightness_mm: d, ..ErrorModel::default() };
             let mut r = SimRobot::new(RobotModel::kr500_r2830().unwrap(), world_from_rail(), &e, 3);
             let _ = r.move_joints(WORK);
             let _ = r.move_e1(1000.0);
