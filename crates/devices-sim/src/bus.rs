@@ -607,6 +607,13 @@ impl SimBus {
         }
     }
 
+    /// The force robot `robot`'s pressure foot truly pushes with now (N,
+    /// without the measurement's noise; 0 when unclamped): what the twin's
+    /// robot and skin are loaded with.
+    pub fn foot_force_n(&self, robot: Robot) -> f64 {
+        self.foot.get(robot.index()).map_or(0.0, |f| f.force_n)
+    }
+
     /// Simulated time, s.
     pub fn time_s(&self) -> f64 {
         self.now_s

@@ -360,12 +360,14 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             s.push_responses(acks);
         });
         self.modelled_s += modelled;
+        self.world.elapsed(modelled);
         Ok(modelled)
     }
 
     /// A process step's modelled time: waited out at the pace, counted.
     async fn process_time(&mut self, modelled_s: f64) {
         self.modelled_s += modelled_s;
+        self.world.elapsed(modelled_s);
         self.pace.step(modelled_s).await;
     }
 
@@ -955,7 +957,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         }
         self.clamp(journal, hole, step, m, e1m).await?;
         self.drill(journal, hole, m).await?;
-        let score = self.world.score(m, hole)?;
+        let score = self.world.score(m, hole, &mut self.devices)?;
         self.insert(journal, hole).await?;
         self.rivet(journal, hole, m).await?;
         self.unclamp(journal, hole).await?;

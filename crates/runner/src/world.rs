@@ -28,15 +28,25 @@ pub trait World<B: Backend> {
     /// [`RunnerError::World`] when the world cannot follow.
     fn moved(&mut self, m: &Move, devices: &mut Devices<B>) -> Result<f64, RunnerError>;
 
+    /// The cell's modelled time went on by `modelled_s` (a set of moves or
+    /// a process step): the twin's clock. A real cell ignores it.
+    fn elapsed(&mut self, _modelled_s: f64) {}
+
     /// Called before the `n`-th hole of this run (fault injection in tests).
     fn before_hole(&mut self, _n: usize, _devices: &mut Devices<B>) {}
 
     /// Robot `k`'s tool against the truth at `hole` now, when the world
-    /// knows the truth.
+    /// knows the truth (with the devices as they are now: the twin reads
+    /// the feet's forces from them).
     ///
     /// # Errors
     /// [`RunnerError::World`] when the truth cannot be read.
-    fn score(&mut self, _k: usize, _hole: &Hole) -> Result<Option<Score>, RunnerError> {
+    fn score(
+        &mut self,
+        _k: usize,
+        _hole: &Hole,
+        _devices: &mut Devices<B>,
+    ) -> Result<Option<Score>, RunnerError> {
         Ok(None)
     }
 }

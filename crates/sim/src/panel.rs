@@ -17,10 +17,20 @@
 //! phi)`; the section spans `|phi| <= arc / 2`, `|y| <= length / 2`. The skin
 //! runs from the outer radius `R` inwards to `R - thickness`.
 //!
-//! It does not own CAD hole lists, stringers and frames, panel deformation
-//! under clamp load, or the collision check (only the conversion to
-//! [`kin::collision::CylinderPatch`]). The cut edges of the section are not
-//! surfaces here: a ray meets only the outer and inner skin.
+//! **The true skin** ([`SkinErrors`]) is not the nominal cylinder: it
+//! deviates along its normal by a smooth low-order shape error
+//! ([`ShapeError`]) and, while a pressure foot pushes on it, by a local
+//! deflection ([`SkinDeflection`], [`SimPanel::set_clamp`]). Both move the
+//! skin along the nominal normal by [`SimPanel::skin_offset_mm`] (outwards
+//! positive, the thickness unchanged); the rays ([`SimPanel::true_surface_hit`]),
+//! the true holes ([`SimPanel::hole_true_in_world`]) and so the lasers, the
+//! scanner and the scoring all see that one surface.
+//!
+//! It does not own CAD hole lists, stringers, the collision check (only the
+//! conversion to [`kin::collision::CylinderPatch`], on the nominal
+//! cylinder), or the skin's deflection between frames beyond the bay that
+//! is loaded. The cut edges of the section are not surfaces here: a ray
+//! meets only the outer and inner skin.
 
 use geom::{Point3, Vector3};
 use kin::collision::CylinderPatch;
@@ -188,6 +198,102 @@ impl PanelSpec {
     }
 }
 
+/// The true skin's smooth shape error: a random combination of the
+/// low-order modes `u, v, u v, 2u^2 - 1, 2v^2 - 1` (`u`, `v` the axial and
+/// arc positions scaled to -1..1 over the section) drawn from the seed and
+/// scaled so that its largest deviation over the section is `amplitude_mm`.
+///
+/// 0.4 mm: an assumption from sheet-metal profile tolerances (formed
+/// aircraft skins are held to a surface profile of about +/-0.3-0.5 mm
+/// against their nominal shape before assembly), the middle of that band.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ShapeError {
+    /// The largest deviation from the nominal cylinder along its normal (mm).
+    pub amplitude_mm: f64,
+}
+
+impl Default for ShapeError {
+    fn default() -> Self {
+        ShapeError { amplitude_mm: 0.4 }
+    }
+}
+
+/// The skin's local deflection under a pressure foot.
+///
+/// Model: the skin between the two fuselage frames either side of the
+/// clamp point is a beam clamped at both frames (the bay's span the frame
+/// pitch `s`), of the skin's thickness and a width of one frame pitch,
+/// under the net force the feet push it with along its normal (the
+/// master's and the slave's forces oppose; equal forces leave it in
+/// place). The deflection line is the clamped-clamped beam's under a point
+/// load (at the load `F a^3 b^3 / (3 E I s^3)`, `a`, `b` the distances to
+/// the frames); around the circumference it falls off as
+/// `cos^2(pi d / s)` to zero at half a pitch. Stringers are left out, so
+/// the skin is softer here than in a stiffened panel: an upper bound.
+///
+/// Figures: frame pitch 533.4 mm (21 in, the frame pitch of narrow-body
+/// fuselages); Young's modulus 71 GPa (2024-T3 aluminium, the usual skin
+/// alloy; material data sheets give 72-73 GPa, 71 GPa is the conservative
+/// design value).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SkinDeflection {
+    /// Distance between the frames that support the skin (mm).
+    pub frame_pitch_mm: f64,
+    /// Young's modulus of the skin (MPa).
+    pub modulus_mpa: f64,
+}
+
+impl Default for SkinDeflection {
+    fn default() -> Self {
+        SkinDeflection {
+            frame_pitch_mm: 533.4,
+            modulus_mpa: 71_000.0,
+        }
+    }
+}
+
+impl SkinDeflection {
+    /// The deflection (mm, along the push) at the load point of a net force
+    /// `force_n` at `a_mm` from one frame, for skin thickness `thickness_mm`.
+    pub fn at_load_mm(&self, force_n: f64, a_mm: f64, thickness_mm: f64) -> f64 {
+        let s = self.frame_pitch_mm;
+        let a = a_mm.clamp(0.0, s);
+        let b = s - a;
+        let ei = self.modulus_mpa * s * thickness_mm.powi(3) / 12.0;
+        force_n * a.powi(3) * b.powi(3) / (3.0 * ei * s.powi(3))
+    }
+}
+
+/// The true skin's errors; each is off when `None`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct SkinErrors {
+    /// The shape error.
+    pub shape: Option<ShapeError>,
+    /// The deflection under the pressure feet.
+    pub deflection: Option<SkinDeflection>,
+}
+
+impl SkinErrors {
+    /// Both, at their default figures.
+    pub fn realistic() -> SkinErrors {
+        SkinErrors {
+            shape: Some(ShapeError::default()),
+            deflection: Some(SkinDeflection::default()),
+        }
+    }
+}
+
+/// The net push of the pressure feet on the skin, panel coordinates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClampLoad {
+    /// Axial position of the clamp point (mm).
+    pub y_mm: f64,
+    /// Arc position of the clamp point (mm).
+    pub arc_mm: f64,
+    /// The net force along the inward normal (N; negative pushes outwards).
+    pub inward_force_n: f64,
+}
+
 /// A hole of the panel, in the panel frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Hole {
@@ -229,6 +335,12 @@ pub struct SimPanel {
     pub world_from_panel_true: Isometry3<f64>,
     /// Every hole, production holes first.
     pub holes: Vec<Hole>,
+    /// The true skin's errors.
+    pub skin: SkinErrors,
+    /// The shape error's mode coefficients, scaled to its amplitude.
+    shape_modes: [f64; 5],
+    /// The feet's push now.
+    clamp: Option<ClampLoad>,
 }
 
 impl SimPanel {
@@ -303,7 +415,120 @@ impl SimPanel {
             world_from_panel_nominal,
             world_from_panel_true: world_from_panel_nominal * error,
             holes,
+            skin: SkinErrors::default(),
+            shape_modes: [0.0; 5],
+            clamp: None,
         })
+    }
+
+    /// The panel with the true skin's errors `skin`, the shape's modes
+    /// drawn from `seed`.
+    ///
+    /// # Errors
+    /// [`SimError::InvalidSpec`] for a negative or non-finite amplitude,
+    /// frame pitch or modulus.
+    pub fn with_skin_errors(mut self, skin: SkinErrors, seed: u64) -> Result<SimPanel, SimError> {
+        let bad = |field: &str, v: f64| SimError::InvalidSpec {
+            field: format!("skin.{field}"),
+            problem: format!("{v} must be finite and not negative"),
+        };
+        let mut modes = [0.0; 5];
+        if let Some(shape) = skin.shape {
+            let a = shape.amplitude_mm;
+            if !(a.is_finite() && a >= 0.0) {
+                return Err(bad("amplitude_mm", a));
+            }
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5_4A9E);
+            for m in modes.iter_mut() {
+                *m = rng.sample(StandardNormal);
+            }
+            let mut peak: f64 = 0.0;
+            for i in 0..=20 {
+                for j in 0..=20 {
+                    let (u, v) = (i as f64 / 10.0 - 1.0, j as f64 / 10.0 - 1.0);
+                    peak = peak.max(shape_sum(&modes, u, v).abs());
+                }
+            }
+            let scale = if peak > 0.0 { a / peak } else { 0.0 };
+            for m in modes.iter_mut() {
+                *m *= scale;
+            }
+        }
+        if let Some(d) = skin.deflection {
+            for (field, v) in [
+                ("frame_pitch_mm", d.frame_pitch_mm),
+                ("modulus_mpa", d.modulus_mpa),
+            ] {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(bad(field, v));
+                }
+            }
+        }
+        self.skin = skin;
+        self.shape_modes = modes;
+        Ok(self)
+    }
+
+    /// The feet's net push on the skin now (`None`: nothing pushes).
+    pub fn set_clamp(&mut self, load: Option<ClampLoad>) {
+        self.clamp = load;
+    }
+
+    /// The feet's net push on the skin now.
+    pub fn clamp(&self) -> Option<ClampLoad> {
+        self.clamp
+    }
+
+    /// Axial and arc position (mm) of a point in the panel frame.
+    pub fn panel_coords(&self, point_in_panel: &Point3) -> (f64, f64) {
+        let r = self.spec.radius_mm;
+        (
+            point_in_panel.y,
+            r * point_in_panel.z.atan2(point_in_panel.x + r),
+        )
+    }
+
+    /// How far the true skin is from the nominal cylinder at axial position
+    /// `y_mm` and arc position `arc_mm`, along the outward normal (mm): the
+    /// shape error less the deflection under the feet's push.
+    pub fn skin_offset_mm(&self, y_mm: f64, arc_mm: f64) -> f64 {
+        let spec = &self.spec;
+        let shape = if self.skin.shape.is_some() {
+            let u = 2.0 * y_mm / spec.length_mm;
+            let v = 2.0 * arc_mm / (spec.radius_mm * spec.arc_deg.to_radians());
+            shape_sum(&self.shape_modes, u, v)
+        } else {
+            0.0
+        };
+        let deflection = match (self.skin.deflection, self.clamp) {
+            (Some(d), Some(c)) => deflection_at(&d, &c, spec.thickness_mm, y_mm, arc_mm),
+            _ => 0.0,
+        };
+        shape - deflection
+    }
+
+    /// The skin offset's slopes along the axis and around the arc (mm/mm).
+    fn skin_slopes(&self, y_mm: f64, arc_mm: f64) -> (f64, f64) {
+        let h = 0.5;
+        let dy = (self.skin_offset_mm(y_mm + h, arc_mm) - self.skin_offset_mm(y_mm - h, arc_mm))
+            / (2.0 * h);
+        let ds = (self.skin_offset_mm(y_mm, arc_mm + h) - self.skin_offset_mm(y_mm, arc_mm - h))
+            / (2.0 * h);
+        (dy, ds)
+    }
+
+    /// The true skin's point and outward normal, panel frame, at the
+    /// nominal outer-surface point `nominal` with outward normal `n0`.
+    fn true_skin_point(&self, nominal: &Point3, n0: &Unit<Vector3>) -> (Point3, Unit<Vector3>) {
+        let (y, arc) = self.panel_coords(nominal);
+        let off = self.skin_offset_mm(y, arc);
+        if off == 0.0 && self.skin.shape.is_none() && self.clamp.is_none() {
+            return (*nominal, *n0);
+        }
+        let (dy, ds) = self.skin_slopes(y, arc);
+        let around = Vector3::new(-n0.z, 0.0, n0.x);
+        let n = n0.into_inner() - Vector3::y() * dy - around * ds;
+        (nominal + n0.into_inner() * off, Unit::new_normalize(n))
     }
 
     /// The fixture error: `panel_nominal_from_panel_true`.
@@ -348,7 +573,9 @@ impl SimPanel {
     /// [`SimError::UnknownHole`].
     pub fn hole_true_in_world(&self, id: &str) -> Result<(Point3, Unit<Vector3>), SimError> {
         let h = self.hole(id)?;
-        Ok(place(&self.world_from_panel_true, h))
+        let (p, n) = self.true_skin_point(&h.position, &h.normal);
+        let w = &self.world_from_panel_true;
+        Ok((w * p, w * n))
     }
 
     /// Where the ray `origin_world + s direction_world` (`s >= 0`) first
@@ -376,6 +603,7 @@ impl SimPanel {
         surface_hit(
             &self.spec,
             &self.world_from_panel_true,
+            Some(self),
             origin_world,
             direction_world,
         )
@@ -391,6 +619,7 @@ impl SimPanel {
         surface_hit(
             &self.spec,
             &self.world_from_panel_nominal,
+            None,
             origin_world,
             direction_world,
         )
@@ -467,9 +696,15 @@ fn random_unit(rng: &mut ChaCha8Rng) -> Unit<Vector3> {
 /// reported as missing it.
 pub const MAX_RAY_ORIGIN_MM: f64 = 1e7;
 
+/// Iterations of the true skin's ray intersection (each moves the
+/// cylinder to the skin offset at the previous hit; the offset's slopes are
+/// below 1e-3, so three steps leave nanometres).
+const SKIN_ITERATIONS: usize = 3;
+
 fn surface_hit(
     spec: &PanelSpec,
     world_from_panel: &Isometry3<f64>,
+    skin: Option<&SimPanel>,
     origin_world: &Point3,
     direction_world: &Vector3,
 ) -> Option<SurfaceHit> {
@@ -484,6 +719,44 @@ fn surface_hit(
         return None;
     }
     let d = world_from_panel.inverse_transform_vector(&(direction_world / len));
+    let mut shift = 0.0;
+    let mut found = cylinder_hit(spec, &o, &d, shift)?;
+    if let Some(panel) = skin {
+        for _ in 0..SKIN_ITERATIONS {
+            let p = o + d * found.0;
+            let (y, arc) = panel.panel_coords(&p);
+            shift = panel.skin_offset_mm(y, arc);
+            found = cylinder_hit(spec, &o, &d, shift)?;
+        }
+    }
+    let (s, outer) = found;
+    let p = o + d * s;
+    let r_out = spec.radius_mm;
+    let (x, z) = (p.x + r_out, p.z);
+    let n0 = Vector3::new(x, 0.0, z).normalize();
+    let mut n = match skin {
+        Some(panel) => {
+            let (y, arc) = panel.panel_coords(&p);
+            let (dy, ds) = panel.skin_slopes(y, arc);
+            let around = Vector3::new(-n0.z, 0.0, n0.x);
+            (n0 - Vector3::y() * dy - around * ds).normalize()
+        }
+        None => n0,
+    };
+    if n.dot(&d) > 0.0 {
+        n = -n;
+    }
+    Some(SurfaceHit {
+        point: world_from_panel * p,
+        normal: Unit::new_normalize(world_from_panel * n),
+        distance_mm: s,
+        outer,
+    })
+}
+
+/// The first hit `(distance, outer)` of the ray `o + s d` (panel frame, `d`
+/// a unit vector) on the outer or inner skin moved `shift` mm outwards.
+fn cylinder_hit(spec: &PanelSpec, o: &Point3, d: &Vector3, shift: f64) -> Option<(f64, bool)> {
     let r_out = spec.radius_mm;
     let half_arc = spec.arc_deg.to_radians() / 2.0;
     let half_len = spec.length_mm / 2.0;
@@ -496,7 +769,10 @@ fn surface_hit(
     let bh = qx * d.x + qz * d.z;
     let rho = qx.hypot(qz);
     let mut best: Option<(f64, bool)> = None;
-    for (r, outer) in [(r_out, true), (r_out - spec.thickness_mm, false)] {
+    for (r, outer) in [
+        (r_out + shift, true),
+        (r_out - spec.thickness_mm + shift, false),
+    ] {
         let c = (rho - r) * (rho + r);
         let disc = bh * bh - a * c;
         if disc < 0.0 {
@@ -518,17 +794,35 @@ fn surface_hit(
             }
         }
     }
-    let (s, outer) = best?;
-    let p = o + d * s;
-    let (x, z) = (p.x + r_out, p.z);
-    let mut n = Vector3::new(x, 0.0, z).normalize();
-    if n.dot(&d) > 0.0 {
-        n = -n;
+    best
+}
+
+/// The shape error's mode sum at scaled positions `u`, `v`.
+fn shape_sum(modes: &[f64; 5], u: f64, v: f64) -> f64 {
+    let basis = [u, v, u * v, 2.0 * u * u - 1.0, 2.0 * v * v - 1.0];
+    modes.iter().zip(basis).map(|(m, b)| m * b).sum()
+}
+
+/// The skin's deflection along the inward normal (mm) at `(y, arc)` under
+/// `load` ([`SkinDeflection`]'s model). Frames stand at `(k + 1/2)` pitches
+/// from the panel's origin.
+fn deflection_at(d: &SkinDeflection, load: &ClampLoad, thickness: f64, y: f64, arc: f64) -> f64 {
+    let s = d.frame_pitch_mm;
+    let bay = (load.y_mm / s + 0.5).floor();
+    let lo = (bay - 0.5) * s;
+    let (x, a) = (y - lo, load.y_mm - lo);
+    let around = arc - load.arc_mm;
+    if !(0.0..=s).contains(&x) || around.abs() >= s / 2.0 {
+        return 0.0;
     }
-    Some(SurfaceHit {
-        point: world_from_panel * p,
-        normal: Unit::new_normalize(world_from_panel * n),
-        distance_mm: s,
-        outer,
-    })
+    let b = s - a;
+    let ei = d.modulus_mpa * s * thickness.powi(3) / 12.0;
+    let f = load.inward_force_n;
+    let w = if x <= a {
+        f * b * b * x * x * (3.0 * a * s - (3.0 * a + b) * x) / (6.0 * ei * s.powi(3))
+    } else {
+        let xr = s - x;
+        f * a * a * xr * xr * (3.0 * b * s - (3.0 * b + a) * xr) / (6.0 * ei * s.powi(3))
+    };
+    w * (std::f64::consts::PI * around / s).cos().powi(2)
 }

@@ -525,11 +525,10 @@ impl SimRobot {
     /// the lost motion on the side each joint last approached from, plus the
     /// joints' deflection under gravity and the current clamp force.
     pub fn true_joints_deg(&self, joints_deg: &[f64; 6]) -> [f64; 6] {
-        let g = self.world_from_base().rotation.inverse_transform_vector(&Vector3::new(
-            0.0,
-            0.0,
-            -GRAVITY_M_S2,
-        ));
+        let g = self
+            .world_from_base()
+            .rotation
+            .inverse_transform_vector(&Vector3::new(0.0, 0.0, -GRAVITY_M_S2));
         self.true_joints_with(joints_deg, &self.approach, &g, self.clamp_force_n)
     }
 
@@ -609,8 +608,8 @@ impl SimRobot {
                 gravity *= 1.0 - c.counterbalance;
             }
             let clamp = push.dot(&(ph[4] - p0[4])) * scale;
-            let tau = if c.gravity { gravity } else { 0.0 }
-                + if c.clamp_force { clamp } else { 0.0 };
+            let tau =
+                if c.gravity { gravity } else { 0.0 } + if c.clamp_force { clamp } else { 0.0 };
             let k = c.stiffness_nm_per_rad[j];
             if k.is_finite() && k > 0.0 && tau.is_finite() {
                 *o = (tau / k).to_degrees();

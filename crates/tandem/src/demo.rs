@@ -279,6 +279,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         crate::operator::watch_robots(&cell, &hub);
         // Losing robot 2: its robot-sim process dies (as a controller crash would).
         let mut children = children;
+        let twin_errors = twin.error_sources();
         let world = TwinWorld::new(
             twin,
             injections,
@@ -288,6 +289,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
                 }
             }),
         );
+        let accuracy = world.accuracy();
         let run = Runner::new(
             &cell,
             devices,
@@ -329,8 +331,9 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             );
             let _ = tokio::signal::ctrl_c().await;
         }
-        Ok::<_, Failure>(outcome)
+        Ok::<_, Failure>((outcome, twin_errors, accuracy.summary()))
     })?;
+    let (outcome, twin_errors, [abs1, abs2]) = outcome;
     let Outcome {
         results,
         references,
@@ -385,6 +388,11 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         "wall_s": wall.elapsed().as_secs_f64(),
         "controller_ms_per_hole": overhead_ms,
         "held": held,
+        "twin_errors": twin_errors,
+        "absolute_error_mm": {
+            "robot1": {"mean": abs1.mean, "max": abs1.max},
+            "robot2": {"mean": abs2.mean, "max": abs2.max},
+        },
     });
     calib::calfile::write_atomic(
         &out.join("report.json"),

@@ -6,7 +6,18 @@
 //! cell), holes are scored against the truth, and faults are injected before
 //! chosen holes for the tests of the fault reactions.
 //!
+//! The twin knows what the cell does to it through the same bus: the force
+//! each pressure foot pushes with is read from the simulated bus after
+//! every move and before every score and loads the twin's robot and skin
+//! ([`sim::twin::Twin::set_tool_load`]); the twin's clock is the cell's
+//! modelled time (each set of moves and each process step, through
+//! [`World::elapsed`]). Each mirrored move's absolute error (where the
+//! nominal model believes the flange is against where it truly is) is kept
+//! in an [`AccuracyLog`].
+//!
 //! Used by `tandem demo` and by the runner's in-process tests.
+
+use std::sync::{Arc, Mutex};
 
 use cell::hole::Hole;
 use devices::{Devices, Robot};
@@ -23,12 +34,59 @@ pub enum Injection {
     RobotLost,
 }
 
+/// The absolute error of every commanded move, per robot: the distance
+/// (mm) between the flange where the nominal model and straight rail put it
+/// and the true flange (without repeatability noise). A handle: clones share
+/// the log, so it can be read after the world has gone into the runner.
+#[derive(Debug, Clone, Default)]
+pub struct AccuracyLog(Arc<Mutex<[Vec<f64>; 2]>>);
+
+/// The mean and largest of a robot's absolute errors (mm) over its moves.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ErrorStats {
+    /// Mean (mm); 0 without moves.
+    pub mean: f64,
+    /// Largest (mm); 0 without moves.
+    pub max: f64,
+    /// Moves counted.
+    pub count: usize,
+}
+
+impl AccuracyLog {
+    fn push(&self, k: usize, error_mm: f64) {
+        if let Ok(mut log) = self.0.lock()
+            && let Some(v) = log.get_mut(k)
+        {
+            v.push(error_mm);
+        }
+    }
+
+    /// Robot 1's and robot 2's statistics.
+    pub fn summary(&self) -> [ErrorStats; 2] {
+        let Ok(log) = self.0.lock() else {
+            return [ErrorStats::default(); 2];
+        };
+        let stats = |v: &Vec<f64>| {
+            if v.is_empty() {
+                return ErrorStats::default();
+            }
+            ErrorStats {
+                mean: v.iter().sum::<f64>() / v.len() as f64,
+                max: v.iter().copied().fold(0.0, f64::max),
+                count: v.len(),
+            }
+        };
+        [stats(&log[0]), stats(&log[1])]
+    }
+}
+
 /// The twin as the runner's world.
 pub struct TwinWorld {
     /// The twin.
     pub twin: Twin,
     injections: Vec<(usize, Injection)>,
     robot_lost: Box<dyn FnMut() + Send>,
+    accuracy: AccuracyLog,
 }
 
 impl TwinWorld {
@@ -44,6 +102,21 @@ impl TwinWorld {
             twin,
             injections,
             robot_lost,
+            accuracy: AccuracyLog::default(),
+        }
+    }
+
+    /// The log of the mirrored moves' absolute errors (a shared handle).
+    pub fn accuracy(&self) -> AccuracyLog {
+        self.accuracy.clone()
+    }
+
+    /// Loads the twin with the force each pressure foot pushes with now,
+    /// as the simulated bus has it.
+    fn load_feet(&mut self, devices: &Devices<SimBus>) {
+        for (k, robot) in [Robot::One, Robot::Two].into_iter().enumerate() {
+            let force = devices.backend().foot_force_n(robot);
+            self.twin.set_tool_load(k, force);
         }
     }
 
@@ -71,8 +144,17 @@ impl World<SimBus> for TwinWorld {
             .twin
             .move_robot(m.k, &m.flange_in_world, m.e1_mm, linear, Some(m.config))
             .map_err(|e| RunnerError::World(format!("robot {} twin: {e}", m.k + 1)))?;
+        self.load_feet(devices);
+        let robot = &self.twin.robots[m.k];
+        let error = robot.nominal_flange_in_world().translation.vector
+            - robot.flange_in_world_exact().translation.vector;
+        self.accuracy.push(m.k, error.norm());
         self.feed(m.k, devices)?;
         Ok(t)
+    }
+
+    fn elapsed(&mut self, modelled_s: f64) {
+        self.twin.advance_clock(modelled_s);
     }
 
     fn before_hole(&mut self, n: usize, devices: &mut Devices<SimBus>) {
@@ -90,7 +172,13 @@ impl World<SimBus> for TwinWorld {
         }
     }
 
-    fn score(&mut self, k: usize, hole: &Hole) -> Result<Option<Score>, RunnerError> {
+    fn score(
+        &mut self,
+        k: usize,
+        hole: &Hole,
+        devices: &mut Devices<SimBus>,
+    ) -> Result<Option<Score>, RunnerError> {
+        self.load_feet(devices);
         let s = self
             .twin
             .score(k, hole)
