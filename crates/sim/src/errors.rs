@@ -7,8 +7,9 @@
 //! - [`Compliance`]: the joints deflect by `torque / stiffness` under the
 //!   arm's own weight, the end effector's and the pressure foot's clamp force
 //!   (static, links rigid, joint torques by virtual work);
-//! - [`Backlash`]: lost motion per axis, taken up on the side each joint last
-//!   approached from;
+//! - [`Backlash`]: lost motion per axis, taken up on the flank the joint's
+//!   load torque pushes it to, or behind the side an unloaded joint last
+//!   moved towards;
 //! - [`RailDrive`]: the rack and pinion of E1 (a cyclic error with the
 //!   pinion's circumference as its period, and a scale error);
 //! - [`Thermal`]: the rail's growth from its fixed point as the hall warms
@@ -74,7 +75,7 @@ pub struct Compliance {
 impl Default for Compliance {
     fn default() -> Self {
         Compliance {
-            stiffness_nm_per_rad: [5.0e6, 8.0e6, 5.0e6, 1.0e6, 1.0e6, 5.0e5],
+            stiffness_nm_per_rad: [7.0e6, 1.0e7, 7.0e6, 1.0e6, 1.0e6, 5.0e5],
             upper_arm_kg: 400.0,
             forearm_kg: 250.0,
             forearm_com_fraction: 0.35,
@@ -94,30 +95,48 @@ impl Default for Compliance {
 /// 1 arcmin for every axis: the lost-motion figure of RV-type cycloidal
 /// reducers (Nabtesco RV-N and RV-E data sheets: lost motion 1 arcmin or
 /// less), the class of gearbox in heavy robots' main axes; the wrist axes are
-/// assumed the same class. A joint sits half the band from its mid position,
-/// on the side it last moved towards; whether gravity keeps a joint on one
-/// flank regardless is not modelled (so this is the pessimistic case).
+/// assumed the same class. A joint whose static load torque (gravity and
+/// clamp force, from [`Compliance`]'s model) is above `preload_nm` rests on
+/// the flank that torque pushes it to, half the band from mid position in
+/// the torque's direction, whichever way it came; a joint below it lags half
+/// the band behind the side it last moved towards. 100 Nm is an assumption:
+/// the order of the output-side friction of a heavy robot's axis, which a
+/// smaller torque does not overcome.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Backlash {
     /// Lost motion of A1..A6 (arcmin).
     pub lost_motion_arcmin: [f64; 6],
+    /// The load torque above which a joint rests on the loaded flank (Nm).
+    pub preload_nm: f64,
 }
 
 impl Default for Backlash {
     fn default() -> Self {
         Backlash {
             lost_motion_arcmin: [1.0; 6],
+            preload_nm: 100.0,
         }
     }
 }
 
 impl Backlash {
     /// The offset of each joint (degrees) for approach directions `dir`
-    /// (+1, -1, or 0 for a joint that has not moved yet, at mid band).
-    pub fn offsets_deg(&self, dir: &[f64; 6]) -> [f64; 6] {
+    /// (+1, -1, or 0 for a joint that has not moved yet, at mid band) and
+    /// static load torques `torque_nm`.
+    pub fn offsets_deg(&self, dir: &[f64; 6], torque_nm: &[f64; 6]) -> [f64; 6] {
         let mut out = [0.0; 6];
-        for ((o, b), d) in out.iter_mut().zip(&self.lost_motion_arcmin).zip(dir) {
-            *o = d * b / 60.0 / 2.0;
+        for (((o, b), d), t) in out
+            .iter_mut()
+            .zip(&self.lost_motion_arcmin)
+            .zip(dir)
+            .zip(torque_nm)
+        {
+            let side = if t.abs() > self.preload_nm {
+                t.signum()
+            } else {
+                -d
+            };
+            *o = side * b / 60.0 / 2.0;
         }
         out
     }

@@ -155,14 +155,14 @@ pub const ORIENTATION_NOISE_RAD_PER_MM: f64 = 1.0e-3;
 /// guessed: with them the absolute position accuracy of the true robot
 /// against the nominal model, with its deflection under gravity and its
 /// backlash included, is 1-2 mm RMS over random in-limit joint
-/// configurations (the paper's figure for the KR 500; median 1.55 mm, 36 of
+/// configurations (the paper's figure for the KR 500; median 1.51 mm, 37 of
 /// 40 seeds within 1-2 mm), and the ISO 9283 repeatability
 /// `RP = mean(l) + 3 S_l` over 30 cycles is about 0.1 mm (`RP ~ 3.62 sigma`
 /// for an isotropic normal scatter of per-axis `sigma`). The deflection
-/// under gravity alone is 1.3 mm RMS (about 2 mm at the panel, mostly
-/// downwards) and the backlash 0.4 mm RMS, so the kinematic part was tuned
-/// down to `link_sigma_mm = 0.30` (0.58 before those sources were
-/// modelled) to keep the whole in the paper's band.
+/// under gravity and the backlash together are 1.4 mm RMS (about 1.5 mm at
+/// the panel, mostly downwards), so the kinematic part was tuned down to
+/// `link_sigma_mm = 0.20` (0.58 before those sources were modelled) to keep
+/// the whole in the paper's band.
 ///
 /// Each group of perturbations (the six lengths; the five zero offsets) is
 /// drawn as a vector of length `sigma * sqrt(n)` in a uniformly random
@@ -199,7 +199,7 @@ pub struct ErrorModel {
 impl Default for ErrorModel {
     fn default() -> Self {
         ErrorModel {
-            link_sigma_mm: 0.30,
+            link_sigma_mm: 0.20,
             joint_zero_sigma_deg: 0.01,
             repeatability_sigma_mm: 0.028,
             rail_straightness_mm: 0.5,
@@ -542,15 +542,24 @@ impl SimRobot {
         clamp_n: f64,
     ) -> [f64; 6] {
         let mut q = *joints_deg;
+        let torques = self
+            .errors
+            .compliance
+            .map(|c| self.load_torques_nm(&c, &q, gravity_in_base, clamp_n));
         if let Some(b) = &self.errors.backlash {
-            for (qi, o) in q.iter_mut().zip(b.offsets_deg(approach)) {
+            let zero = [0.0; 6];
+            for (qi, o) in q
+                .iter_mut()
+                .zip(b.offsets_deg(approach, torques.as_ref().unwrap_or(&zero)))
+            {
                 *qi += o;
             }
         }
-        if let Some(c) = &self.errors.compliance {
-            let d = self.deflection_deg(c, &q, gravity_in_base, clamp_n);
-            for (qi, o) in q.iter_mut().zip(d) {
-                *qi += o;
+        if let (Some(c), Some(tau)) = (&self.errors.compliance, torques) {
+            for ((qi, t), k) in q.iter_mut().zip(tau).zip(c.stiffness_nm_per_rad) {
+                if k.is_finite() && k > 0.0 && t.is_finite() {
+                    *qi += (t / k).to_degrees();
+                }
             }
         }
         q
@@ -574,11 +583,11 @@ impl SimRobot {
         ]
     }
 
-    /// Each joint's deflection (degrees) at joints `q`: its static load
-    /// torque by virtual work (`tau_j = sum F . dp/dq_j` over the masses'
-    /// weights and the clamp force at the tool centre point, A2's gravity
-    /// part less the counterbalance) over its stiffness.
-    fn deflection_deg(
+    /// Each joint's static load torque (Nm) at joints `q`, by virtual work
+    /// (`tau_j = sum F . dp/dq_j` over the masses' weights and the clamp
+    /// force at the tool centre point, A2's gravity part less the
+    /// counterbalance), as far as the compliance's switches apply them.
+    fn load_torques_nm(
         &self,
         c: &Compliance,
         q: &[f64; 6],
@@ -608,12 +617,7 @@ impl SimRobot {
                 gravity *= 1.0 - c.counterbalance;
             }
             let clamp = push.dot(&(ph[4] - p0[4])) * scale;
-            let tau =
-                if c.gravity { gravity } else { 0.0 } + if c.clamp_force { clamp } else { 0.0 };
-            let k = c.stiffness_nm_per_rad[j];
-            if k.is_finite() && k > 0.0 && tau.is_finite() {
-                *o = (tau / k).to_degrees();
-            }
+            *o = if c.gravity { gravity } else { 0.0 } + if c.clamp_force { clamp } else { 0.0 };
         }
         out
     }

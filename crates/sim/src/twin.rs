@@ -345,8 +345,9 @@ impl Twin {
                     .iter()
                     .enumerate()
                     .map(|(i, v)| q(&format!("A{} lost motion", i + 1), *v, "arcmin"))
+                    .chain([q("load torque holding a flank", backlash.preload_nm, "Nm")])
                     .collect(),
-                "RV-type reducer data sheets (lost motion 1 arcmin or less); wrist axes assumed the same class",
+                "RV-type reducer data sheets (lost motion 1 arcmin or less); wrist axes assumed the same class; the 100 Nm above which the load holds a joint on one flank is an assumption (output-side friction)",
             ),
             src(
                 "E1 rack and pinion",

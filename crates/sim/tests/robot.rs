@@ -138,12 +138,15 @@ fn a1_circle_axis_is_the_true_base_z() {
     let fit = geom::fit::fit_circle(&points).unwrap();
     let z = base * Vector3::z();
     let angle = fit.circle.normal.cross(&z).norm();
-    assert!(angle < 1e-9, "axis off by {angle} rad");
+    // Gravity pulls world-down on a base the rail tilts (by about 1e-4
+    // rad), so the arm's sag turns a little with A1: nanoradians, and
+    // hundredths of a micrometre off the axis.
+    assert!(angle < 1e-8, "axis off by {angle} rad");
     // The centre lies on the base's Z axis.
     let origin = Point3::from(base.translation.vector);
     let off = (fit.circle.centre - origin) - z * (fit.circle.centre - origin).dot(&z);
     assert!(
-        off.norm() < 1e-6,
+        off.norm() < 1e-4,
         "centre {} mm off the base Z axis",
         off.norm()
     );

@@ -75,8 +75,11 @@ fn calibration_on_the_twin_matches_truth_within_its_prediction() {
                 "seed {seed} robot {}: origin off by {dp} mm",
                 k + 1
             );
+            // The mounting-hole point at A1 = 0 sits where A1's gearbox
+            // left it: half its 1 arcmin lost motion (1.45e-4 rad) turns
+            // the constructed X axis.
             assert!(
-                dr < 1e-4,
+                dr < 2e-4,
                 "seed {seed} robot {}: rotation off by {dr} rad",
                 k + 1
             );
@@ -98,10 +101,13 @@ fn calibration_on_the_twin_matches_truth_within_its_prediction() {
         pred_far += s.pair.predicted_workspace_worst_mm.powi(2);
         assert!(s.pair.outliers.is_empty());
 
-        // Coincidence test: the corrected robots agree to a few tenths of a mm.
+        // Coincidence test: the corrected robots agree to about half a mm.
+        // (0.3 mm with kinematic errors only: the one correction move turns
+        // A1 back through its 1 arcmin lost motion, a few tenths of a mm at
+        // the flange, which a single correction cannot take out.)
         let v = s.validation.as_ref().unwrap();
         assert!(
-            v.mean_distance_mm < 0.3,
+            v.mean_distance_mm < 0.8,
             "seed {seed}: mean coincidence {}",
             v.mean_distance_mm
         );
