@@ -46,6 +46,12 @@ pub const GRAVITY_M_S2: f64 = 9.806_65;
 /// flange along its X. A2's hydropneumatic counterbalance (KR 500-class arms
 /// have one; its characteristic is not published) is assumed to carry 80 %
 /// of A2's gravity torque.
+///
+/// Clamp force: the skin pushes the tool centre point back along the tool
+/// axis with the clamp force, and friction across the axis holds the foot
+/// where it touched down, up to 0.3 times the clamp force (an assumption:
+/// dry friction of a polymer foot pad on aluminium is 0.2-0.4); a robot
+/// that gives sideways more than that holds lets the foot slide (skid).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Compliance {
     /// Joint stiffness of A1..A6 (Nm/rad).
@@ -66,6 +72,10 @@ pub struct Compliance {
     pub end_effector_com_mm: f64,
     /// The fraction of A2's gravity torque the counterbalance carries.
     pub counterbalance: f64,
+    /// Friction coefficient between the pressure foot and the skin: how
+    /// much sideways force (times the clamp force) holds the foot in place
+    /// while the robot gives under the clamp force.
+    pub foot_friction: f64,
     /// Whether the joints deflect under gravity.
     pub gravity: bool,
     /// Whether the joints deflect under the pressure foot's clamp force.
@@ -83,6 +93,7 @@ impl Default for Compliance {
             end_effector_kg: 250.0,
             end_effector_com_mm: 200.0,
             counterbalance: 0.8,
+            foot_friction: 0.3,
             gravity: true,
             clamp_force: true,
         }

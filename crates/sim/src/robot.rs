@@ -600,24 +600,33 @@ impl SimRobot {
         }
         let masses = [c.upper_arm_kg, c.forearm_kg, c.wrist_kg, c.end_effector_kg];
         let tool_x = (self.truth.forward(q) * self.flange_from_tcp).rotation * Vector3::x();
-        let push = -tool_x * clamp_n;
         let p0 = self.load_points(c, q);
         // mm per degree to m per rad.
         let scale = 1e-3 / LOAD_STEP_DEG.to_radians();
-        for (j, o) in out.iter_mut().enumerate() {
+        let mut gravity = [0.0; 6];
+        let mut tcp_per_rad = [Vector3::zeros(); 6];
+        for j in 0..6 {
             let mut qh = *q;
             qh[j] += LOAD_STEP_DEG;
             let ph = self.load_points(c, &qh);
-            let mut gravity: f64 = masses
+            gravity[j] = masses
                 .iter()
                 .zip(ph.iter().zip(&p0))
                 .map(|(m, (a, b))| m * gravity_in_base.dot(&(a - b)) * scale)
                 .sum();
             if j == 1 {
-                gravity *= 1.0 - c.counterbalance;
+                gravity[j] *= 1.0 - c.counterbalance;
             }
-            let clamp = push.dot(&(ph[4] - p0[4])) * scale;
-            *o = if c.gravity { gravity } else { 0.0 } + if c.clamp_force { clamp } else { 0.0 };
+            tcp_per_rad[j] = (ph[4] - p0[4]) * scale;
+        }
+        let contact = if c.clamp_force && clamp_n > 0.0 {
+            foot_contact_force(c, &tcp_per_rad, &tool_x, clamp_n)
+        } else {
+            Vector3::zeros()
+        };
+        for (j, o) in out.iter_mut().enumerate() {
+            let g = if c.gravity { gravity[j] } else { 0.0 };
+            *o = g + contact.dot(&tcp_per_rad[j]);
         }
         out
     }
@@ -1022,6 +1031,52 @@ impl SimRobot {
         }
         (sum / samples as f64).sqrt()
     }
+}
+
+/// The force the skin pushes the tool centre point with while the foot
+/// clamps with `clamp_n` (N, base frame): `clamp_n` back along the tool
+/// axis, and the friction across it that keeps the foot from sliding
+/// sideways as the robot gives under that push, up to the friction limit
+/// ([`Compliance::foot_friction`] times `clamp_n`; beyond it the foot slides
+/// and the friction stays at the limit, in the direction that would have
+/// held it). `tcp_per_rad` is the tool centre point's motion per radian of
+/// each joint (m), the robot's translational compliance there
+/// `sum_j dp_j dp_j^T / k_j`.
+fn foot_contact_force(
+    c: &Compliance,
+    tcp_per_rad: &[Vector3<f64>; 6],
+    tool_x: &Vector3<f64>,
+    clamp_n: f64,
+) -> Vector3<f64> {
+    let axial = -tool_x * clamp_n;
+    let mut compliance = nalgebra::Matrix3::zeros();
+    for (d, k) in tcp_per_rad.iter().zip(c.stiffness_nm_per_rad) {
+        if k.is_finite() && k > 0.0 {
+            compliance += d * d.transpose() / k;
+        }
+    }
+    // Two directions across the tool axis.
+    let helper = if tool_x.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let u = tool_x.cross(&helper).normalize();
+    let v = tool_x.cross(&u);
+    let across = nalgebra::Matrix3x2::from_columns(&[u, v]);
+    // Friction f = across * a with across^T C (axial + across a) = 0.
+    let a_matrix = across.transpose() * compliance * across;
+    let b = -(across.transpose() * compliance * axial);
+    let Some(a) = a_matrix.lu().solve(&b) else {
+        return axial;
+    };
+    let limit = c.foot_friction.max(0.0) * clamp_n;
+    let a = if a.norm() > limit && a.norm() > 0.0 {
+        a * (limit / a.norm())
+    } else {
+        a
+    };
+    axial + across * a
 }
 
 /// `N` perturbations, each of standard deviation `sigma`, with the vector's

@@ -334,8 +334,9 @@ impl Twin {
                     q("A1 stiffness", k[0], "Nm/rad"),
                     q("A2 stiffness", k[1], "Nm/rad"),
                     q("A3 stiffness", k[2], "Nm/rad"),
+                    q("foot friction coefficient", compliance.foot_friction, "1"),
                 ],
-                "the pressure foot's force as the simulated bus has it (the cell's clamp_force_n while clamped) along the tool axis, through the joint stiffness of the gravity entry",
+                "friction 0.3 assumed (dry polymer pad on aluminium, 0.2-0.4); the pressure foot's force as the simulated bus has it (the cell's clamp_force_n while clamped) along the tool axis, through the joint stiffness of the gravity entry",
             ),
             src(
                 "gearbox backlash (lost motion)",
