@@ -233,7 +233,7 @@ impl Thermal {
     /// The temperature rise (K) at `time_s` seconds into the run.
     pub fn rise_at_k(&self, time_s: f64) -> f64 {
         let ramp_s = self.ramp_h * 3600.0;
-        if !(time_s > 0.0) {
+        if time_s.is_nan() || time_s <= 0.0 {
             return 0.0;
         }
         if ramp_s > 0.0 {
