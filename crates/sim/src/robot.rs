@@ -159,8 +159,8 @@ pub const ORIENTATION_NOISE_RAD_PER_MM: f64 = 1.0e-3;
 /// 40 seeds within 1-2 mm), and the ISO 9283 repeatability
 /// `RP = mean(l) + 3 S_l` over 30 cycles is about 0.1 mm (`RP ~ 3.62 sigma`
 /// for an isotropic normal scatter of per-axis `sigma`). The deflection
-/// under gravity and the backlash together are 1.4 mm RMS (about 1.5 mm at
-/// the panel, mostly downwards), so the kinematic part was tuned down to
+/// under gravity and the backlash together are 1.4 mm RMS (the sag alone
+/// 1.5-1.7 mm over the reach, downwards), so the kinematic part was tuned down to
 /// `link_sigma_mm = 0.20` (0.58 before those sources were modelled) to keep
 /// the whole in the paper's band.
 ///
