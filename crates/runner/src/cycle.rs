@@ -478,12 +478,14 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             s.push_responses(acks);
         });
         self.modelled_s += modelled;
+        self.world.elapsed(modelled);
         Ok(modelled)
     }
 
     /// A process step's modelled time: waited out at the pace, counted.
     async fn process_time(&mut self, modelled_s: f64) {
         self.modelled_s += modelled_s;
+        self.world.elapsed(modelled_s);
         self.pace.step(modelled_s).await;
     }
 
@@ -942,7 +944,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         };
         let drilled = self.spindle_op(m, "drill", |s, img| s.start_drill(img, params))?;
         let corrected = self.tool(m)?.translation.vector;
-        let score = self.world.score(m, hole)?;
+        let score = self.world.score(m, hole, &mut self.devices)?;
         self.process_time(self.times.drill_countersink_s * 2.0 / 3.0)
             .await;
         self.finish(

@@ -458,7 +458,13 @@ fn accuracy(
                 .map_err(|e| Failure::other(format!("a temporary folder: {e}")))?;
             let spec = sim::twin::TwinSpec::new(seed);
             let outcome = runtime
-                .block_on(twin::trial::run_trial(&cfg, &spec, holes, identify, dir.path()))
+                .block_on(twin::trial::run_trial(
+                    &cfg,
+                    &spec,
+                    holes,
+                    identify,
+                    dir.path(),
+                ))
                 .map_err(|e| Failure::other(format!("seed {seed}, {name}: {e}")))?;
             if let Some(h) = &outcome.held {
                 held.push(json!({"seed": seed, "held": h}));
