@@ -577,14 +577,16 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                     })?
                     .e1_mm
             };
-            let m = self.plan_move(
-                k,
-                at,
-                e1,
-                MotionType::Ptp,
-                Some(near),
-                &format!("datum hole {}", h.id),
-            )?;
+            // The last motion before measuring is the holes' last motion
+            // before drilling: a linear advance along the tool axis, so each
+            // joint ends moving the same way and its gearbox's lost motion
+            // sits on the same flank at the datum hole as at the holes.
+            let what = format!("datum hole {}", h.id);
+            // As far back as the holes' own advance (the standoff).
+            let back = backed_off(&at, standoff);
+            let m = self.plan_move(k, back, e1, MotionType::Ptp, Some(near), &what)?;
+            self.move_robots(&[m]).await?;
+            let m = self.plan_move(k, at, e1, MotionType::Lin, Some(&m.joints_deg), &what)?;
             self.move_robots(&[m]).await?;
             let believed = self.tool(k)?;
             let d = self.read_lasers(k)?;
