@@ -84,6 +84,17 @@ pub enum GeomError {
         /// The inlier threshold used.
         threshold_mm: f64,
     },
+    /// A number outside the domain of a function (a probability outside
+    /// `(0, 1)`, zero degrees of freedom).
+    #[error("{what}: {value} is outside its domain ({expected})")]
+    OutOfDomain {
+        /// The argument.
+        what: &'static str,
+        /// Its value.
+        value: f64,
+        /// What it must be.
+        expected: &'static str,
+    },
     /// A KUKA Status or Turn with bits that are not carried.
     #[error(
         "Status {status} / Turn {turn}: Status has bits 0-2 (0..=7), Turn bits 0-5 for A1-A6 (0..=63)"

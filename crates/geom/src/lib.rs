@@ -29,6 +29,7 @@ mod error;
 pub mod fit;
 pub mod frame;
 pub mod register;
+pub mod stats;
 pub mod uncertainty;
 
 pub use error::GeomError;

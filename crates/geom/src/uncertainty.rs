@@ -14,10 +14,19 @@
 //! target frame, centred coordinates `q_i`) moves the estimate by a small
 //! translation `dt` (at the centroid) and rotation `dw`, found from
 //! `min sum w_i |dt + dw x q_i - e_i|^2`; a target `r` then moves by
-//! `dt + dw x (r - centroid)`. This module owns those predictions; it does not
+//! `dt + dw x (r - centroid)`.
+//!
+//! A registration between two frames that were themselves estimated (each
+//! robot's base frame built from tracker measurements, mapped through which
+//! the common points reach the fit) inherits their error: if frame `F` is off
+//! by a small motion `[dt; dw]` in its own coordinates, every point expressed
+//! through it moves rigidly with it, and so does the fitted transform.
+//! [`FrameUncertainty`] is that contribution at a target, [`ChainUncertainty`]
+//! the registration's and the frames' together (independent measurements, so
+//! their covariances add). This module owns those predictions; it does not
 //! know what noise an instrument has (the caller supplies covariances).
 
-use nalgebra::{Matrix3, Matrix6, Vector6};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Vector6};
 
 use crate::{GeomError, Point3, Vector3, check_finite};
 
@@ -128,19 +137,7 @@ impl RegistrationUncertainty {
     /// The squared error is a convex quadratic in the target, so its maximum
     /// over the box is at one of the eight corners.
     pub fn worst_in_box(&self, min: &Point3, max: &Point3) -> (Point3, f64) {
-        let mut worst = (*min, self.rms_at(min));
-        for corner in 1..8 {
-            let p = Point3::new(
-                if corner & 1 != 0 { max.x } else { min.x },
-                if corner & 2 != 0 { max.y } else { min.y },
-                if corner & 4 != 0 { max.z } else { min.z },
-            );
-            let e = self.rms_at(&p);
-            if e > worst.1 {
-                worst = (p, e);
-            }
-        }
-        worst
+        worst_corner(min, max, |p| self.rms_at(p))
     }
 
     /// Covariance of the transform's parameters `[t (mm); w (rad)]`, with the
@@ -157,13 +154,142 @@ impl RegistrationUncertainty {
     /// Standard deviations of the transform's parameters: `[tx, ty, tz]` in mm
     /// and `[wx, wy, wz]` in degrees.
     pub fn transform_sigmas(&self) -> ([f64; 3], [f64; 3]) {
-        let cov = self.transform_covariance();
-        let d: Vector6<f64> = cov.diagonal().map(|v| v.max(0.0).sqrt());
-        (
-            [d[0], d[1], d[2]],
-            [d[3].to_degrees(), d[4].to_degrees(), d[5].to_degrees()],
-        )
+        sigmas(&self.transform_covariance())
     }
+}
+
+/// The corner of an axis-aligned box where `rms` is largest, and its value.
+/// (Every predictor here has a squared error convex in the target, so the
+/// largest over the box is at a corner.)
+fn worst_corner(min: &Point3, max: &Point3, rms: impl Fn(&Point3) -> f64) -> (Point3, f64) {
+    let mut worst = (*min, rms(min));
+    for corner in 1..8 {
+        let p = Point3::new(
+            if corner & 1 != 0 { max.x } else { min.x },
+            if corner & 2 != 0 { max.y } else { min.y },
+            if corner & 4 != 0 { max.z } else { min.z },
+        );
+        let e = rms(&p);
+        if e > worst.1 {
+            worst = (p, e);
+        }
+    }
+    worst
+}
+
+/// The uncertainty of an estimated frame `F`, seen from frame `A`.
+///
+/// The estimate is the true frame moved by a small motion `[dt; dw]` (mm,
+/// rad) in `F`'s own coordinates, `f_est = f_true * exp([dt; dw])`, with
+/// covariance `covariance`; a point fixed in `F`, at `x` in `F`, then
+/// appears moved by `R (dt + dw x x)` in `A` (`R` the rotation of
+/// `a_from_f`). For a registration whose points reached it through `F`,
+/// that is the error the frame adds at a target (the sign does not matter
+/// to a covariance).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameUncertainty {
+    /// Maps `F` coordinates to `A` coordinates.
+    pub a_from_f: Isometry3<f64>,
+    /// Covariance of `[dt (mm); dw (rad)]`, in `F`'s coordinates.
+    pub covariance: Matrix6<f64>,
+}
+
+impl FrameUncertainty {
+    /// Covariance (mm^2, `A` axes) of the frame's error at `target_in_a`.
+    pub fn covariance_at(&self, target_in_a: &Point3) -> Matrix3<f64> {
+        let x = self.a_from_f.inverse() * target_in_a;
+        let mut j = nalgebra::Matrix3x6::zeros();
+        j.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&Matrix3::identity());
+        j.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&(-skew(&x.coords)));
+        let r = self.a_from_f.rotation.to_rotation_matrix().into_inner();
+        r * j * self.covariance * j.transpose() * r.transpose()
+    }
+
+    /// Predicted RMS error the frame adds at `target_in_a` (mm).
+    pub fn rms_at(&self, target_in_a: &Point3) -> f64 {
+        self.covariance_at(target_in_a).trace().max(0.0).sqrt()
+    }
+
+    /// Covariance of the error motion `[t (mm) at A's origin; w (rad)]` in
+    /// `A`'s axes (the adjoint of `a_from_f` applied to `covariance`).
+    pub fn covariance_in_a(&self) -> Matrix6<f64> {
+        let r = self.a_from_f.rotation.to_rotation_matrix().into_inner();
+        let t = self.a_from_f.translation.vector;
+        let mut ad = Matrix6::zeros();
+        ad.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+        ad.fixed_view_mut::<3, 3>(0, 3).copy_from(&(skew(&t) * r));
+        ad.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
+        ad * self.covariance * ad.transpose()
+    }
+}
+
+/// A registration's uncertainty together with that of the estimated frames
+/// its points came through (all independent), in the registration's target
+/// frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChainUncertainty {
+    /// The registration's own part (the common points' noise).
+    pub registration: RegistrationUncertainty,
+    /// The frames' parts (each `a_from_f` maps into the registration's target frame).
+    pub frames: Vec<FrameUncertainty>,
+}
+
+impl ChainUncertainty {
+    /// Covariance (mm^2) of where the chain puts a target at `target`.
+    pub fn covariance_at(&self, target: &Point3) -> Matrix3<f64> {
+        self.frames
+            .iter()
+            .fold(self.registration.covariance_at(target), |acc, f| {
+                acc + f.covariance_at(target)
+            })
+    }
+
+    /// Predicted RMS error at `target` (mm).
+    pub fn rms_at(&self, target: &Point3) -> f64 {
+        self.covariance_at(target).trace().max(0.0).sqrt()
+    }
+
+    /// Predicted RMS error at `target` of the frames alone (mm).
+    pub fn frames_rms_at(&self, target: &Point3) -> f64 {
+        self.frames
+            .iter()
+            .map(|f| f.covariance_at(target).trace().max(0.0))
+            .sum::<f64>()
+            .sqrt()
+    }
+
+    /// The largest predicted RMS error over an axis-aligned box, and where
+    /// (a corner: the squared error is a sum of convex quadratics).
+    pub fn worst_in_box(&self, min: &Point3, max: &Point3) -> (Point3, f64) {
+        worst_corner(min, max, |p| self.rms_at(p))
+    }
+
+    /// Covariance of the transform's parameters `[t (mm); w (rad)]` with the
+    /// translation at the target frame's origin, as
+    /// [`RegistrationUncertainty::transform_covariance`], frames included.
+    pub fn transform_covariance(&self) -> Matrix6<f64> {
+        self.frames
+            .iter()
+            .fold(self.registration.transform_covariance(), |acc, f| {
+                acc + f.covariance_in_a()
+            })
+    }
+
+    /// Standard deviations of the transform's parameters: `[tx, ty, tz]` in
+    /// mm and `[wx, wy, wz]` in degrees, frames included.
+    pub fn transform_sigmas(&self) -> ([f64; 3], [f64; 3]) {
+        sigmas(&self.transform_covariance())
+    }
+}
+
+fn sigmas(cov: &Matrix6<f64>) -> ([f64; 3], [f64; 3]) {
+    let d: Vector6<f64> = cov.diagonal().map(|v| v.max(0.0).sqrt());
+    (
+        [d[0], d[1], d[2]],
+        [d[3].to_degrees(), d[4].to_degrees(), d[5].to_degrees()],
+    )
 }
 
 /// Fitzpatrick's expected TRE at `target` for `fle_rms_mm`, the RMS (3D) fiducial

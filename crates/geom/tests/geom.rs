@@ -644,3 +644,98 @@ fn rotation_helpers_agree() {
     let [a, b, c] = abc_from_rotation(&r);
     assert!(a.abs() < 1e-12 && (b - 0.3f64.to_degrees()).abs() < 1e-12 && c.abs() < 1e-12);
 }
+
+// ---------------------------------------------------------------- stats
+
+#[test]
+fn normal_quantile_matches_the_table() {
+    use geom::stats::normal_quantile;
+    for (p, z) in [
+        (0.5, 0.0),
+        (0.95, 1.644_853_627),
+        (0.975, 1.959_963_985),
+        (0.99, 2.326_347_874),
+        (0.01, -2.326_347_874),
+        (0.001, -3.090_232_306),
+    ] {
+        let got = normal_quantile(p).unwrap();
+        assert!((got - z).abs() < 1e-8, "p {p}: {got} vs {z}");
+    }
+    for bad in [0.0, 1.0, -0.1, f64::NAN] {
+        assert!(matches!(
+            normal_quantile(bad),
+            Err(GeomError::OutOfDomain { .. })
+        ));
+    }
+}
+
+#[test]
+fn chi_squared_quantile_matches_the_table_within_wilson_hilferty() {
+    use geom::stats::chi_squared_quantile;
+    // Upper 95 % points of chi-squared (statistical tables), and the
+    // approximation's documented bound at each.
+    for (dof, exact, tolerance) in [
+        (1, 3.841, 0.025),
+        (3, 7.815, 0.006),
+        (6, 12.592, 0.003),
+        (10, 18.307, 0.001),
+        (20, 31.410, 0.001),
+        (30, 43.773, 0.001),
+        (100, 124.342, 0.001),
+    ] {
+        let got = chi_squared_quantile(0.95, dof).unwrap();
+        let rel = (got - exact).abs() / exact;
+        assert!(rel < tolerance, "dof {dof}: {got} vs {exact} ({rel})");
+    }
+    // 99 %, 30 degrees of freedom: 50.892.
+    let got = chi_squared_quantile(0.99, 30).unwrap();
+    assert!((got - 50.892).abs() / 50.892 < 0.001, "{got}");
+    assert!(matches!(
+        chi_squared_quantile(0.95, 0),
+        Err(GeomError::OutOfDomain { .. })
+    ));
+}
+
+// ---------------------------------------------------------------- chained uncertainty
+
+#[test]
+fn frame_uncertainty_is_the_displacement_of_a_small_frame_error() {
+    use geom::uncertainty::FrameUncertainty;
+    use nalgebra::{Matrix6, Vector6};
+    let a_from_f = Isometry3::new(
+        Vector3::new(3983.6, -11.2, 4.3),
+        Vector3::new(0.001, -0.002, 3.1),
+    );
+    // A rank-one covariance along one small motion: the predicted covariance
+    // at a target is the outer product of that motion's displacement there.
+    let motion = Vector6::new(0.05, -0.02, 0.03, 1e-5, -2e-5, 3e-5);
+    let cov: Matrix6<f64> = motion * motion.transpose();
+    let u = FrameUncertainty {
+        a_from_f,
+        covariance: cov,
+    };
+    let delta = Isometry3::new(
+        Vector3::new(motion[0], motion[1], motion[2]),
+        Vector3::new(motion[3], motion[4], motion[5]),
+    );
+    for target in [
+        Point3::new(0.0, 0.0, 0.0),
+        Point3::new(-1000.0, -15000.0, 0.0),
+        Point3::new(5000.0, 15000.0, 3000.0),
+    ] {
+        // The point fixed in F, seen through the moved frame.
+        let x = a_from_f.inverse() * target;
+        let moved = a_from_f * delta * x;
+        let d = moved - target;
+        let expected = d * d.transpose();
+        let got = u.covariance_at(&target);
+        assert!(
+            (got - expected).norm() < 1e-3 * expected.norm() + 1e-12,
+            "at {target}: {got} vs {expected}"
+        );
+    }
+    // The same motion seen as a motion of A (translation at A's origin).
+    let c = u.covariance_in_a();
+    let moved_origin = a_from_f * delta * (a_from_f.inverse() * Point3::origin());
+    assert!((c[(0, 0)].sqrt() - moved_origin.x.abs()).abs() < 1e-3 * moved_origin.coords.norm());
+}
