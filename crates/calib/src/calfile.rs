@@ -11,7 +11,7 @@
 use std::path::Path;
 
 use geom::frame::{from_row_major, to_row_major};
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Matrix6};
 use serde::{Deserialize, Serialize};
 
 use crate::CalibError;
@@ -80,6 +80,10 @@ pub struct PredictedError {
     pub centroid: f64,
     /// At the worst corner of the workspace box (mm).
     pub workspace_worst: f64,
+    /// The base frames' share of the two (mm RMS, centroid then worst
+    /// corner); absent in files written before the prediction included them.
+    #[serde(default)]
+    pub from_bases: Option<[f64; 2]>,
 }
 
 /// One robot's calibration.
@@ -95,9 +99,17 @@ pub struct RobotRecord {
     pub rail: Option<RailRecord>,
 }
 
+/// A 6x6 covariance of a small motion `[dt (mm); dw (deg)]`, row-major.
+pub type Covariance6Rows = [[f64; 6]; 6];
+
 /// Quality figures of a base-frame measurement.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BaseRecord {
+    /// First-order covariance of the frame's error motion `[dt (mm); dw
+    /// (deg)]` in base coordinates ([`crate::base::BaseReport::covariance`]
+    /// in mm and degrees); absent in files written before it existed.
+    #[serde(default)]
+    pub covariance: Option<Covariance6Rows>,
     /// Plane fit RMS (mm).
     pub plane_rms_mm: f64,
     /// Plane flatness, peak to valley (mm).
@@ -142,6 +154,55 @@ pub fn rows(iso: &Isometry3<f64>) -> Matrix4Rows {
         out[i / 4][i % 4] = *v;
     }
     out
+}
+
+/// A covariance of `[dt (mm); dw (rad)]` as rows in mm and degrees.
+pub fn covariance_mm_deg(c: &Matrix6<f64>) -> Covariance6Rows {
+    let scale = |k: usize| if k < 3 { 1.0 } else { 1f64.to_degrees() };
+    let mut out = [[0.0; 6]; 6];
+    for (i, row) in out.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = c[(i, j)] * scale(i) * scale(j);
+        }
+    }
+    out
+}
+
+/// Rows in mm and degrees back to a covariance of `[dt (mm); dw (rad)]`.
+pub fn covariance_from_mm_deg(rows: &Covariance6Rows) -> Matrix6<f64> {
+    let scale = |k: usize| if k < 3 { 1.0 } else { 1f64.to_radians() };
+    Matrix6::from_fn(|i, j| rows[i][j] * scale(i) * scale(j))
+}
+
+/// Checks a stored covariance: finite, symmetric, non-negative variances.
+fn check_covariance(c: &Covariance6Rows) -> Result<(), String> {
+    for i in 0..6 {
+        if !(c[i][i].is_finite() && c[i][i] >= 0.0) {
+            return Err(format!(
+                "variance {i} is {}, not a non-negative number",
+                c[i][i]
+            ));
+        }
+        for j in 0..6 {
+            let (a, b) = (c[i][j], c[j][i]);
+            if !a.is_finite() || (a - b).abs() > 1e-9 * (c[i][i] * c[j][j]).sqrt().max(1e-30) {
+                return Err(format!(
+                    "element ({i}, {j}) is {a} and ({j}, {i}) is {b}: not symmetric"
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+impl RobotRecord {
+    /// The base frame's covariance of `[dt (mm); dw (rad)]`, when stored.
+    pub fn base_covariance(&self) -> Option<Matrix6<f64>> {
+        self.base
+            .as_ref()
+            .and_then(|b| b.covariance.as_ref())
+            .map(covariance_from_mm_deg)
+    }
 }
 
 /// A transform from 4x4 rows, checked to be rigid.
@@ -197,6 +258,10 @@ impl CalibrationFile {
             ids.push(r.id);
             if let Some(m) = &r.tracker_from_base {
                 from_rows(m).map_err(|e| bad(format!("robot {}: tracker_from_base: {e}", r.id)))?;
+            }
+            if let Some(c) = r.base.as_ref().and_then(|b| b.covariance.as_ref()) {
+                check_covariance(c)
+                    .map_err(|e| bad(format!("robot {}: base.covariance: {e}", r.id)))?;
             }
             if let Some(rail) = &r.rail {
                 for (what, v) in [

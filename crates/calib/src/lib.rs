@@ -8,6 +8,8 @@
 //! - [`validate`]: the coincidence test and ISO 9283 figures;
 //! - [`session`]: all of these from one folder of tracker files;
 //! - [`calfile`]: the versioned calibration file the cell reads;
+//! - [`noise`]: the chi-squared test that picks the instrument's or the
+//!   residuals' noise for a prediction;
 //! - [`tracker`]: the tracker point-file reader; [`report`]: text and JSON.
 //!
 //! The crate reads tracker and calibration files and writes calibration files;
@@ -32,6 +34,7 @@ mod error;
 pub mod instrument;
 pub mod matching;
 pub mod montecarlo;
+pub mod noise;
 pub mod pair;
 pub mod rail;
 pub mod report;

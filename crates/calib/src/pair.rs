@@ -2,26 +2,34 @@
 //! measured in both (`base1_from_base2`), with residuals, a robust mode, the
 //! predicted error across the cell and warnings that say what to measure.
 //!
-//! The predicted error is first-order propagation of the point noise
-//! ([`geom::uncertainty`]). It uses the instrument's stated noise, unless the
-//! residuals show the points are noisier than that (then the residual-based
-//! figure, with a warning): a prediction should never look better than the data.
+//! The predicted error is first-order propagation ([`geom::uncertainty`]) of
+//! two independent sources: the common points' noise through the fit, and,
+//! when the points reached the fit through estimated base frames (the
+//! paper's chain: tracker frame, then `calib base`'s frame), each base
+//! frame's covariance ([`crate::base::BaseReport::covariance`]), which moves
+//! every point of its set rigidly and so the fitted transform with it. The
+//! points' noise is the instrument's stated figure unless a chi-squared test
+//! ([`crate::noise`]) says the residuals exceed it (then the residuals', with
+//! a warning): a prediction should never look better than the data.
 //! This module owns the workflow; it reads no files.
 
 use geom::diagnose::diagnose;
 use geom::register::{self, RobustOptions};
-use geom::uncertainty::{RegistrationUncertainty, fle_from_residuals};
+use geom::uncertainty::{ChainUncertainty, FrameUncertainty, RegistrationUncertainty};
 use geom::{Point3, Vector3};
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Matrix6};
 
 use crate::CalibError;
 use crate::matching::match_by_name;
+use crate::noise::NoiseTest;
 use crate::tracker::TrackerPoint;
 
 /// The share of the part accuracy budget usually given to automation (mm).
 pub const ACCURACY_BUDGET_MM: f64 = 0.25;
-/// Residuals this many times what the instrument explains trigger a warning.
-pub const NOISE_RATIO_WARNING: f64 = 2.0;
+/// Rail travel of the twin cell's robots, KR 500 on a 30 m seventh axis (mm).
+pub const CELL_RAIL_TRAVEL_MM: (f64, f64) = (0.0, 30_000.0);
+/// Rail position of the twin cell's calibration station: mid-rail (mm).
+pub const CELL_STATION_E1_MM: f64 = 15_000.0;
 
 /// An axis-aligned box in BASE1 (mm) over which the worst predicted error is reported.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,15 +40,26 @@ pub struct Workspace {
     pub max: Point3,
 }
 
-impl Default for Workspace {
-    /// The 30 m rail cell seen from BASE1: the other robot about 4 m away along
-    /// X (as in the paper's cell), the rail along +Y from the calibration
-    /// station to its far end 30 m away, the working height 0-3 m.
-    fn default() -> Self {
+impl Workspace {
+    /// The cell's rails seen from BASE1 at the calibration station: along
+    /// BASE1's Y (the rail's direction, as in the twin cell) from the rail's
+    /// start to its end measured from the station, both ways; across, X from
+    /// -1 m to 5 m (the other robot about 4 m away, as in the paper's cell);
+    /// the working height 0-3 m.
+    pub fn along_rail(travel_mm: (f64, f64), station_e1_mm: f64) -> Workspace {
         Workspace {
-            min: Point3::new(-1000.0, -1000.0, 0.0),
-            max: Point3::new(5000.0, 30000.0, 3000.0),
+            min: Point3::new(-1000.0, travel_mm.0 - station_e1_mm, 0.0),
+            max: Point3::new(5000.0, travel_mm.1 - station_e1_mm, 3000.0),
         }
+    }
+}
+
+impl Default for Workspace {
+    /// The twin cell's 30 m rails seen from its calibration station at
+    /// mid-rail: [`Workspace::along_rail`] of [`CELL_RAIL_TRAVEL_MM`] and
+    /// [`CELL_STATION_E1_MM`], Y from -15 m to +15 m.
+    fn default() -> Self {
+        Workspace::along_rail(CELL_RAIL_TRAVEL_MM, CELL_STATION_E1_MM)
     }
 }
 
@@ -53,6 +72,12 @@ pub struct PairOptions {
     pub point_sigma_mm: f64,
     /// Where to report the worst predicted error.
     pub workspace: Workspace,
+    /// Covariance of `[dt (mm); dw (rad)]` of the estimated BASE1 and BASE2
+    /// frames the points were expressed through
+    /// ([`crate::base::BaseReport::covariance`]); `None` for points given in
+    /// a base frame directly, whose frame's error the prediction then
+    /// cannot include.
+    pub base_covariances: [Option<Matrix6<f64>>; 2],
 }
 
 impl Default for PairOptions {
@@ -62,6 +87,7 @@ impl Default for PairOptions {
             point_sigma_mm: crate::instrument::TrackerModel::at500()
                 .isotropic_sigma_mm(crate::instrument::DEFAULT_RANGE_M),
             workspace: Workspace::default(),
+            base_covariances: [None, None],
         }
     }
 }
@@ -94,12 +120,21 @@ pub struct PairReport {
     pub sigma_used_mm: f64,
     /// Per-axis point noise the instrument's specification gives (mm).
     pub sigma_instrument_mm: f64,
-    /// Per-axis point noise the residuals imply, when there are more than 3 points (mm).
+    /// Per-axis point noise the residuals imply (mm).
     pub sigma_from_residuals_mm: Option<f64>,
-    /// Predicted RMS error at the common points' centroid (mm).
+    /// The chi-squared test that chose `sigma_used_mm` (`None` with no
+    /// residual degrees of freedom).
+    pub noise_test: Option<NoiseTest>,
+    /// Predicted RMS error at the common points' centroid (mm): the points'
+    /// noise and the base frames' together.
     pub predicted_centroid_mm: f64,
-    /// Predicted RMS error at the worst corner of the workspace (mm).
+    /// Predicted RMS error at the worst corner of the workspace (mm), likewise.
     pub predicted_workspace_worst_mm: f64,
+    /// The base frames' share of the prediction at the centroid and at the
+    /// worst corner (mm RMS; the points' share is the rest in quadrature).
+    pub predicted_from_bases_mm: [f64; 2],
+    /// Which base frames' covariances are in the prediction (BASE1, BASE2).
+    pub bases_included: [bool; 2],
     /// That corner, in BASE1.
     pub workspace_worst_corner: Point3,
     /// The workspace box.
@@ -205,26 +240,52 @@ pub fn calibrate_pair(
         }
     }
 
-    // Noise the residuals imply (3D FLE of the combined error -> per axis, per file).
-    // Three points leave only 3 degrees of freedom: still an estimate, a rough one.
-    let sigma_from_residuals_mm =
-        fle_from_residuals(&kept).map(|fle| fle / 3f64.sqrt() / std::f64::consts::SQRT_2);
+    // Noise the residuals imply: both files carry it, so each residual
+    // component has variance 2 sigma^2; 3n - 6 degrees of freedom.
+    let sum_sq: f64 = kept.iter().map(|r| r * r).sum();
+    let noise_test = NoiseTest::new(
+        sum_sq / 2.0,
+        (3 * kept_points.len()).saturating_sub(6),
+        sigma,
+    );
+    let sigma_from_residuals_mm = noise_test.map(|t| t.from_residuals_mm);
     let mut sigma_used_mm = sigma;
-    if let Some(s) = sigma_from_residuals_mm
-        && s > NOISE_RATIO_WARNING * sigma
+    if let Some(t) = noise_test
+        && t.exceeds()
     {
+        let s = t.from_residuals_mm;
         warnings.push(format!(
-            "the residuals imply {s:.4} mm of noise per axis on each point, {:.1} times the \
-                 {sigma:.4} mm the instrument explains: the points were not the same physical \
-                 points to tracker accuracy (robot-positioned, or a target moved), or the stated \
-                 noise is too low; predictions below use {s:.4} mm",
-            s / sigma
+            "the residuals imply {s:.4} mm of noise per axis on each point, {:.2} times the \
+             {sigma:.4} mm the instrument explains (chi-squared {:.1} on {} degrees of freedom, \
+             over its 95 % quantile {:.1}): the points were not the same physical points to \
+             tracker accuracy (robot-positioned, or a target moved), or the stated noise is too \
+             low; predictions below use {s:.4} mm",
+            s / sigma,
+            t.chi_squared,
+            t.dof,
+            t.quantile
         ));
         sigma_used_mm = s;
     }
-    let uncertainty =
+    let registration =
         RegistrationUncertainty::isotropic(&kept_points, sigma_used_mm * std::f64::consts::SQRT_2)
             .map_err(|e| CalibError::geometry(&files, e))?;
+    // BASE1's error moves BASE1's points (a = f = BASE1); BASE2's moves
+    // BASE2's, seen in BASE1 through the fitted transform.
+    let [c1, c2] = options.base_covariances;
+    let frames: Vec<FrameUncertainty> = [(c1, Isometry3::identity()), (c2, transform)]
+        .into_iter()
+        .filter_map(|(c, a_from_f)| {
+            c.map(|covariance| FrameUncertainty {
+                a_from_f,
+                covariance,
+            })
+        })
+        .collect();
+    let uncertainty = ChainUncertainty {
+        registration,
+        frames,
+    };
     let centroid = geom::Point3::from(
         kept_points
             .iter()
@@ -234,13 +295,18 @@ pub fn calibrate_pair(
     let predicted_centroid_mm = uncertainty.rms_at(&centroid);
     let (workspace_worst_corner, predicted_workspace_worst_mm) =
         uncertainty.worst_in_box(&options.workspace.min, &options.workspace.max);
+    let predicted_from_bases_mm = [
+        uncertainty.frames_rms_at(&centroid),
+        uncertainty.frames_rms_at(&workspace_worst_corner),
+    ];
     if predicted_workspace_worst_mm > ACCURACY_BUDGET_MM {
         let c = workspace_worst_corner;
         warnings.push(format!(
             "predicted error at the far corner of the workspace ({:.0}, {:.0}, {:.0}) is \
              {predicted_workspace_worst_mm:.3} mm, over the {ACCURACY_BUDGET_MM} mm accuracy \
-             budget: add common points that span the rail (both ends) and the working height",
-            c.x, c.y, c.z
+             budget ({:.3} mm of it from the base frames): add common points that span the rail \
+             (both ends) and the working height, and measure the base frames over a wider A1 arc",
+            c.x, c.y, c.z, predicted_from_bases_mm[1]
         ));
     }
     let (translation_sigma_mm, rotation_sigma_deg) = uncertainty.transform_sigmas();
@@ -252,8 +318,11 @@ pub fn calibrate_pair(
         sigma_used_mm,
         sigma_instrument_mm: sigma,
         sigma_from_residuals_mm,
+        noise_test,
         predicted_centroid_mm,
         predicted_workspace_worst_mm,
+        predicted_from_bases_mm,
+        bases_included: [c1.is_some(), c2.is_some()],
         workspace_worst_corner,
         workspace: options.workspace,
         translation_sigma_mm,

@@ -12,6 +12,7 @@ use serde_json::{Value, json};
 
 use crate::base::BaseReport;
 use crate::calfile::rows;
+use crate::noise::NoiseTest;
 use crate::pair::PairReport;
 use crate::rail::RailReport;
 use crate::validate::ValidateReport;
@@ -47,6 +48,28 @@ fn kuka_text(out: &mut String, iso: &Isometry3<f64>) {
     );
 }
 
+fn noise_json(t: &NoiseTest) -> Value {
+    json!({
+        "instrument_mm": t.instrument_mm,
+        "from_residuals_mm": t.from_residuals_mm,
+        "used_mm": t.used_mm(),
+        "chi_squared": t.chi_squared,
+        "dof": t.dof,
+        "quantile_95": t.quantile,
+        "residuals_exceed_instrument": t.exceeds(),
+    })
+}
+
+/// One-sigma figures of a 6x6 `[dt (mm); dw (rad)]` covariance: translation
+/// in mm and rotation in degrees, per axis.
+fn motion_sigmas(c: &nalgebra::Matrix6<f64>) -> ([f64; 3], [f64; 3]) {
+    let d = |k: usize| c[(k, k)].max(0.0).sqrt();
+    (
+        [d(0), d(1), d(2)],
+        [d(3).to_degrees(), d(4).to_degrees(), d(5).to_degrees()],
+    )
+}
+
 fn warnings_text(out: &mut String, warnings: &[String]) {
     if warnings.is_empty() {
         let _ = writeln!(out, "Warnings: none");
@@ -75,6 +98,8 @@ pub fn pair_json(r: &PairReport) -> Value {
             "centroid": r.predicted_centroid_mm,
             "workspace_worst": r.predicted_workspace_worst_mm,
             "workspace_worst_corner": [r.workspace_worst_corner.x, r.workspace_worst_corner.y, r.workspace_worst_corner.z],
+            "from_bases": r.predicted_from_bases_mm,
+            "bases_included": r.bases_included,
         },
         "workspace": {
             "min": [r.workspace.min.x, r.workspace.min.y, r.workspace.min.z],
@@ -84,6 +109,8 @@ pub fn pair_json(r: &PairReport) -> Value {
             "used": r.sigma_used_mm,
             "instrument": r.sigma_instrument_mm,
             "from_residuals": r.sigma_from_residuals_mm,
+            "test": r.noise_test.as_ref().map(noise_json),
+            "why": r.noise_test.as_ref().map(|t| t.explain()),
         },
         "transform_sigma": {
             "translation_mm": r.translation_sigma_mm,
@@ -130,19 +157,29 @@ pub fn pair_text(r: &PairReport) -> String {
     let _ = writeln!(o, "  RMS {:.4} mm, max {:.4} mm", r.rms_mm, r.max_mm);
     let _ = writeln!(
         o,
-        "\nPredicted error (RMS, point noise {:.4} mm per axis per file):",
-        r.sigma_used_mm
+        "\nPredicted error (RMS, point noise {:.4} mm per axis per file{}):",
+        r.sigma_used_mm,
+        match r.bases_included {
+            [true, true] => ", and both base frames' covariances",
+            [true, false] => ", and BASE1's covariance (BASE2's points were given in BASE2)",
+            [false, true] => ", and BASE2's covariance (BASE1's points were given in BASE1)",
+            [false, false] =>
+                "; the points were given in the base frames, whose error is not included",
+        }
     );
+    if let Some(t) = &r.noise_test {
+        let _ = writeln!(o, "  point noise used: {}", t.explain());
+    }
     let _ = writeln!(
         o,
-        "  at the points' centroid:        {:.4} mm",
-        r.predicted_centroid_mm
+        "  at the points' centroid:        {:.4} mm  ({:.4} mm of it from the base frames)",
+        r.predicted_centroid_mm, r.predicted_from_bases_mm[0]
     );
     let c = r.workspace_worst_corner;
     let _ = writeln!(
         o,
-        "  at the worst workspace corner:  {:.4} mm  (at {:.0}, {:.0}, {:.0} in BASE1)",
-        r.predicted_workspace_worst_mm, c.x, c.y, c.z
+        "  at the worst workspace corner:  {:.4} mm  ({:.4} mm of it from the base frames; at {:.0}, {:.0}, {:.0} in BASE1)",
+        r.predicted_workspace_worst_mm, r.predicted_from_bases_mm[1], c.x, c.y, c.z
     );
     let t = r.translation_sigma_mm;
     let w = r.rotation_sigma_deg;
@@ -175,6 +212,16 @@ pub fn base_json(r: &BaseReport) -> Value {
         "circle_height_mm": r.circle_height_mm,
         "x_points": r.x_points,
         "x_point_spread_mm": r.x_point_spread_mm,
+        "sigma": {
+            "translation_mm": motion_sigmas(&r.covariance).0,
+            "rotation_deg": motion_sigmas(&r.covariance).1,
+        },
+        "covariance": crate::calfile::covariance_mm_deg(&r.covariance),
+        "noise": {
+            "plane": r.noise.plane.as_ref().map(noise_json),
+            "circle": r.noise.circle.as_ref().map(noise_json),
+            "x_point": r.noise.x_point.as_ref().map(noise_json),
+        },
         "warnings": r.warnings,
     })
 }
@@ -208,6 +255,29 @@ pub fn base_text(r: &BaseReport) -> String {
         "X point:     {} measurement(s), spread {:.4} mm",
         r.x_points, r.x_point_spread_mm
     );
+    let (t, w) = motion_sigmas(&r.covariance);
+    let _ = writeln!(
+        o,
+        "Frame 1-sigma (base axes): origin {:.4} {:.4} {:.4} mm, rotation {:.6} {:.6} {:.6} deg",
+        t[0], t[1], t[2], w[0], w[1], w[2]
+    );
+    for (what, test) in [
+        ("plane", &r.noise.plane),
+        ("circle", &r.noise.circle),
+        ("X point", &r.noise.x_point),
+    ] {
+        match test {
+            Some(t) => {
+                let _ = writeln!(o, "  {what} noise used: {}", t.explain());
+            }
+            None => {
+                let _ = writeln!(
+                    o,
+                    "  {what} noise used: the instrument's (no residual degrees of freedom)"
+                );
+            }
+        }
+    }
     warnings_text(&mut o, &r.warnings);
     o
 }

@@ -5,8 +5,18 @@
 //! |---|---|---|
 //! | `robotN_plane.csv`, `robotN_circle.csv`, `robotN_xpoint.csv` | base-frame measurement of robot N (tracker frame) | all three or none, per robot |
 //! | `robotN_rail.csv` | one target at several rail positions (tracker frame, same station as robot N's base) | optional |
-//! | `base1.csv`, `base2.csv` | common points in BASE1 and BASE2 | yes |
-//! | `validate_base1.csv`, `validate_base2.csv` | coincidence test (both robots at the same points) | optional, both or neither |
+//! | `common1.csv`, `common2.csv` | common points in tracker 1's and tracker 2's frames (each side's own station) | per robot, this or `baseN.csv` |
+//! | `base1.csv`, `base2.csv` | common points already in BASE1 and BASE2 | per robot, this or `commonN.csv` |
+//! | `validate1.csv`, `validate2.csv` | coincidence test (both robots at the same points), in each tracker's frame | optional; per robot this or `validate_baseN.csv` |
+//! | `validate_base1.csv`, `validate_base2.csv` | the same, already in BASE1 and BASE2 | optional |
+//!
+//! Points in a tracker's frame are mapped into the robot's base through the
+//! base frame this session estimates from that robot's plane, circle and
+//! mounting-hole files (the source paper's chain: so robot N's files must be
+//! there), and the pair's predicted error then includes that base frame's
+//! covariance. Points already in a base frame carry whatever base frame they
+//! were expressed through; its error is not in the prediction, and the report
+//! says so.
 //!
 //! This module owns finding the files and assembling the calibration file; the
 //! computations are the workflow modules'.
@@ -17,7 +27,7 @@ use crate::CalibError;
 use crate::base::{BaseInput, BaseReport, calibrate_base};
 use crate::calfile::{
     BaseRecord, CalibrationFile, FORMAT, InstrumentRecord, PairRecord, PredictedError, RailRecord,
-    RobotRecord, VERSION, rows,
+    RobotRecord, VERSION, covariance_mm_deg, rows,
 };
 use crate::pair::{PairOptions, PairReport, calibrate_pair};
 use crate::rail::{RailReport, calibrate_rail};
@@ -45,6 +55,84 @@ fn read(path: &Path) -> Result<(String, Vec<TrackerPoint>), CalibError> {
 
 fn optional(path: PathBuf) -> Option<PathBuf> {
     path.is_file().then_some(path)
+}
+
+/// One robot's points in its base frame, and where they came from.
+struct InBase {
+    /// The file read (errors and reports name it).
+    file: String,
+    /// The points, in BASEN.
+    points: Vec<TrackerPoint>,
+    /// Mapped from the tracker's frame through the estimated base frame.
+    through_base: bool,
+}
+
+/// Robot `n`'s points from `{tracker_stem}{n}.csv` (tracker n's frame,
+/// mapped through `base`) or `{base_stem}{n}.csv` (BASEn already); `None`
+/// when neither is there.
+fn in_base(
+    dir: &Path,
+    n: usize,
+    tracker_stem: &str,
+    base_stem: &str,
+    base: Option<&BaseReport>,
+) -> Result<Option<InBase>, CalibError> {
+    let tracker_path = optional(dir.join(format!("{tracker_stem}{n}.csv")));
+    let base_path = optional(dir.join(format!("{base_stem}{n}.csv")));
+    match (tracker_path, base_path) {
+        (Some(t), Some(b)) => Err(CalibError::Input {
+            file: t.display().to_string(),
+            problem: format!(
+                "{} is here too: robot {n}'s points come either in tracker {n}'s frame or in \
+                 BASE{n}, keep one",
+                b.display()
+            ),
+        }),
+        (Some(t), None) => {
+            let (file, points) = read(&t)?;
+            let Some(base) = base else {
+                return Err(CalibError::Input {
+                    file,
+                    problem: format!(
+                        "points in tracker {n}'s frame need robot {n}'s base measurement \
+                         (robot{n}_plane.csv, robot{n}_circle.csv, robot{n}_xpoint.csv) to reach \
+                         BASE{n}"
+                    ),
+                });
+            };
+            Ok(Some(InBase {
+                file,
+                points: through_base(points, &base.tracker_from_base),
+                through_base: true,
+            }))
+        }
+        (None, Some(b)) => {
+            let (file, points) = read(&b)?;
+            Ok(Some(InBase {
+                file,
+                points,
+                through_base: false,
+            }))
+        }
+        (None, None) => Ok(None),
+    }
+}
+
+/// Points measured in a tracker's frame, expressed in a robot's base frame
+/// through `tracker_from_base` (the estimate `calib base` gives); names and
+/// lines are kept.
+pub fn through_base(
+    points_in_tracker: Vec<TrackerPoint>,
+    tracker_from_base: &nalgebra::Isometry3<f64>,
+) -> Vec<TrackerPoint> {
+    let base_from_tracker = tracker_from_base.inverse();
+    points_in_tracker
+        .into_iter()
+        .map(|p| TrackerPoint {
+            position: base_from_tracker * p.position,
+            ..p
+        })
+        .collect()
 }
 
 /// Runs every workflow the folder has files for; `created` is the timestamp
@@ -76,6 +164,7 @@ pub fn calibrate_session(
                 plane: (&pf, &plane),
                 circle: (&cf, &circle),
                 x_point: (&xf, &xpoint),
+                point_sigma_mm: options.point_sigma_mm,
             })?);
         }
         if let Some(path) = optional(dir.join(format!("robot{n}_rail.csv"))) {
@@ -83,25 +172,50 @@ pub fn calibrate_session(
             rails[n - 1] = Some(calibrate_rail(&f, &pts)?);
         }
     }
-    let (f1, b1) = read(&dir.join("base1.csv"))?;
-    let (f2, b2) = read(&dir.join("base2.csv"))?;
-    let pair = calibrate_pair(&f1, &b1, &f2, &b2, options)?;
+    let mut common: Vec<InBase> = Vec::with_capacity(2);
+    for n in 1..=2usize {
+        let found = in_base(dir, n, "common", "base", bases[n - 1].as_ref())?;
+        common.push(found.ok_or_else(|| CalibError::Input {
+            file: dir.join(format!("common{n}.csv")).display().to_string(),
+            problem: format!(
+                "missing: robot {n}'s common points, as common{n}.csv (tracker {n}'s frame) or \
+                 base{n}.csv (BASE{n})"
+            ),
+        })?);
+    }
+    let mut pair_options = options.clone();
+    for (n, c) in common.iter().enumerate() {
+        pair_options.base_covariances[n] = if c.through_base {
+            bases[n].as_ref().map(|b| b.covariance)
+        } else {
+            None
+        };
+    }
+    let pair = calibrate_pair(
+        &common[0].file,
+        &common[0].points,
+        &common[1].file,
+        &common[1].points,
+        &pair_options,
+    )?;
 
-    let v1 = optional(dir.join("validate_base1.csv"));
-    let v2 = optional(dir.join("validate_base2.csv"));
+    let v1 = in_base(dir, 1, "validate", "validate_base", bases[0].as_ref())?;
+    let v2 = in_base(dir, 2, "validate", "validate_base", bases[1].as_ref())?;
     let validation = match (v1, v2) {
-        (Some(a), Some(b)) => {
-            let (fa, pa) = read(&a)?;
-            let (fb, pb) = read(&b)?;
-            Some(validate(&fa, &pa, &fb, &pb, &pair.base1_from_base2)?)
-        }
+        (Some(a), Some(b)) => Some(validate(
+            &a.file,
+            &a.points,
+            &b.file,
+            &b.points,
+            &pair.base1_from_base2,
+        )?),
         (None, None) => None,
         (Some(p), None) | (None, Some(p)) => {
             return Err(CalibError::Input {
-                file: p.display().to_string(),
-                problem:
-                    "the coincidence test needs both validate_base1.csv and validate_base2.csv"
-                        .into(),
+                file: p.file,
+                problem: "the coincidence test needs both robots' files (validate1.csv or \
+                          validate_base1.csv, and validate2.csv or validate_base2.csv)"
+                    .into(),
             });
         }
     };
@@ -138,6 +252,7 @@ pub fn pair_record(pair: &PairReport) -> PairRecord {
         predicted_error_mm: PredictedError {
             centroid: pair.predicted_centroid_mm,
             workspace_worst: pair.predicted_workspace_worst_mm,
+            from_bases: Some(pair.predicted_from_bases_mm),
         },
         outliers: pair.outliers.clone(),
         warnings: pair.warnings.clone(),
@@ -150,6 +265,7 @@ pub fn robot_record(id: u32, base: Option<&BaseReport>, rail: Option<&RailReport
         id,
         tracker_from_base: base.map(|b| rows(&b.tracker_from_base)),
         base: base.map(|b| BaseRecord {
+            covariance: Some(covariance_mm_deg(&b.covariance)),
             plane_rms_mm: b.plane_rms_mm,
             plane_flatness_mm: b.plane_flatness_mm,
             circle_radius_mm: b.circle_radius_mm,

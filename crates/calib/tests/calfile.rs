@@ -52,6 +52,7 @@ fn valid() -> CalibrationFile {
             predicted_error_mm: PredictedError {
                 centroid: 0.0132,
                 workspace_worst: 0.2008,
+                from_bases: Some([0.011, 0.19]),
             },
             outliers: vec!["N07".into()],
             warnings: vec!["a warning".into()],
@@ -61,6 +62,9 @@ fn valid() -> CalibrationFile {
                 id: 1,
                 tracker_from_base: Some(rows(&iso([3200.0, -2500.0, -1450.0], [0.0, 0.0, 0.52]))),
                 base: Some(BaseRecord {
+                    covariance: Some(diagonal_covariance([
+                        0.004, 0.0004, 0.00003, 2e-7, 2e-6, 5e-7,
+                    ])),
                     plane_rms_mm: 0.02,
                     plane_flatness_mm: 0.07,
                     circle_radius_mm: 2450.03,
@@ -197,12 +201,21 @@ fn unit_vector() -> impl Strategy<Value = [f64; 3]> {
     })
 }
 
+fn diagonal_covariance(d: [f64; 6]) -> calib::calfile::Covariance6Rows {
+    let mut c = [[0.0; 6]; 6];
+    for k in 0..6 {
+        c[k][k] = d[k];
+    }
+    c
+}
+
 fn text() -> impl Strategy<Value = String> {
     "(?s).{0,24}"
 }
 
 fn base_record() -> impl Strategy<Value = BaseRecord> {
     prop::array::uniform6(finite()).prop_map(|v| BaseRecord {
+        covariance: Some(diagonal_covariance(v.map(|x| x.abs()))),
         plane_rms_mm: v[0],
         plane_flatness_mm: v[1],
         circle_radius_mm: v[2],
@@ -258,6 +271,7 @@ fn pair_record() -> impl Strategy<Value = PairRecord> {
             predicted_error_mm: PredictedError {
                 centroid: v[2],
                 workspace_worst: v[3],
+                from_bases: None,
             },
             outliers,
             warnings,
@@ -707,4 +721,28 @@ fn read_errors_name_the_file() {
             bad.display()
         )
     );
+}
+
+#[test]
+fn rejects_a_base_covariance_that_is_not_one() {
+    let bytes = edited(|v| v["robots"][0]["base"]["covariance"][0][3] = 1.0.into());
+    assert_rejected(
+        &bytes,
+        "robot 1: base.covariance: element (0, 3) is 1 and (3, 0) is 0: not symmetric",
+    );
+    let bytes = edited(|v| v["robots"][0]["base"]["covariance"][4][4] = (-1.0).into());
+    assert_rejected(
+        &bytes,
+        "robot 1: base.covariance: variance 4 is -1, not a non-negative number",
+    );
+    // Files written before the covariance existed still read.
+    let bytes = edited(|v| {
+        v["robots"][0]["base"]
+            .as_object_mut()
+            .unwrap()
+            .remove("covariance");
+    });
+    let cal = CalibrationFile::parse("old.json", &bytes).unwrap();
+    assert!(cal.robots[0].base_covariance().is_none());
+    assert!(valid().robots[0].base_covariance().is_some());
 }

@@ -182,6 +182,7 @@ fn run_base(
         plane: ("plane.csv", plane),
         circle: ("circle.csv", circle),
         x_point: ("xpoint.csv", x_point),
+        point_sigma_mm: 0.01,
     })
 }
 
@@ -494,6 +495,7 @@ fn pair_options(sigma: f64) -> PairOptions {
         robust: false,
         point_sigma_mm: sigma,
         workspace: Workspace::default(),
+        base_covariances: [None, None],
     }
 }
 
@@ -565,11 +567,14 @@ fn pair_prediction_matches_measured_error() {
     let sigma = 0.02;
     let mut rng = ChaCha8Rng::seed_from_u64(21);
     let trials = 200;
+    let mut switched = 0;
     let (mut err_c, mut pred_c, mut err_w, mut pred_w) = (0.0, 0.0, 0.0, 0.0);
     for _ in 0..trials {
         let (b1, b2) = pair_files(&pts, &truth, sigma, &mut rng);
         let r = run_pair(&b1, &b2, &pair_options(sigma)).unwrap();
-        assert_eq!(r.sigma_used_mm, sigma, "{:?}", r.warnings);
+        if r.sigma_used_mm != sigma {
+            switched += 1;
+        }
         err_c += error_at(&r.base1_from_base2, &truth, &c).powi(2);
         pred_c += r.predicted_centroid_mm.powi(2);
         err_w += error_at(&r.base1_from_base2, &truth, &r.workspace_worst_corner).powi(2);
@@ -577,6 +582,11 @@ fn pair_prediction_matches_measured_error() {
     }
     let ratio_c = (err_c / pred_c).sqrt();
     let ratio_w = (err_w / pred_w).sqrt();
+    // Noise as stated: the chi-squared test switches in about 5 % of trials.
+    assert!(
+        switched <= 20,
+        "{switched} of {trials} switched to the residuals"
+    );
     assert!((0.8..1.25).contains(&ratio_c), "centroid ratio {ratio_c}");
     assert!((0.8..1.25).contains(&ratio_w), "workspace ratio {ratio_w}");
     // The two predictions are of different size: the corner is much worse.
@@ -810,6 +820,7 @@ fn pair_no_budget_warning_for_a_good_layout() {
             min: Point3::new(-500.0, -2000.0, 0.0),
             max: Point3::new(4500.0, 2000.0, 2000.0),
         },
+        base_covariances: [None, None],
     };
     let r = run_pair(&b1, &b2, &options).unwrap();
     assert!(r.predicted_workspace_worst_mm < ACCURACY_BUDGET_MM);
@@ -819,6 +830,152 @@ fn pair_no_budget_warning_for_a_good_layout() {
     assert!(budget_warning(&r).is_some(), "{:?}", r.warnings);
 }
 
+#[test]
+fn pair_residuals_at_one_and_a_half_times_the_instrument_switch_at_one_do_not() {
+    let truth = montecarlo::cell_base1_from_base2();
+    let pts = montecarlo::spread_points();
+    let mut rng = ChaCha8Rng::seed_from_u64(28);
+    let (b1, b2) = pair_files(&pts, &truth, 0.02, &mut rng);
+    // The residuals' own noise figure does not depend on the stated one.
+    let s = run_pair(&b1, &b2, &pair_options(0.02))
+        .unwrap()
+        .sigma_from_residuals_mm
+        .unwrap();
+    // 12 points: 30 degrees of freedom; chi-squared is 30 (s / stated)^2
+    // against the 95 % quantile 43.77: 67.5 at 1.5 times, 30 at 1.0 times.
+    let high = run_pair(&b1, &b2, &pair_options(s / 1.5)).unwrap();
+    let t = high.noise_test.unwrap();
+    assert_eq!(t.dof, 30);
+    assert!((t.chi_squared - 67.5).abs() < 1e-9, "{t:?}");
+    assert!((t.quantile - 43.773).abs() < 0.05, "{t:?}");
+    assert!(t.exceeds());
+    assert_eq!(high.sigma_used_mm, s);
+    assert!(noise_warning(&high).is_some(), "{:?}", high.warnings);
+    let same = run_pair(&b1, &b2, &pair_options(s)).unwrap();
+    let t = same.noise_test.unwrap();
+    assert!((t.chi_squared - 30.0).abs() < 1e-9 && !t.exceeds(), "{t:?}");
+    assert_eq!(same.sigma_used_mm, s);
+    assert!(noise_warning(&same).is_none(), "{:?}", same.warnings);
+    // The old rule (switch only above twice the instrument) kept 1.5 times silent.
+    assert!(
+        t.explain().contains("within its 95 % quantile"),
+        "{}",
+        t.explain()
+    );
+    assert!(
+        high.noise_test
+            .unwrap()
+            .explain()
+            .contains("over its 95 % quantile")
+    );
+}
+
+#[test]
+fn pair_budget_warning_fires_when_the_prediction_crosses_the_budget() {
+    let truth = montecarlo::cell_base1_from_base2();
+    let pts = montecarlo::spread_points();
+    let mut rng = ChaCha8Rng::seed_from_u64(29);
+    // Noise-free points: the residuals never switch the noise, and the
+    // prediction is proportional to the stated sigma.
+    let (b1, b2) = pair_files(&pts, &truth, 0.0, &mut rng);
+    let unit = run_pair(&b1, &b2, &pair_options(0.01)).unwrap();
+    let at_budget = 0.01 * ACCURACY_BUDGET_MM / unit.predicted_workspace_worst_mm;
+    let over = run_pair(&b1, &b2, &pair_options(at_budget * 1.02)).unwrap();
+    assert!(over.predicted_workspace_worst_mm > ACCURACY_BUDGET_MM);
+    assert!(budget_warning(&over).is_some(), "{:?}", over.warnings);
+    let under = run_pair(&b1, &b2, &pair_options(at_budget * 0.98)).unwrap();
+    assert!(under.predicted_workspace_worst_mm < ACCURACY_BUDGET_MM);
+    assert!(budget_warning(&under).is_none(), "{:?}", under.warnings);
+    // The same points under the budget, with base frames whose yaw is known
+    // to 2e-5 rad: their share carries the prediction over, and the warning says so.
+    let mut yaw = nalgebra::Matrix6::zeros();
+    yaw[(5, 5)] = 2e-5f64.powi(2);
+    let options = PairOptions {
+        base_covariances: [Some(yaw), Some(yaw)],
+        ..pair_options(at_budget * 0.98)
+    };
+    let chained = run_pair(&b1, &b2, &options).unwrap();
+    assert_eq!(chained.bases_included, [true, true]);
+    assert!(
+        chained.predicted_from_bases_mm[1] > 0.3,
+        "{:?}",
+        chained.predicted_from_bases_mm
+    );
+    let w = budget_warning(&chained).unwrap_or_else(|| panic!("{:?}", chained.warnings));
+    assert!(w.contains("from the base frames"), "{w}");
+    // Independent parts add in quadrature.
+    let c = chained.workspace_worst_corner;
+    let points_only = run_pair(
+        &b1,
+        &b2,
+        &PairOptions {
+            workspace: Workspace { min: c, max: c },
+            ..pair_options(at_budget * 0.98)
+        },
+    )
+    .unwrap()
+    .predicted_workspace_worst_mm;
+    let total = (points_only.powi(2) + chained.predicted_from_bases_mm[1].powi(2)).sqrt();
+    assert!((total - chained.predicted_workspace_worst_mm).abs() < 1e-9);
+}
+
+#[test]
+fn workspace_default_is_the_rails_seen_from_the_station_both_ways() {
+    let w = Workspace::default();
+    assert_eq!(w.min, Point3::new(-1000.0, -15000.0, 0.0));
+    assert_eq!(w.max, Point3::new(5000.0, 15000.0, 3000.0));
+    let moved = Workspace::along_rail((0.0, 30000.0), 5000.0);
+    assert_eq!((moved.min.y, moved.max.y), (-5000.0, 25000.0));
+}
+
+#[test]
+fn base_covariance_matches_the_scatter_of_repeated_measurements() {
+    // One base, measured again and again with fresh noise: the frame's error
+    // motion scatters as the first-order covariance says.
+    let mut rng = ChaCha8Rng::seed_from_u64(40);
+    let truth = random_tracker_from_base(&mut rng);
+    let plane_ideal = plane_in_base(12, &mut rng);
+    let circle_ideal = circle_in_base(13, -60.0, 120.0);
+    let x_ideal = [x_point_in_base(); 3];
+    let sigma = 0.02;
+    let trials = 300;
+    let (mut measured, mut predicted) = ([0.0; 6], [0.0; 6]);
+    for _ in 0..trials {
+        let plane = measure("P", &truth, &plane_ideal, sigma, &mut rng);
+        let circle = measure("C", &truth, &circle_ideal, sigma, &mut rng);
+        let x = measure("L", &truth, &x_ideal, sigma, &mut rng);
+        let r = calibrate_base(&BaseInput {
+            plane: ("plane.csv", &plane),
+            circle: ("circle.csv", &circle),
+            x_point: ("xpoint.csv", &x),
+            point_sigma_mm: sigma,
+        })
+        .unwrap();
+        let d = truth.inverse() * r.tracker_from_base;
+        let w = d.rotation.scaled_axis();
+        let e = [
+            d.translation.vector.x,
+            d.translation.vector.y,
+            d.translation.vector.z,
+            w.x,
+            w.y,
+            w.z,
+        ];
+        for k in 0..6 {
+            measured[k] += e[k] * e[k];
+            predicted[k] += r.covariance[(k, k)];
+        }
+    }
+    for k in 0..6 {
+        let ratio = (measured[k] / predicted[k]).sqrt();
+        assert!(
+            (0.85..1.15).contains(&ratio),
+            "component {k}: measured/predicted {ratio}"
+        );
+    }
+}
+
+// ---------------------------------------------------------------- rail
 // ---------------------------------------------------------------- rail
 
 /// Rail positions every 2500 mm over 30 m along `direction`, with a vertical
@@ -1214,10 +1371,21 @@ fn session_on_the_sample_matches_the_truth() {
 
     let fitted = rows(&s.pair.base1_from_base2);
     let expected = truth_rows(&truth, "base1_from_base2");
-    let worst = (0..16)
-        .map(|i| (fitted[i / 4][i % 4] - expected[i / 4][i % 4]).abs())
-        .fold(0.0, f64::max);
-    assert!(worst < 0.05, "base1_from_base2 off by {worst}");
+    // Through the estimated base frames (the paper's chain) the transform is
+    // off by their error too: within four of its predicted sigmas.
+    let sigma = s.pair.translation_sigma_mm;
+    for k in 0..3 {
+        let d = (fitted[k][3] - expected[k][3]).abs();
+        assert!(
+            d < 4.0 * sigma[k],
+            "translation {k} off by {d} mm, sigma {}",
+            sigma[k]
+        );
+        for j in 0..3 {
+            let d = (fitted[k][j] - expected[k][j]).abs();
+            assert!(d < 1e-4, "rotation ({k}, {j}) off by {d}");
+        }
+    }
     assert_eq!(s.calibration.base1_from_base2, fitted);
 
     for (n, key) in [(0, "tracker_from_base1"), (1, "tracker_from_base2")] {
@@ -1295,15 +1463,70 @@ fn session_names_a_missing_base_file() {
     }
 }
 
+/// Writes `points` (name, position) as a tracker file.
+fn write_points(path: &Path, points: &[TrackerPoint]) {
+    let text: Vec<(String, Point3)> = points
+        .iter()
+        .map(|p| (p.name.clone(), p.position))
+        .collect();
+    std::fs::write(path, tracker_text(&text)).unwrap();
+}
+
+#[test]
+fn session_points_in_a_tracker_frame_need_that_robots_base() {
+    let dir = sample_copy_without(&["robot1_plane.csv", "robot1_circle.csv", "robot1_xpoint.csv"]);
+    match expect_err(run_session(dir.path())) {
+        CalibError::Input { file, problem } => {
+            assert!(file.ends_with("common1.csv"), "{file}");
+            assert!(problem.contains("robot 1's base measurement"), "{problem}");
+        }
+        other => panic!("unexpected {other:?}"),
+    }
+    // Both forms of one robot's points is ambiguous, and said so.
+    let dir = sample_copy_without(&[]);
+    std::fs::copy(dir.path().join("common2.csv"), dir.path().join("base2.csv")).unwrap();
+    match expect_err(run_session(dir.path())) {
+        CalibError::Input { file, problem } => {
+            assert!(file.ends_with("common2.csv"), "{file}");
+            assert!(
+                problem.contains("base2.csv") && problem.contains("keep one"),
+                "{problem}"
+            );
+        }
+        other => panic!("unexpected {other:?}"),
+    }
+    // Neither form: named.
+    let dir = sample_copy_without(&["common2.csv"]);
+    match expect_err(run_session(dir.path())) {
+        CalibError::Input { file, problem } => {
+            assert!(file.ends_with("common2.csv"), "{file}");
+            assert!(problem.contains("base2.csv"), "{problem}");
+        }
+        other => panic!("unexpected {other:?}"),
+    }
+}
+
 #[test]
 fn session_without_robot_files_still_calibrates_the_pair() {
+    // Robot 1's common points given in BASE1 (here through the true base),
+    // so its base files may be left out; its base error is then not predicted.
     let dir = sample_copy_without(&[
         "robot1_plane.csv",
         "robot1_circle.csv",
         "robot1_xpoint.csv",
         "robot2_rail.csv",
+        "common1.csv",
+        "validate1.csv",
+        "validate2.csv",
     ]);
+    let truth = from_rows(&truth_rows(&truth_json(), "tracker_from_base1")).unwrap();
+    let common1 = calib::tracker::read_tracker_file(&sample_dir().join("common1.csv")).unwrap();
+    write_points(
+        &dir.path().join("base1.csv"),
+        &calib::session::through_base(common1, &truth),
+    );
     let s = run_session(dir.path()).unwrap();
+    assert_eq!(s.pair.bases_included, [false, true]);
     assert!(s.bases[0].is_none() && s.bases[1].is_some());
     assert!(s.rails[0].is_some() && s.rails[1].is_none());
     let r1 = &s.calibration.robots[0];
@@ -1316,8 +1539,8 @@ fn session_without_robot_files_still_calibrates_the_pair() {
 #[test]
 fn session_needs_both_validation_files() {
     for (present, missing) in [
-        ("validate_base1.csv", "validate_base2.csv"),
-        ("validate_base2.csv", "validate_base1.csv"),
+        ("validate1.csv", "validate2.csv"),
+        ("validate2.csv", "validate1.csv"),
     ] {
         let dir = sample_copy_without(&[missing]);
         let err = expect_err(run_session(dir.path()));
@@ -1330,8 +1553,41 @@ fn session_needs_both_validation_files() {
         }
     }
     // Neither is fine.
-    let dir = sample_copy_without(&["validate_base1.csv", "validate_base2.csv"]);
+    let dir = sample_copy_without(&["validate1.csv", "validate2.csv"]);
     assert!(run_session(dir.path()).unwrap().validation.is_none());
+}
+
+#[test]
+fn session_chain_carries_a_biased_base_into_the_pair() {
+    // Robot 1's base plate measured 0.5 mm high (a target seated on a chip):
+    // the estimated BASE1 is 0.5 mm up, so every common point reaches the
+    // pair fit 0.5 mm low in BASE1, and base1_from_base2 moves with it.
+    let plain = run_session(&sample_dir()).unwrap();
+    let dir = sample_copy_without(&["robot1_plane.csv"]);
+    let plane = calib::tracker::read_tracker_file(&sample_dir().join("robot1_plane.csv")).unwrap();
+    let raised: Vec<TrackerPoint> = plane
+        .into_iter()
+        .map(|p| TrackerPoint {
+            position: p.position + Vector3::new(0.0, 0.0, 0.5),
+            ..p
+        })
+        .collect();
+    write_points(&dir.path().join("robot1_plane.csv"), &raised);
+    let biased = run_session(dir.path()).unwrap();
+    let shift = biased.pair.base1_from_base2.translation.vector
+        - plain.pair.base1_from_base2.translation.vector;
+    assert!((shift.z + 0.5).abs() < 0.01, "BASE1 shift {shift:?}");
+    assert!(shift.x.abs() < 0.01 && shift.y.abs() < 0.01, "{shift:?}");
+    // Both bases' covariances are in the prediction, and they dominate the far corner.
+    assert_eq!(plain.pair.bases_included, [true, true]);
+    let [at_centroid, at_corner] = plain.pair.predicted_from_bases_mm;
+    assert!(0.0 < at_centroid && at_centroid < plain.pair.predicted_centroid_mm);
+    assert!(at_corner > 0.5 * plain.pair.predicted_workspace_worst_mm);
+    let record = plain.calibration.robots[0].base.as_ref().unwrap();
+    let stored = record.covariance.unwrap();
+    let back = calib::calfile::covariance_from_mm_deg(&stored);
+    let original = &plain.bases[0].as_ref().unwrap().covariance;
+    assert!((back - original).norm() <= 1e-12 * original.norm());
 }
 
 // ---------------------------------------------------------------- Monte Carlo

@@ -13,12 +13,13 @@
 //! - `robotN_circle.csv`: a flange target while only A1 turns over 120 deg;
 //! - `robotN_xpoint.csv`: the flange mounting hole with A1 = A4 = A6 = 0 (Y = 0), 3 shots;
 //! - `robotN_rail.csv`: a carriage target at E1 = 0 .. 30 m (tracker N's frame);
-//! - `base1.csv`, `base2.csv`: 12 common nests spread over 4 x 3 x 1.8 m around
-//!   the panel, measured from both stations and expressed in each true base
-//!   frame, so that their only error is the tracker's;
-//! - `validate_base1.csv`, `validate_base2.csv`: both robots driven to 30 common
+//! - `common1.csv`, `common2.csv`: 12 common nests spread over 4 x 3 x 1.8 m
+//!   around the panel, measured from both stations, each in its own tracker's
+//!   frame (the calibrator maps them through the base frames it estimates,
+//!   so the base frames' error reaches the pair, as on a real cell);
+//! - `validate1.csv`, `validate2.csv`: both robots driven to 30 common
 //!   points (the paper's Table 2 pattern) with one closed-loop correction from
-//!   the tracker, V01 and V30 in 5 cycles each;
+//!   the tracker, V01 and V30 in 5 cycles each, each in its tracker's frame;
 //! - `truth.json`: `base1_from_base2`, `tracker_from_base1`, `tracker_from_base2`
 //!   (4x4 row-major, each tracker's own frame), `rail1_direction_in_base1`,
 //!   `rail2_direction_in_base2`, the world frames, and the robots' accuracy.
@@ -257,16 +258,16 @@ pub fn generate_with(
     for (k, p1) in common_points_in_base1().iter().enumerate() {
         let w = world_from_base1 * p1;
         let name = format!("Cell::Common::N{:02}", k + 1);
-        b1.push((name.clone(), tracker_from_base1.inverse() * t1.measure(&w)));
-        b2.push((name, tracker_from_base2.inverse() * t2.measure(&w)));
+        b1.push((name.clone(), t1.measure(&w)));
+        b2.push((name, t2.measure(&w)));
     }
     files.push((
-        "base1.csv".into(),
-        csv("common points in BASE1 (station 1)", &b1),
+        "common1.csv".into(),
+        csv("common points, tracker station 1's frame", &b1),
     ));
     files.push((
-        "base2.csv".into(),
-        csv("common points in BASE2 (station 2)", &b2),
+        "common2.csv".into(),
+        csv("common points, tracker station 2's frame", &b2),
     ));
 
     // Coincidence test: the paper's Table 2 pattern in BASE1, flange facing the
@@ -306,25 +307,13 @@ pub fn generate_with(
             }
         }
     }
-    let to_base =
-        |tracker_from_base: &Isometry3<f64>, pts: Vec<(String, Point3)>| -> Vec<(String, Point3)> {
-            pts.into_iter()
-                .map(|(n, p)| (n, tracker_from_base.inverse() * p))
-                .collect()
-        };
     files.push((
-        "validate_base1.csv".into(),
-        csv(
-            "robot 1 attained points in BASE1",
-            &to_base(&tracker_from_base1, v1),
-        ),
+        "validate1.csv".into(),
+        csv("robot 1 attained points, tracker station 1's frame", &v1),
     ));
     files.push((
-        "validate_base2.csv".into(),
-        csv(
-            "robot 2 attained points in BASE2",
-            &to_base(&tracker_from_base2, v2),
-        ),
+        "validate2.csv".into(),
+        csv("robot 2 attained points, tracker station 2's frame", &v2),
     ));
 
     let accuracy_mm = [

@@ -37,13 +37,26 @@ fn sessions_are_deterministic() {
         "robot2_circle.csv",
         "robot2_xpoint.csv",
         "robot2_rail.csv",
+        "common1.csv",
+        "common2.csv",
+        "validate1.csv",
+        "validate2.csv",
+        "truth.json",
+    ] {
+        assert!(names.contains(&f), "{f} missing");
+    }
+    // The common points are each tracker's raw measurements, in its own frame:
+    // nothing in the files has seen a true base frame.
+    for f in [
         "base1.csv",
         "base2.csv",
         "validate_base1.csv",
         "validate_base2.csv",
-        "truth.json",
     ] {
-        assert!(names.contains(&f), "{f} missing");
+        assert!(
+            !names.contains(&f),
+            "{f} written: points through a true base"
+        );
     }
 }
 
@@ -97,6 +110,9 @@ fn calibration_on_the_twin_matches_truth_within_its_prediction() {
         pred_centroid += s.pair.predicted_centroid_mm.powi(2);
         pred_far += s.pair.predicted_workspace_worst_mm.powi(2);
         assert!(s.pair.outliers.is_empty());
+        // The chain: both base frames' covariances are in the prediction.
+        assert_eq!(s.pair.bases_included, [true, true]);
+        assert!(s.pair.predicted_from_bases_mm[1] > 0.0);
 
         // Coincidence test: the corrected robots agree to a few tenths of a mm.
         let v = s.validation.as_ref().unwrap();
