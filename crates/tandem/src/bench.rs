@@ -145,7 +145,7 @@ pub fn run(cmd: BenchCommand) -> Result<(), Failure> {
 /// Runs `sessions` twin tracker sessions through the calibration and prints
 /// the errors against the truth beside the predictions.
 fn twin(sessions: u64) -> Result<(), Failure> {
-    use calib::pair::PairOptions;
+    use crate::calib_cmd::cell_pair_options;
     use sim::session::{SessionSpec, common_points_in_base1, generate, write};
 
     if sessions == 0 {
@@ -170,8 +170,12 @@ fn twin(sessions: u64) -> Result<(), Failure> {
         let dir =
             std::env::temp_dir().join(format!("tandem-bench-twin-{}-{seed}", std::process::id()));
         write(&dir, &files)?;
-        let result =
-            calib::session::calibrate_session(&dir, &PairOptions::default(), "twin", "bench");
+        let result = calib::session::calibrate_session(
+            &dir,
+            &cell_pair_options(&config.layout),
+            "twin",
+            "bench",
+        );
         let _ = std::fs::remove_dir_all(&dir);
         let s = result?;
         let origin = |k: usize, t: &nalgebra::Isometry3<f64>| {

@@ -32,16 +32,15 @@ pub enum CalibCommand {
         #[arg(long = "x-point")]
         x_point: PathBuf,
         #[command(flatten)]
+        noise: Noise,
+        #[command(flatten)]
         out: Output,
     },
-    /// base1_from_base2 from common points measured in both base frames.
+    /// base1_from_base2 from common points measured in both base frames, or
+    /// in each tracker's frame and mapped through the estimated base frames.
     Pair {
-        /// Common points in BASE1.
-        #[arg(long)]
-        base1: PathBuf,
-        /// The same points, by name, in BASE2.
-        #[arg(long)]
-        base2: PathBuf,
+        #[command(flatten)]
+        points: PointFiles,
         #[command(flatten)]
         fit: FitArgs,
         /// Also write a calibration file with this transform.
@@ -61,12 +60,27 @@ pub enum CalibCommand {
     /// The coincidence test (paper's Fig. 7) and ISO 9283 figures.
     Validate {
         /// Robot 1's attained points in BASE1.
-        #[arg(long)]
-        base1: PathBuf,
+        #[arg(
+            long,
+            conflicts_with = "tracker1",
+            required_unless_present = "tracker1"
+        )]
+        base1: Option<PathBuf>,
         /// Robot 2's attained points, by name, in BASE2.
+        #[arg(
+            long,
+            conflicts_with = "tracker2",
+            required_unless_present = "tracker2"
+        )]
+        base2: Option<PathBuf>,
+        /// Robot 1's attained points in tracker 1's frame (mapped into BASE1
+        /// through the calibration file's robot 1 base frame).
         #[arg(long)]
-        base2: PathBuf,
-        /// Calibration file giving base1_from_base2.
+        tracker1: Option<PathBuf>,
+        /// Robot 2's attained points in tracker 2's frame (likewise).
+        #[arg(long)]
+        tracker2: Option<PathBuf>,
+        /// Calibration file giving base1_from_base2 (and the base frames).
         #[arg(long)]
         calibration: PathBuf,
         #[command(flatten)]
@@ -90,6 +104,110 @@ pub enum CalibCommand {
     },
 }
 
+/// The pair options for a cell's own tracker session: the default noise, and
+/// the workspace of that cell's rails seen from its calibration station.
+pub fn cell_pair_options(geometry: &cell::layout::CellGeometry) -> PairOptions {
+    let travel = geometry
+        .model
+        .rail
+        .map_or(calib::pair::CELL_RAIL_TRAVEL_MM, |r| (r.min_mm, r.max_mm));
+    PairOptions {
+        workspace: Workspace::along_rail(travel, geometry.station_e1_mm),
+        ..PairOptions::default()
+    }
+}
+
+/// Where `calib pair` finds each robot's common points.
+#[derive(Debug, Args)]
+pub struct PointFiles {
+    /// Common points in BASE1.
+    #[arg(
+        long,
+        conflicts_with = "tracker1",
+        required_unless_present = "tracker1"
+    )]
+    base1: Option<PathBuf>,
+    /// The same points, by name, in BASE2.
+    #[arg(
+        long,
+        conflicts_with = "tracker2",
+        required_unless_present = "tracker2"
+    )]
+    base2: Option<PathBuf>,
+    /// Common points in tracker 1's frame, mapped into BASE1 through the
+    /// robot 1 base frame of --bases (its covariance then joins the
+    /// prediction).
+    #[arg(long, requires = "bases")]
+    tracker1: Option<PathBuf>,
+    /// Common points in tracker 2's frame, likewise through robot 2's base.
+    #[arg(long, requires = "bases")]
+    tracker2: Option<PathBuf>,
+    /// A calibration file holding the robots' base frames (`robots[].
+    /// tracker_from_base`, e.g. from `tandem calib session`).
+    #[arg(long)]
+    bases: Option<PathBuf>,
+}
+
+/// Robot `id`'s base frame (and its covariance, when stored) from a calibration file.
+fn base_of(
+    cal: &CalibrationFile,
+    path: &Path,
+    id: u32,
+) -> Result<(nalgebra::Isometry3<f64>, Option<nalgebra::Matrix6<f64>>), Failure> {
+    let robot = cal.robots.iter().find(|r| r.id == id);
+    let rows = robot
+        .and_then(|r| r.tracker_from_base.as_ref())
+        .ok_or_else(|| {
+            Failure::input(format!(
+                "{}: robots: no tracker_from_base for robot {id}; points in tracker {id}'s frame \
+             need robot {id}'s base frame",
+                path.display()
+            ))
+        })?;
+    let frame = calib::calfile::from_rows(rows).map_err(|e| {
+        Failure::input(format!(
+            "{}: robot {id}: tracker_from_base: {e}",
+            path.display()
+        ))
+    })?;
+    Ok((frame, robot.and_then(|r| r.base_covariance())))
+}
+
+/// One robot's points in its base frame: read from `base` as they are, or
+/// from `tracker` through the base frame in `cal`. Returns the file name, the
+/// points and the base frame's covariance when they went through it.
+fn points_in_base(
+    id: u32,
+    base: Option<&PathBuf>,
+    tracker: Option<&PathBuf>,
+    cal: Option<(&CalibrationFile, &Path)>,
+) -> Result<
+    (
+        String,
+        Vec<calib::tracker::TrackerPoint>,
+        Option<nalgebra::Matrix6<f64>>,
+    ),
+    Failure,
+> {
+    match (base, tracker, cal) {
+        (Some(b), None, _) => {
+            let (f, p) = read(b)?;
+            Ok((f, p, None))
+        }
+        (None, Some(t), Some((cal, cal_path))) => {
+            let (frame, covariance) = base_of(cal, cal_path, id)?;
+            let (f, p) = read(t)?;
+            Ok((f, calib::session::through_base(p, &frame), covariance))
+        }
+        (None, Some(_), None) => Err(Failure::input(format!(
+            "--tracker{id} needs a calibration file with robot {id}'s base frame"
+        ))),
+        _ => Err(Failure::input(format!(
+            "robot {id}'s points: give exactly one of --base{id} and --tracker{id}"
+        ))),
+    }
+}
+
 /// How the common points are fitted (shared by `pair` and `session`).
 #[derive(Debug, Args)]
 pub struct FitArgs {
@@ -97,8 +215,11 @@ pub struct FitArgs {
     /// then refit) and name them.
     #[arg(long)]
     robust: bool,
-    /// Box in BASE1 for the worst predicted error: xmin,ymin,zmin,xmax,ymax,zmax (mm).
-    #[arg(long, value_parser = parse_box)]
+    /// Box in BASE1 for the worst predicted error: xmin,ymin,zmin,xmax,ymax,zmax
+    /// (mm; negative numbers parse, `--workspace -1000,...`). Default: the
+    /// 30 m rails seen from the station at mid-rail,
+    /// -1000,-15000,0,5000,15000,3000.
+    #[arg(long, value_parser = parse_box, allow_hyphen_values = true)]
     workspace: Option<Workspace>,
     #[command(flatten)]
     noise: Noise,
@@ -113,6 +234,7 @@ impl FitArgs {
                 robust: self.robust,
                 point_sigma_mm: sigma,
                 workspace: self.workspace.unwrap_or_default(),
+                base_covariances: [None, None],
             },
             instrument,
         ))
@@ -240,6 +362,7 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
             plane,
             circle,
             x_point,
+            noise,
             out,
         } => {
             let (pf, pp) = read(&plane)?;
@@ -249,6 +372,7 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
                 plane: (&pf, &pp),
                 circle: (&cf, &cp),
                 x_point: (&xf, &xp),
+                point_sigma_mm: noise.resolve()?.0,
             })?;
             if let Some(path) = &out.plot {
                 let pos = |v: &[calib::tracker::TrackerPoint]| {
@@ -269,16 +393,23 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
             }
         }
         CalibCommand::Pair {
-            base1,
-            base2,
+            points,
             fit,
             out_file,
             out,
         } => {
-            let (options, instrument) = fit.resolve()?;
+            let (mut options, instrument) = fit.resolve()?;
             let sigma = options.point_sigma_mm;
-            let (f1, p1) = read(&base1)?;
-            let (f2, p2) = read(&base2)?;
+            let bases = match &points.bases {
+                Some(path) => Some((CalibrationFile::read(path)?, path.clone())),
+                None => None,
+            };
+            let cal = bases.as_ref().map(|(c, p)| (c, p.as_path()));
+            let (f1, p1, c1) =
+                points_in_base(1, points.base1.as_ref(), points.tracker1.as_ref(), cal)?;
+            let (f2, p2, c2) =
+                points_in_base(2, points.base2.as_ref(), points.tracker2.as_ref(), cal)?;
+            options.base_covariances = [c1, c2];
             let r = calibrate_pair(&f1, &p1, &f2, &p2, &options)?;
             if let Some(path) = &out.plot {
                 plots::pair(path, &r)?;
@@ -294,7 +425,11 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
                     },
                     base1_from_base2: rows(&r.base1_from_base2),
                     pair: Some(pair_record(&r)),
-                    robots: vec![robot_record(1, None, None), robot_record(2, None, None)],
+                    // The base frames the points came through, when they did.
+                    robots: match &bases {
+                        Some((c, _)) => c.robots.clone(),
+                        None => vec![robot_record(1, None, None), robot_record(2, None, None)],
+                    },
                 };
                 cal.write(path)?;
             }
@@ -315,6 +450,8 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
         CalibCommand::Validate {
             base1,
             base2,
+            tracker1,
+            tracker2,
             calibration,
             out,
         } => {
@@ -322,8 +459,9 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
             let t = cal.base1_from_base2().map_err(|e| {
                 Failure::input(format!("{}: base1_from_base2: {e}", calibration.display()))
             })?;
-            let (f1, p1) = read(&base1)?;
-            let (f2, p2) = read(&base2)?;
+            let with = Some((&cal, calibration.as_path()));
+            let (f1, p1, _) = points_in_base(1, base1.as_ref(), tracker1.as_ref(), with)?;
+            let (f2, p2, _) = points_in_base(2, base2.as_ref(), tracker2.as_ref(), with)?;
             let r = validate(&f1, &p1, &f2, &p2, &t)?;
             emit(
                 &out,

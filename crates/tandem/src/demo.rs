@@ -98,7 +98,7 @@ fn calibrate_twin(
     sim::session::write(&session_dir, &files)?;
     let s = calib::session::calibrate_session(
         &session_dir,
-        &calib::pair::PairOptions::default(),
+        &crate::calib_cmd::cell_pair_options(&config.layout),
         "twin tracker (AT500 model)",
         &humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string(),
     )?;

@@ -234,14 +234,45 @@ fn edited_sample(
     write(dir, name, out.as_bytes())
 }
 
-fn pair_args<'a>(b1: &'a str, b2: &'a str) -> Vec<&'a str> {
+/// A calibration file with the sample's estimated base frames (from `calib
+/// session`), made once per test run.
+fn bases() -> &'static str {
+    static BASES: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    BASES.get_or_init(|| {
+        let path = format!(
+            "{}/cli-sample-bases-{}.json",
+            env!("CARGO_TARGET_TMPDIR"),
+            std::process::id()
+        );
+        ok(&["calib", "session", SAMPLE, "--out", &path]);
+        path
+    })
+}
+
+/// `calib pair` on common points already in the base frames.
+fn base_pair_args<'a>(b1: &'a str, b2: &'a str) -> Vec<&'a str> {
     vec!["calib", "pair", "--base1", b1, "--base2", b2]
+}
+
+/// `calib pair` on common points in each tracker's frame, mapped through the
+/// sample's estimated base frames.
+fn pair_args<'a>(t1: &'a str, t2: &'a str) -> Vec<&'a str> {
+    vec![
+        "calib",
+        "pair",
+        "--tracker1",
+        t1,
+        "--tracker2",
+        t2,
+        "--bases",
+        bases(),
+    ]
 }
 
 /// Writes a calibration file from the sample pair and returns its path.
 fn sample_calibration(dir: &Path) -> String {
     let cal = path_str(&dir.join("cal.json"));
-    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+    let (b1, b2) = (sample("common1.csv"), sample("common2.csv"));
     let mut args = pair_args(&b1, &b2);
     args.extend(["--out", &cal]);
     ok(&args);
@@ -252,10 +283,10 @@ fn validate_args(cal: &str) -> Vec<String> {
     [
         "calib",
         "validate",
-        "--base1",
-        &sample("validate_base1.csv"),
-        "--base2",
-        &sample("validate_base2.csv"),
+        "--tracker1",
+        &sample("validate1.csv"),
+        "--tracker2",
+        &sample("validate2.csv"),
         "--calibration",
         cal,
     ]
@@ -280,20 +311,19 @@ fn dir_entries(dir: &Path) -> Vec<String> {
 
 #[test]
 fn pair_json_has_the_documented_keys_and_matches_the_truth() {
-    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+    let (b1, b2) = (sample("common1.csv"), sample("common2.csv"));
     let mut args = pair_args(&b1, &b2);
     args.push("--json");
     let v = ok_json(&args);
 
     let m = mat4(key(&v, "base1_from_base2"));
     let t = mat4(key(&truth(), "base1_from_base2"));
+    // Through the estimated bases the transform carries their error too
+    // (its translation sigma is about 0.1 mm on the sample).
     let d = max_diff(&m, &t);
-    assert!(
-        d < 0.05,
-        "base1_from_base2 is {d} from the truth (elements)"
-    );
+    assert!(d < 0.5, "base1_from_base2 is {d} from the truth (elements)");
     let dr = max_rotation_diff(&m, &t);
-    assert!(dr < 5e-5, "rotation is {dr} from the truth (elements)");
+    assert!(dr < 1e-4, "rotation is {dr} from the truth (elements)");
 
     let q: Vec<f64> = arr(&v, "quaternion").iter().map(num).collect();
     assert_eq!(q.len(), 4);
@@ -341,7 +371,7 @@ fn pair_json_has_the_documented_keys_and_matches_the_truth() {
 
 #[test]
 fn pair_text_prints_the_matrix_and_rms() {
-    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+    let (b1, b2) = (sample("common1.csv"), sample("common2.csv"));
     let out = ok(&pair_args(&b1, &b2));
     let rows: Vec<&str> = out
         .lines()
@@ -357,7 +387,7 @@ fn pair_text_prints_the_matrix_and_rms() {
         .map(|t| t.parse().unwrap())
         .collect();
     for (k, v) in first.iter().enumerate() {
-        let tol = if k == 3 { 0.05 } else { 1e-4 };
+        let tol = if k == 3 { 0.5 } else { 1e-4 };
         assert!(
             (v - t[0][k]).abs() < tol,
             "row 0 element {k}: {v} vs {}\n{out}",
@@ -379,7 +409,7 @@ fn pair_text_prints_the_matrix_and_rms() {
 fn pair_robust_names_a_moved_point() {
     let dir = tempfile::tempdir().unwrap();
     // N05 moved by 5 mm along X in BASE2.
-    let b2 = edited_sample(dir.path(), "base2.csv", "base2.csv", |l| {
+    let b2 = edited_sample(dir.path(), "common2.csv", "common2.csv", |l| {
         if let Some(rest) = l.strip_prefix("Cell::Common::N05,") {
             let mut f: Vec<String> = rest.split(',').map(str::to_string).collect();
             let x: f64 = f[0].parse().unwrap();
@@ -389,9 +419,9 @@ fn pair_robust_names_a_moved_point() {
             Some(l.to_string())
         }
     });
-    let original = std::fs::read_to_string(sample("base2.csv")).unwrap();
+    let original = std::fs::read_to_string(sample("common2.csv")).unwrap();
     assert_ne!(std::fs::read_to_string(&b2).unwrap(), original);
-    let b1 = sample("base1.csv");
+    let b1 = sample("common1.csv");
 
     let mut args = pair_args(&b1, &b2);
     args.extend(["--robust", "--json"]);
@@ -418,7 +448,7 @@ fn pair_robust_names_a_moved_point() {
 
 #[test]
 fn pair_workspace_option() {
-    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+    let (b1, b2) = (sample("common1.csv"), sample("common2.csv"));
     let worst = |extra: &[&str]| {
         let mut args = pair_args(&b1, &b2);
         args.extend(extra);
@@ -446,6 +476,52 @@ fn pair_workspace_option() {
         assert!(o.stdout.is_empty());
         assert!(stderr(&o).contains("--workspace"), "{}", stderr(&o));
     }
+}
+
+#[test]
+fn pair_workspace_takes_negative_numbers_and_defaults_to_both_ways_along_the_rail() {
+    let (t1, t2) = (sample("common1.csv"), sample("common2.csv"));
+    let workspace = |extra: &[&str]| {
+        let mut args = pair_args(&t1, &t2);
+        args.extend(extra);
+        args.push("--json");
+        ok_json(&args)["workspace"].clone()
+    };
+    let default = workspace(&[]);
+    assert_eq!(default["min"], serde_json::json!([-1000.0, -15000.0, 0.0]));
+    assert_eq!(default["max"], serde_json::json!([5000.0, 15000.0, 3000.0]));
+    // A leading minus is a value, with or without "=".
+    for args in [
+        &["--workspace", "-1000,-15000,0,5000,15000,3000"][..],
+        &["--workspace=-1000,-15000,0,5000,15000,3000"][..],
+    ] {
+        assert_eq!(workspace(args), default, "{args:?}");
+    }
+    let other = workspace(&["--workspace", "-2000,-500,-10,100,200,300"]);
+    assert_eq!(other["min"], serde_json::json!([-2000.0, -500.0, -10.0]));
+}
+
+#[test]
+fn pair_through_the_bases_includes_their_covariance() {
+    let (t1, t2) = (sample("common1.csv"), sample("common2.csv"));
+    let mut args = pair_args(&t1, &t2);
+    args.push("--json");
+    let v = ok_json(&args);
+    let p = key(&v, "predicted_error_mm");
+    assert_eq!(key(p, "bases_included"), &serde_json::json!([true, true]));
+    let from_bases: Vec<f64> = arr(p, "from_bases").iter().map(num).collect();
+    assert!(from_bases[1] > 0.0 && from_bases[1] < num(key(p, "workspace_worst")));
+    let why = key(key(&v, "point_sigma_mm"), "why").as_str().unwrap();
+    assert!(why.contains("chi-squared"), "{why}");
+    // The same as the session's pair.
+    let s = ok_json(&["calib", "session", SAMPLE, "--json"]);
+    let sp = key(key(&s, "pair"), "predicted_error_mm");
+    assert!((num(key(sp, "workspace_worst")) - num(key(p, "workspace_worst"))).abs() < 1e-12);
+    // Tracker-frame points need the bases: a usage error that names it.
+    let o = run(&["calib", "pair", "--tracker1", &t1, "--base2", &t2]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(o.stdout.is_empty());
+    assert!(stderr(&o).contains("--bases"), "{}", stderr(&o));
 }
 
 // ---------------------------------------------------------------- calib validate
@@ -633,7 +709,7 @@ fn plot_option_writes_pngs() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let png = |n: &str| path_str(&d.join(n));
-    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+    let (b1, b2) = (sample("common1.csv"), sample("common2.csv"));
 
     let pair_png = png("pair.png");
     let mut args = pair_args(&b1, &b2);
@@ -680,7 +756,7 @@ fn plot_option_writes_pngs() {
 #[test]
 fn paper_table1_as_printed() {
     let (b1, b2) = (paper("table1_base1.csv"), paper("table1_base2.csv"));
-    let mut args = pair_args(&b1, &b2);
+    let mut args = base_pair_args(&b1, &b2);
     args.push("--json");
     let v = ok_json(&args);
     let errors: Vec<f64> = arr(&v, "residuals")
@@ -709,7 +785,7 @@ fn paper_table1_signs_restored_is_a_half_turn_about_z() {
         paper("table1_base1.csv"),
         paper("table1_base2_signs_restored.csv"),
     );
-    let mut args = pair_args(&b1, &b2);
+    let mut args = base_pair_args(&b1, &b2);
     args.push("--json");
     let v = ok_json(&args);
     let k = key(&v, "kuka");
@@ -725,7 +801,7 @@ fn paper_table1_signs_restored_is_a_half_turn_about_z() {
 fn bad_tracker_files_are_one_line_input_errors() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let b2 = sample("base2.csv");
+    let b2 = sample("common2.csv");
 
     let missing = path_str(&d.join("missing.csv"));
     input_error(&pair_args(&missing, &b2), &[&missing]);
@@ -753,7 +829,7 @@ fn bad_tracker_files_are_one_line_input_errors() {
     );
 
     // The bad file may be either one.
-    let b1 = sample("base1.csv");
+    let b1 = sample("common1.csv");
     input_error(&pair_args(&b1, &bad_number), &[&format!("{bad_number}:3")]);
 }
 
@@ -761,10 +837,10 @@ fn bad_tracker_files_are_one_line_input_errors() {
 fn pair_input_errors() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+    let (b1, b2) = (sample("common1.csv"), sample("common2.csv"));
 
     // N12 twice: the sample's line 14, repeated as line 15.
-    let dup = edited_sample(d, "base1.csv", "dup.csv", |l| {
+    let dup = edited_sample(d, "common1.csv", "dup.csv", |l| {
         if l.starts_with("Cell::Common::N12") {
             Some(format!("{l}\n{l}"))
         } else {
@@ -777,7 +853,7 @@ fn pair_input_errors() {
     );
 
     // N01 renamed X01 and N12 dropped: X01 in BASE1 only, N01 and N12 in BASE2 only.
-    let unmatched = edited_sample(d, "base1.csv", "unmatched.csv", |l| {
+    let unmatched = edited_sample(d, "common1.csv", "unmatched.csv", |l| {
         if l.starts_with("Cell::Common::N12") {
             None
         } else {
@@ -847,7 +923,7 @@ fn bad_calibration_files_are_one_line_input_errors() {
 #[test]
 fn out_to_a_missing_directory_fails_and_leaves_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let (b1, b2) = (sample("base1.csv"), sample("base2.csv"));
+    let (b1, b2) = (sample("common1.csv"), sample("common2.csv"));
     let target = dir.path().join("no_such_dir").join("cal.json");
     let target_s = path_str(&target);
     let mut args = pair_args(&b1, &b2);
@@ -887,7 +963,7 @@ fn out_is_untouched_when_the_command_fails() {
     let d = dir.path();
     let previous = b"{\"previous\": \"calibration\"}\n";
     let cal = write(d, "cal.json", previous);
-    let b2 = sample("base2.csv");
+    let b2 = sample("common2.csv");
 
     // A bad input file.
     let bad = write(d, "bad.csv", b"name,x,y,z\nA,1,2,3\nB,1,nope,3\n");
@@ -905,13 +981,13 @@ fn out_is_untouched_when_the_command_fails() {
     input_error(&args, &["collinear"]);
     assert_eq!(std::fs::read(&cal).unwrap(), previous);
 
-    // A session over a folder that lacks base2.csv.
+    // A session over a folder of common points without the base measurements.
     let session_dir = d.join("session");
     std::fs::create_dir(&session_dir).unwrap();
-    std::fs::copy(sample("base1.csv"), session_dir.join("base1.csv")).unwrap();
+    std::fs::copy(sample("common1.csv"), session_dir.join("common1.csv")).unwrap();
     input_error(
         &["calib", "session", &path_str(&session_dir), "--out", &cal],
-        &["base2.csv"],
+        &["common1.csv", "robot 1's base measurement"],
     );
     assert_eq!(std::fs::read(&cal).unwrap(), previous);
 
@@ -920,7 +996,7 @@ fn out_is_untouched_when_the_command_fails() {
     assert!(names.is_empty(), "temporary files left: {names:?}");
 
     // And a successful run does replace it.
-    let b1 = sample("base1.csv");
+    let b1 = sample("common1.csv");
     let mut args = pair_args(&b1, &b2);
     args.extend(["--out", &cal]);
     ok(&args);
@@ -1113,9 +1189,9 @@ fn sim_tracker_session_is_calibratable_and_deterministic() {
         ]);
     }
     for f in [
-        "base1.csv",
+        "common1.csv",
         "robot2_circle.csv",
-        "validate_base2.csv",
+        "validate2.csv",
         "truth.json",
     ] {
         let x = std::fs::read(a.join(f)).unwrap();
@@ -1130,7 +1206,8 @@ fn sim_tracker_session_is_calibratable_and_deterministic() {
     let v: Value = serde_json::from_slice(&std::fs::read(&cal).unwrap()).unwrap();
     let est = mat4(key(&v, "base1_from_base2"));
     let t: Value = serde_json::from_slice(&std::fs::read(a.join("truth.json")).unwrap()).unwrap();
-    assert!(max_diff(&est, &mat4(key(&t, "base1_from_base2"))) < 0.1);
+    // Through the estimated bases: their error is in the transform.
+    assert!(max_diff(&est, &mat4(key(&t, "base1_from_base2"))) < 0.5);
 }
 
 const PROGRAMS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../data/programs");
