@@ -38,7 +38,7 @@ impl NoiseTest {
     /// by construction and say nothing) or the instrument's figure is not
     /// positive.
     pub fn new(sum_sq_mm2: f64, dof: usize, instrument_mm: f64) -> Option<NoiseTest> {
-        if dof == 0 || !(instrument_mm > 0.0) || !sum_sq_mm2.is_finite() {
+        if dof == 0 || instrument_mm.is_nan() || instrument_mm <= 0.0 || !sum_sq_mm2.is_finite() {
             return None;
         }
         let quantile = chi_squared_quantile(CONFIDENCE, dof).ok()?;

@@ -301,12 +301,21 @@ pub fn calibrate_pair(
     ];
     if predicted_workspace_worst_mm > ACCURACY_BUDGET_MM {
         let c = workspace_worst_corner;
+        let bases = if c1.is_some() || c2.is_some() {
+            format!(
+                " ({:.3} mm of it from the base frames: measure them over a wider A1 arc and \
+                 more circle points)",
+                predicted_from_bases_mm[1]
+            )
+        } else {
+            String::new()
+        };
         warnings.push(format!(
             "predicted error at the far corner of the workspace ({:.0}, {:.0}, {:.0}) is \
              {predicted_workspace_worst_mm:.3} mm, over the {ACCURACY_BUDGET_MM} mm accuracy \
-             budget ({:.3} mm of it from the base frames): add common points that span the rail \
-             (both ends) and the working height, and measure the base frames over a wider A1 arc",
-            c.x, c.y, c.z, predicted_from_bases_mm[1]
+             budget{bases}: add common points that span the rail (both ends) and the working \
+             height",
+            c.x, c.y, c.z
         ));
     }
     let (translation_sigma_mm, rotation_sigma_deg) = uncertainty.transform_sigmas();

@@ -170,16 +170,35 @@ pub fn pair_text(r: &PairReport) -> String {
     if let Some(t) = &r.noise_test {
         let _ = writeln!(o, "  point noise used: {}", t.explain());
     }
+    let share = |k: usize| {
+        if r.bases_included.contains(&true) {
+            format!(
+                "{:.4} mm of it from the base frames; ",
+                r.predicted_from_bases_mm[k]
+            )
+        } else {
+            String::new()
+        }
+    };
     let _ = writeln!(
         o,
-        "  at the points' centroid:        {:.4} mm  ({:.4} mm of it from the base frames)",
-        r.predicted_centroid_mm, r.predicted_from_bases_mm[0]
+        "  at the points' centroid:        {:.4} mm{}",
+        r.predicted_centroid_mm,
+        if r.bases_included.contains(&true) {
+            format!("  ({})", share(0).trim_end_matches("; "))
+        } else {
+            String::new()
+        }
     );
     let c = r.workspace_worst_corner;
     let _ = writeln!(
         o,
-        "  at the worst workspace corner:  {:.4} mm  ({:.4} mm of it from the base frames; at {:.0}, {:.0}, {:.0} in BASE1)",
-        r.predicted_workspace_worst_mm, r.predicted_from_bases_mm[1], c.x, c.y, c.z
+        "  at the worst workspace corner:  {:.4} mm  ({}at {:.0}, {:.0}, {:.0} in BASE1)",
+        r.predicted_workspace_worst_mm,
+        share(1),
+        c.x,
+        c.y,
+        c.z
     );
     let t = r.translation_sigma_mm;
     let w = r.rotation_sigma_deg;

@@ -255,8 +255,7 @@ impl ChainUncertainty {
     pub fn frames_rms_at(&self, target: &Point3) -> f64 {
         self.frames
             .iter()
-            .map(|f| f.covariance_at(target).trace().max(0.0))
-            .sum::<f64>()
+            .fold(0.0, |acc, f| acc + f.covariance_at(target).trace().max(0.0))
             .sqrt()
     }
 
