@@ -173,6 +173,14 @@ fn base_of(
     Ok((frame, robot.and_then(|r| r.base_covariance())))
 }
 
+/// A file's name, its points in a base frame, and that frame's covariance
+/// when the points went through an estimated one.
+type InBase = (
+    String,
+    Vec<calib::tracker::TrackerPoint>,
+    Option<nalgebra::Matrix6<f64>>,
+);
+
 /// One robot's points in its base frame: read from `base` as they are, or
 /// from `tracker` through the base frame in `cal`. Returns the file name, the
 /// points and the base frame's covariance when they went through it.
@@ -181,14 +189,7 @@ fn points_in_base(
     base: Option<&PathBuf>,
     tracker: Option<&PathBuf>,
     cal: Option<(&CalibrationFile, &Path)>,
-) -> Result<
-    (
-        String,
-        Vec<calib::tracker::TrackerPoint>,
-        Option<nalgebra::Matrix6<f64>>,
-    ),
-    Failure,
-> {
+) -> Result<InBase, Failure> {
     match (base, tracker, cal) {
         (Some(b), None, _) => {
             let (f, p) = read(b)?;
