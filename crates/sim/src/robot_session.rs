@@ -177,6 +177,7 @@ pub fn generate_robot_session(
         plane: (&names[0], &plane),
         circle: (&names[1], &circle),
         x_point: (&names[2], &xpoint),
+        point_sigma_mm: calib::pair::PairOptions::default().point_sigma_mm,
     })
     .map_err(calibration)?;
     let estimated = base.tracker_from_base;
