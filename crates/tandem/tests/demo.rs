@@ -45,11 +45,12 @@ fn demo_drills_every_hole_once_within_the_normal_limit() {
     assert!(n < 0.5, "normal error {n} deg");
     // The whole chain's position error against the twin's truth
     // (calibration, referencing, robot accuracy, compliance and backlash,
-    // repeatability, the skin's shape). The full twin does not meet the
-    // 0.25 mm budget (README): about 0.35 mm mean, up to 0.65 mm, mostly
-    // the gearboxes' lost motion.
+    // repeatability, the skin's shape), both tools: on the full twin up to
+    // 0.27 mm over 600 holes and five seeds (README).
     let p = report["position_error_mm"]["max"].as_f64().unwrap();
-    assert!(p > 0.0 && p < 0.8, "position error {p} mm");
+    assert!(p > 0.0 && p < 0.35, "position error {p} mm");
+    let c = report["coaxiality_mm"]["max"].as_f64().unwrap();
+    assert!(c > 0.0 && c < 0.35, "coaxiality {c} mm");
     // What the twin includes, and how far its robots are from their models.
     let sources = report["twin_errors"].as_array().unwrap();
     assert!(sources.len() >= 15, "{sources:?}");
@@ -116,7 +117,7 @@ fn demo_on_a_moved_cell_description_holds_its_accuracy() {
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["holes_done"], 8);
     let p = report["position_error_mm"]["max"].as_f64().unwrap();
-    assert!(p > 0.0 && p < 0.8, "position error {p} mm");
+    assert!(p > 0.0 && p < 0.35, "position error {p} mm");
     // The rails follow the panel: robot 1 drills 2 m further along.
     let e1: Vec<f64> = journal(&out)
         .iter()

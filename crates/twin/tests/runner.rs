@@ -64,9 +64,8 @@ fn check(outcome: &twin::trial::TrialOutcome, holes: usize) {
     assert_eq!(results.len(), holes);
     for r in results {
         let s = r.score.unwrap().master;
-        // The full twin misses the 0.25 mm budget, mostly through the
-        // gearboxes' lost motion on A1, A4 and A6 (README).
-        assert!(s.position_mm < 0.8, "position error {} mm", s.position_mm);
+        // The full twin, 600 holes over five seeds: up to 0.27 mm (README).
+        assert!(s.position_mm < 0.35, "position error {} mm", s.position_mm);
         assert!(s.normal_deg < 0.1, "normal error {} deg", s.normal_deg);
         assert!(r.modelled_s > 10.0, "modelled cycle {} s", r.modelled_s);
     }
