@@ -16,6 +16,7 @@ pub mod users;
 
 pub use hub::{AuditEntry, Checkpoint, Command, Hub, Identity, Refusal};
 pub use state::{
-    CellState, Counts, HoleGeometry, HoleStatus, RailView, RobotRole, RobotView, Snapshot,
+    CalibrationView, CellState, Counts, HoleGeometry, HoleStatus, PointNoiseView,
+    PredictedErrorView, RailView, ResidualView, RobotRole, RobotView, Snapshot,
 };
 pub use users::{Role, Users, UsersError};

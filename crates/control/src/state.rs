@@ -203,8 +203,8 @@ pub struct Snapshot {
     pub panel_origin_mm: [f64; 2],
     /// Robot link response times, last ones, per robot: (address, ms).
     pub response_ms: Vec<(u16, f64)>,
-    /// The base-frame calibration report (the `calib pair` JSON), when known.
-    pub calibration: Option<serde_json::Value>,
+    /// The base-frame calibration, when known.
+    pub calibration: Option<CalibrationView>,
     /// Safety: emergency stop active.
     pub emergency_stop: bool,
     /// Safety: protective stop active (held or faulted).
@@ -212,6 +212,69 @@ pub struct Snapshot {
     /// Operational mode, as the OPC UA Robotics specification names them
     /// ("AUTOMATIC", "MANUAL_REDUCED_SPEED", ...).
     pub operational_mode: String,
+}
+
+/// The base-frame calibration as the operator interfaces show it: the
+/// figures of the calibration file's pair record, and the per-point
+/// residuals when the full `calib pair` report is at hand. Its serde form
+/// reads either of the two (unknown keys are ignored).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct CalibrationView {
+    /// Common points used, when the report does not list them.
+    #[serde(default)]
+    pub points: Option<usize>,
+    /// RMS residual (mm).
+    pub rms_mm: f64,
+    /// Largest residual (mm).
+    pub max_mm: f64,
+    /// The predicted error.
+    pub predicted_error_mm: PredictedErrorView,
+    /// The per-axis point noise the prediction used, when reported.
+    #[serde(default)]
+    pub point_sigma_mm: Option<PointNoiseView>,
+    /// Each common point's residual, when the full report is at hand.
+    #[serde(default)]
+    pub residuals: Vec<ResidualView>,
+    /// Points left out as outliers.
+    #[serde(default)]
+    pub outliers: Vec<String>,
+    /// Warnings given at calibration.
+    #[serde(default)]
+    pub warnings: Vec<String>,
+}
+
+/// The predicted RMS error of a mapped point (mm).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct PredictedErrorView {
+    /// At the common points' centroid.
+    pub centroid: f64,
+    /// At the worst corner of the workspace.
+    pub workspace_worst: f64,
+}
+
+/// The point noise a calibration's prediction used (mm, per axis).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct PointNoiseView {
+    /// The noise used.
+    pub used: f64,
+}
+
+/// One common point's residual after the fit.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ResidualView {
+    /// The point's name.
+    pub name: String,
+    /// Its residual (mm).
+    pub error_mm: f64,
+    /// Components (mm).
+    pub dx_mm: f64,
+    /// Components (mm).
+    pub dy_mm: f64,
+    /// Components (mm).
+    pub dz_mm: f64,
+    /// Whether it was left out of the fit.
+    #[serde(default)]
+    pub outlier: bool,
 }
 
 /// How many response times a snapshot keeps.

@@ -260,7 +260,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         &program,
         &geometry,
         "twin panel",
-        Some(pair_report),
+        Some(crate::operator::calibration_view(pair_report).map_err(Failure::other)?),
     ));
     if !args.wait_start {
         hub.command(control::Command::Start, &control::Identity::local())

@@ -51,12 +51,12 @@ impl OperatorArgs {
 }
 
 /// The snapshot a cell starts from: the program's holes, the rails, the
-/// robots not yet connected, the calibration report.
+/// robots not yet connected, the calibration.
 pub fn initial_snapshot(
     program: &Program,
     layout: &CellGeometry,
     name: &str,
-    calibration: Option<serde_json::Value>,
+    calibration: Option<control::CalibrationView>,
 ) -> Snapshot {
     let mut s = Snapshot::new();
     s.program = name.to_string();
@@ -253,4 +253,13 @@ pub fn interrupt_aborts(hub: &Hub) {
             let _ = hub.command(control::Command::Abort, &control::Identity::local());
         }
     });
+}
+
+/// The calibration as the operator interfaces show it, read from a `calib
+/// pair` report or a calibration file's pair record (their JSON forms).
+///
+/// # Errors
+/// A one-line message naming what the document lacks.
+pub fn calibration_view(document: serde_json::Value) -> Result<control::CalibrationView, String> {
+    serde_json::from_value(document).map_err(|e| format!("the calibration report: {e}"))
 }

@@ -159,11 +159,15 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     let slave_placement = loaded.config.slave_placement;
     let (image_layout, bus) = backend(&loaded)?;
     let devices = Devices::new(&image_layout, bus).map_err(Failure::other)?;
-    let calibration = loaded
-        .calibration
-        .pair
-        .as_ref()
-        .and_then(|p| serde_json::to_value(p).ok());
+    let calibration = match loaded.calibration.pair.as_ref() {
+        None => None,
+        Some(p) => Some(
+            serde_json::to_value(p)
+                .map_err(|e| e.to_string())
+                .and_then(crate::operator::calibration_view)
+                .map_err(Failure::other)?,
+        ),
+    };
     let name = format!(
         "{} ({})",
         program_path

@@ -139,7 +139,7 @@ pub fn snapshot() -> Snapshot {
         r.status = "ready".into();
         r.e1_mm = 600.0;
     }
-    s.calibration = Some(calibration());
+    s.calibration = Some(serde_json::from_value(calibration()).unwrap());
     s
 }
 
