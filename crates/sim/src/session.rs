@@ -11,7 +11,8 @@
 //! Files (names as `calib::session` reads them; points in mm):
 //! - `robotN_plane.csv`: points on robot N's base mounting plate (tracker N's frame);
 //! - `robotN_circle.csv`: a flange target while only A1 turns over 120 deg;
-//! - `robotN_xpoint.csv`: the flange mounting hole with A1 = A4 = A6 = 0 (Y = 0), 3 shots;
+//! - `robotN_xpoint.csv`: the flange mounting hole with A1 = A4 = A6 = 0 (Y = 0),
+//!   4 shots, every axis approaching from either side in turn;
 //! - `robotN_rail.csv`: a carriage target at E1 = 0 .. 30 m (tracker N's frame);
 //! - `common1.csv`, `common2.csv`: 12 common nests spread over 4 x 3 x 1.8 m
 //!   around the panel, measured from both stations, each in its own tracker's
@@ -237,14 +238,20 @@ pub fn generate_with(
             ),
         ));
         // Mounting hole on the flange's Z axis, with A1 = A4 = A6 = 0: Y = 0.
-        robot.move_joints([0.0, -70.0, 80.0, 0.0, 45.0, 0.0])?;
+        // Four shots, each axis approaching from above and from below in
+        // turn (2 deg past the pose first), so that the gearboxes' lost
+        // motion, whose side depends on the approach, averages out of the
+        // mean point instead of turning the base's X axis.
+        let pose = [0.0, -70.0, 80.0, 0.0, 45.0, 0.0];
         let hole_in_flange = Point3::new(0.0, 0.0, 125.0);
-        let x: Vec<(String, Point3)> = (0..3)
-            .map(|_| {
-                let p = robot.flange_in_world() * hole_in_flange;
-                (format!("Robot{n}::Flange::L1"), tracker.measure(&p))
-            })
-            .collect();
+        let mut x: Vec<(String, Point3)> = Vec::new();
+        for shot in 0..4 {
+            let past = if shot % 2 == 0 { 2.0 } else { -2.0 };
+            robot.move_joints(pose.map(|q| q + past))?;
+            robot.move_joints(pose)?;
+            let p = robot.flange_in_world() * hole_in_flange;
+            x.push((format!("Robot{n}::Flange::L1"), tracker.measure(&p)));
+        }
         files.push((
             format!("robot{n}_xpoint.csv"),
             csv(&format!("robot {n} flange mounting hole at A1 = 0"), &x),

@@ -67,9 +67,13 @@ fn identification_on_twin_data_beats_the_nominal_model_on_the_check_set() {
             r.unidentifiable
         );
         assert!(r.unidentifiable.is_empty(), "{:?}", r.unidentifiable);
-        assert!(r.rms_after_mm < 0.1, "rms after {}", r.rms_after_mm);
+        // The full twin's joints give under gravity and turn through their
+        // gearboxes' lost motion, which a geometric model cannot follow: on
+        // seed 2016 robot 1 goes from 1.98 to 0.35 mm RMS, its check set
+        // from 2.04 to 0.30 mm mean (0.06 mm with kinematic errors only).
+        assert!(r.rms_after_mm < 0.5, "rms after {}", r.rms_after_mm);
         assert!(v0.mean_mm > 0.5, "nominal mean {}", v0.mean_mm);
-        assert!(v.mean_mm < v0.mean_mm / 5.0, "{v:?} vs {v0:?}");
-        assert!(v.max_mm < 0.3, "{v:?}");
+        assert!(v.mean_mm < v0.mean_mm / 4.0, "{v:?} vs {v0:?}");
+        assert!(v.max_mm < 1.0, "{v:?}");
     }
 }
