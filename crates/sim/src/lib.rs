@@ -2,6 +2,9 @@
 //!
 //! - [`robot`]: a simulated robot: the nominal model the controller believes
 //!   and a "true" one with perturbed kinematics, plus repeatability noise;
+//! - [`coincidence`]: the paper's coincidence test (Fig. 7) on the twin,
+//!   first and second (tracker-corrected) positioning, behind `tandem
+//!   experiment coincidence`;
 //! - [`errors`]: the robots' compliance, backlash, rail drive and thermal
 //!   growth, and the summary of every error source of the twin;
 //! - [`tracker`]: a laser tracker measuring from a station with its MPE noise;
@@ -14,6 +17,7 @@
 //! - [`twin`]: the twin of a cell built from its geometry (`data/cell/twin.toml`
 //!   is the shipped one): robots, panel, sensors, tracker session, scoring.
 
+pub mod coincidence;
 pub mod errors;
 pub mod panel;
 pub mod robot;

@@ -566,6 +566,12 @@ impl Twin {
         self.robots[k].flange_in_world_exact() * self.flange_from_true_tool()
     }
 
+    /// The seed the twin was made with (its robots' errors, its panel, its
+    /// trackers' stations are drawn from it).
+    pub fn seed(&self) -> u64 {
+        self.spec.seed
+    }
+
     /// The twin's clock: the cell's modelled time since the run began (s).
     pub fn clock_s(&self) -> f64 {
         self.clock_s

@@ -87,12 +87,19 @@ fn parse_injection(s: &str) -> Result<(usize, Injection), Failure> {
 
 /// Calibrates the twin's bases from a tracker session measured on its own
 /// robots; writes the session and `calibration.json` into `out`; the cell
-/// geometry with that calibration.
-fn calibrate_twin(
+/// geometry with that calibration, the pair's report and the calibration.
+pub(crate) fn calibrate_twin(
     twin: &mut Twin,
     config: &cellconfig::CellConfig,
     out: &Path,
-) -> Result<(CellGeometry, serde_json::Value), Failure> {
+) -> Result<
+    (
+        CellGeometry,
+        serde_json::Value,
+        calib::calfile::CalibrationFile,
+    ),
+    Failure,
+> {
     let (files, _truth) = twin.tracker_session().map_err(Failure::other)?;
     let session_dir = out.join("tracker-session");
     sim::session::write(&session_dir, &files)?;
@@ -107,7 +114,7 @@ fn calibrate_twin(
     let geometry = config
         .geometry_from(&s.calibration, &cal_path)
         .map_err(Failure::input)?;
-    Ok((geometry, calib::report::pair_json(&s.pair)))
+    Ok((geometry, calib::report::pair_json(&s.pair), s.calibration))
 }
 
 /// Runs `tandem demo`.
@@ -223,7 +230,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         .collect::<Result<_, _>>()?;
     let wall = Instant::now();
     let mut twin = Twin::new(&config.layout, &TwinSpec::new(seed)).map_err(Failure::input)?;
-    let (geometry, pair_report) = calibrate_twin(&mut twin, &config, &out)?;
+    let (geometry, pair_report, _) = calibrate_twin(&mut twin, &config, &out)?;
     let program = twin.program(holes);
     cell::program::require_references(&program, 3).map_err(Failure::input)?;
     calib::calfile::write_atomic(

@@ -22,6 +22,7 @@ mod comm_cmd;
 mod config_cmd;
 mod demo;
 mod device_sim_cmd;
+mod experiment_cmd;
 mod kin_cmd;
 mod operator;
 mod plots;
@@ -83,6 +84,9 @@ enum Command {
     /// Benchmarks that print measured figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// The paper's experiments on the twin, scored against its truth.
+    #[command(subcommand)]
+    Experiment(experiment_cmd::ExperimentCommand),
 }
 
 /// An error and the exit code it maps to.
@@ -163,6 +167,7 @@ fn main() -> ExitCode {
         Command::Opcua(c) => user_cmd::opcua(c),
         Command::Config(c) => config_cmd::config_cmd(c),
         Command::Bench(b) => bench::run(b),
+        Command::Experiment(e) => experiment_cmd::run(e),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
