@@ -10,8 +10,8 @@ use geom::{Point3, Vector3};
 use nalgebra::Unit;
 use serde::{Deserialize, Serialize};
 
-/// A robot of the cell, 1 or 2 (robot 1 owns BASE1).
-pub type RobotId = u8;
+/// A robot of the cell (robot 1 owns BASE1): the one robot identity type.
+pub use cellid::RobotId;
 
 /// One hole of a program.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -163,12 +163,6 @@ impl PlanOptions {
                 format!("{} must be in (0, 1]", self.speed_override),
             ));
         }
-        if let Some(m) = self.first_master
-            && m != 1
-            && m != 2
-        {
-            return Err(bad("first_master", format!("robot {m}: must be 1 or 2")));
-        }
         if let Some(z) = self.zone_length_mm
             && !(z.is_finite() && z > 0.0)
         {
@@ -366,18 +360,11 @@ pub fn flange_rotation(x_axis: &Vector3) -> Option<UnitQuaternion<f64>> {
     ))
 }
 
-fn other(r: RobotId) -> RobotId {
-    if r == 1 { 2 } else { 1 }
-}
-
 fn check_hole(hole: &Hole) -> Result<(), PlanError> {
     let bad = |problem: &str| PlanError::InvalidHole {
         id: hole.id.clone(),
         problem: problem.into(),
     };
-    if hole.side != 1 && hole.side != 2 {
-        return Err(bad(&format!("side {} is not robot 1 or 2", hole.side)));
-    }
     if !hole.position.coords.iter().all(|v| v.is_finite()) {
         return Err(bad("position is not finite"));
     }
@@ -464,7 +451,7 @@ pub fn plan(
         seq.order
             .iter()
             .map(|&h| {
-                let drills = usize::from(holes[h].side) == robot + 1;
+                let drills = holes[h].side.index() == robot;
                 let t = &targets[h];
                 let target = if drills {
                     t.master_in_world
@@ -526,7 +513,7 @@ pub fn plan(
         };
         let choice = [a, b];
         let master = hole.side;
-        let mi = usize::from(master - 1);
+        let mi = master.index();
         let si = 1 - mi;
         // Bodies in the world; the last capsule is the tool.
         let body = |r: usize| -> Result<Vec<Capsule>, PlanError> {
@@ -669,7 +656,7 @@ fn batches_and_sequence(
     // (zone, side) -> members in program order.
     let mut groups: Vec<[Vec<usize>; 2]> = vec![[Vec::new(), Vec::new()]; n_zones];
     for (h, hole) in holes.iter().enumerate() {
-        groups[zones[h]][usize::from(hole.side - 1)].push(h);
+        groups[zones[h]][hole.side.index()].push(h);
     }
     // Sequence every non-empty group once.
     struct Group {
@@ -692,12 +679,12 @@ fn batches_and_sequence(
                 seq,
             })
         };
-        sequenced.push([mk(a, 1), mk(b, 2)]);
+        sequenced.push([mk(a, RobotId::One), mk(b, RobotId::Two)]);
     }
     // Candidate batch orders: serpentine from each first side.
     let firsts: Vec<RobotId> = match options.first_master {
         Some(m) => vec![m],
-        None => vec![1, 2],
+        None => RobotId::ALL.to_vec(),
     };
     let mut best: Option<(f64, Vec<&Group>, Vec<bool>)> = None;
     for first in firsts {
@@ -705,8 +692,8 @@ fn batches_and_sequence(
         let mut side = first;
         for z in &sequenced {
             // Each zone starts with the side that drilled last.
-            for s in [side, other(side)] {
-                if let Some(g) = &z[usize::from(s - 1)] {
+            for s in [side, side.other()] {
+                if let Some(g) = &z[s.index()] {
                     list.push(g);
                     side = s;
                 }

@@ -137,7 +137,7 @@ use geom::{Point3, Vector3};
 use nalgebra::Unit;
 use serde::{Deserialize, Serialize};
 
-use crate::hole::{FASTENERS, Hole, Program, fastener};
+use crate::hole::{FASTENERS, Hole, Program, RobotId, fastener};
 
 /// The largest program file accepted (32 MiB).
 pub const MAX_FILE_BYTES: usize = 32 * 1024 * 1024;
@@ -401,7 +401,7 @@ pub fn to_csv(program: &Program) -> String {
             h.diameter_mm,
             h.fastener,
             h.stack_mm,
-            h.side,
+            h.side.number(),
             h.reference
         ));
     }
@@ -426,7 +426,7 @@ pub fn to_json(program: &Program) -> String {
                 diameter_mm: h.diameter_mm,
                 fastener: h.fastener.clone(),
                 stack_mm: h.stack_mm,
-                side: i64::from(h.side),
+                side: i64::from(h.side.number()),
                 reference: h.reference,
             })
             .collect(),
@@ -604,16 +604,13 @@ fn check(raw: &Raw, c: &mut Collector) -> Option<Hole> {
             }
         }
     }
-    let side = match raw.side {
-        1 => 1,
-        2 => 2,
-        s => {
-            c.push(line, format!("side {s} is not 1 or 2"));
-            ok = false;
-            0
-        }
-    };
+    let side = u8::try_from(raw.side).ok().and_then(RobotId::from_number);
+    if side.is_none() {
+        c.push(line, format!("side {} is not 1 or 2", raw.side));
+        ok = false;
+    }
     let normal = normal?;
+    let side = side?;
     if !ok {
         return None;
     }

@@ -54,7 +54,7 @@ use devices::backend::{Backend, check_area_sizes};
 use devices::device::{
     CLAMP_FORCE_N, CSK_DEPTH_MM, DRILL_DEPTH_MM, DRILL_DIAMETER_MM, DRILL_FEED_MM_MIN,
     EMR_ENERGY_J, EmrGun, FASTENER_LENGTH_MM, FastenerFeeder, LaserSensors, LineScanner,
-    PressureFoot, Robot, Spindle, ToolMagazine, fault_code,
+    PressureFoot, RobotId, Spindle, ToolMagazine, fault_code,
 };
 use devices::{DeviceError, Layout, ProcessImage};
 
@@ -223,21 +223,21 @@ struct LaserTruth {
 pub enum Fault {
     /// The robot's spindle jams now: it stops and latches
     /// [`fault_code::SPINDLE_JAM`] until its `reset`.
-    SpindleJam(Robot),
+    SpindleJam(RobotId),
     /// The feeder runs dry now: the count drops to zero and
     /// [`fault_code::FEEDER_EMPTY`] holds until [`SimBus::refill`].
     FeederEmpty,
     /// The robot's pressure foot loses its clamp now: force drops, `clamped`
     /// clears, [`fault_code::CLAMP_LOST`] latches until its `reset`.
-    ClampLost(Robot),
+    ClampLost(RobotId),
     /// The robot's EMR gun cannot charge: not ready, with
     /// [`fault_code::EMR_NOT_READY`], until [`SimBus::clear`].
-    EmrNotReady(Robot),
+    EmrNotReady(RobotId),
     /// One laser sensor (1..=4) of the robot loses the surface: invalid until
     /// [`SimBus::clear`]. Other sensor numbers are ignored.
     LaserBlocked {
         /// The robot.
-        robot: Robot,
+        robot: RobotId,
         /// Sensor number, 1..=4.
         sensor: u8,
     },
@@ -366,24 +366,24 @@ impl SimBus {
         config.validate()?;
         let names = Names {
             foot: [
-                PressureFoot::bind(layout, Robot::One)?,
-                PressureFoot::bind(layout, Robot::Two)?,
+                PressureFoot::bind(layout, RobotId::One)?,
+                PressureFoot::bind(layout, RobotId::Two)?,
             ],
             spindle: [
-                Spindle::bind(layout, Robot::One)?,
-                Spindle::bind(layout, Robot::Two)?,
+                Spindle::bind(layout, RobotId::One)?,
+                Spindle::bind(layout, RobotId::Two)?,
             ],
             lasers: [
-                LaserSensors::bind(layout, Robot::One)?,
-                LaserSensors::bind(layout, Robot::Two)?,
+                LaserSensors::bind(layout, RobotId::One)?,
+                LaserSensors::bind(layout, RobotId::Two)?,
             ],
             scanner: [
-                LineScanner::bind(layout, Robot::One)?,
-                LineScanner::bind(layout, Robot::Two)?,
+                LineScanner::bind(layout, RobotId::One)?,
+                LineScanner::bind(layout, RobotId::Two)?,
             ],
             emr: [
-                EmrGun::bind(layout, Robot::One)?,
-                EmrGun::bind(layout, Robot::Two)?,
+                EmrGun::bind(layout, RobotId::One)?,
+                EmrGun::bind(layout, RobotId::Two)?,
             ],
             magazine: ToolMagazine::bind(layout)?,
             feeder: FastenerFeeder::bind(layout)?,
@@ -405,7 +405,7 @@ impl SimBus {
             prev_drill: false,
             prev_csk: false,
         };
-        let scanner = |robot: Robot| ScannerSim {
+        let scanner = |robot: RobotId| ScannerSim {
             op: Op::Idle,
             hole: config.hole_centre_mm.get(robot.index()).copied(),
             noise: Noise::Added,
@@ -433,7 +433,7 @@ impl SimBus {
                 noise: Noise::Added,
             }),
             laser_blocked: [[false; 4]; 2],
-            scanner: Robot::ALL.map(scanner),
+            scanner: RobotId::ALL.map(scanner),
             emr: [emr.clone(), emr],
             magazine: MagazineSim {
                 tool: config.initial_tool,
@@ -553,7 +553,7 @@ impl SimBus {
     /// nothing is changed then.
     pub fn set_laser_distances(
         &mut self,
-        robot: Robot,
+        robot: RobotId,
         mm: [Option<f64>; 4],
         noise: Noise,
     ) -> Result<(), DeviceError> {
@@ -580,7 +580,7 @@ impl SimBus {
     /// nothing is changed then.
     pub fn set_scanner_reading(
         &mut self,
-        robot: Robot,
+        robot: RobotId,
         centre_mm: Option<[f64; 2]>,
         noise: Noise,
     ) -> Result<(), DeviceError> {
@@ -610,7 +610,7 @@ impl SimBus {
     /// The force robot `robot`'s pressure foot truly pushes with now (N,
     /// without the measurement's noise; 0 when unclamped): what the twin's
     /// robot and skin are loaded with.
-    pub fn foot_force_n(&self, robot: Robot) -> f64 {
+    pub fn foot_force_n(&self, robot: RobotId) -> f64 {
         self.foot.get(robot.index()).map_or(0.0, |f| f.force_n)
     }
 
@@ -644,7 +644,7 @@ impl SimBus {
         }
         let dt = (self.now_s - self.last_s).max(0.0);
         self.last_s = self.now_s;
-        for r in Robot::ALL {
+        for r in RobotId::ALL {
             self.step_foot(r, dt)?;
             self.step_spindle(r, dt)?;
             self.step_lasers(r)?;
@@ -656,7 +656,7 @@ impl SimBus {
         Ok(())
     }
 
-    fn step_foot(&mut self, r: Robot, dt: f64) -> Result<(), DeviceError> {
+    fn step_foot(&mut self, r: RobotId, dt: f64) -> Result<(), DeviceError> {
         let i = r.index();
         let (noise_force, noise_stack) = (self.gauss(), self.gauss());
         let (instant, tau) = (self.config.instant, self.config.clamp_tau_s);
@@ -700,7 +700,7 @@ impl SimBus {
         Ok(())
     }
 
-    fn step_spindle(&mut self, r: Robot, dt: f64) -> Result<(), DeviceError> {
+    fn step_spindle(&mut self, r: RobotId, dt: f64) -> Result<(), DeviceError> {
         let i = r.index();
         let (n_depth, n_load) = (self.gauss(), self.gauss());
         let instant = self.config.instant;
@@ -809,7 +809,7 @@ impl SimBus {
         Ok(())
     }
 
-    fn step_lasers(&mut self, r: Robot) -> Result<(), DeviceError> {
+    fn step_lasers(&mut self, r: RobotId) -> Result<(), DeviceError> {
         let i = r.index();
         let z: [f64; 4] = [self.gauss(), self.gauss(), self.gauss(), self.gauss()];
         let (Some(n), Some(truth), Some(blocked)) = (
@@ -838,7 +838,7 @@ impl SimBus {
         Ok(())
     }
 
-    fn step_scanner(&mut self, r: Robot, dt: f64) -> Result<(), DeviceError> {
+    fn step_scanner(&mut self, r: RobotId, dt: f64) -> Result<(), DeviceError> {
         let i = r.index();
         let (zx, zy) = (self.gauss(), self.gauss());
         let instant = self.config.instant;
@@ -891,7 +891,7 @@ impl SimBus {
         Ok(())
     }
 
-    fn step_emr(&mut self, r: Robot, dt: f64) -> Result<(), DeviceError> {
+    fn step_emr(&mut self, r: RobotId, dt: f64) -> Result<(), DeviceError> {
         let i = r.index();
         let tol = self.config.emr_energy_tol_rel;
         let u: f64 = self.rng.random_range(-1.0..=1.0);

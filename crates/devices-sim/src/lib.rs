@@ -22,12 +22,12 @@
 //! `devices_ethercat::sim`'s.
 //!
 //! ```
-//! use devices::{cell_layout, Devices, DrillParams, Robot};
+//! use devices::{cell_layout, Devices, DrillParams, RobotId};
 //! use devices_sim::{SimBus, SimConfig};
 //!
 //! let layout = cell_layout()?;
 //! let mut d = Devices::new(&layout, SimBus::new(&layout, SimConfig::instant(), 42)?)?;
-//! let (r1, r2) = (Robot::One.index(), Robot::Two.index());
+//! let (r1, r2) = (RobotId::One.index(), RobotId::Two.index());
 //!
 //! // Both feet clamp; the band check holds once the force has settled.
 //! d.foot[r1].clamp(&mut d.image, 1000.0)?;

@@ -5,7 +5,7 @@
 
 use devices::{
     Backend, DeviceError, DeviceId, Devices, Direction, DrillParams, Fastener, ImageError, Layout,
-    ProcessImage, Robot, Signal, SignalKind, cell_layout, fault_code,
+    ProcessImage, RobotId, Signal, SignalKind, cell_layout, fault_code,
 };
 use devices_sim::{Fault, Noise, SimBus, SimConfig};
 use proptest::prelude::*;
@@ -96,7 +96,7 @@ fn a_clamp_outside_the_band_is_a_typed_error() {
     assert!(matches!(
         d.foot[R1].clamped_within(&d.image, 1200.0, 1300.0),
         Err(DeviceError::ClampOutOfBand {
-            robot: Robot::One,
+            robot: RobotId::One,
             min_n: 1200.0,
             ..
         })
@@ -125,7 +125,7 @@ fn spindle_drills_to_depth_then_countersinks() {
     assert_eq!(
         d.spindle[R1].start_drill(&mut d.image, params).unwrap_err(),
         DeviceError::Busy {
-            device: DeviceId::Spindle(Robot::One)
+            device: DeviceId::Spindle(RobotId::One)
         }
     );
     // 6.35 mm at 5 mm/s: 1.27 s, about 318 cycles.
@@ -267,7 +267,7 @@ fn sensors_report_configured_values_with_noise() {
     config.hole_centre_mm[R2] = [0.4, -0.25];
     let mut d = sim_devices(config, 8);
     d.backend_mut()
-        .set_laser_distances(Robot::Two, [30.0, 30.5, 31.0, 29.5].map(Some), Noise::Added)
+        .set_laser_distances(RobotId::Two, [30.0, 30.5, 31.0, 29.5].map(Some), Noise::Added)
         .unwrap();
     d.cycle().unwrap();
     let mm = d.lasers[R2].read(&d.image).unwrap();
@@ -293,11 +293,11 @@ fn sensors_report_what_the_caller_sets_with_or_without_noise() {
     let mut d = sim_devices(SimConfig::instant(), 21);
     let exact = [31.25, 30.5, 29.75, 30.125];
     let bus = d.backend_mut();
-    bus.set_laser_distances(Robot::One, exact.map(Some), Noise::Off)
+    bus.set_laser_distances(RobotId::One, exact.map(Some), Noise::Off)
         .unwrap();
-    bus.set_laser_distances(Robot::Two, exact.map(Some), Noise::Added)
+    bus.set_laser_distances(RobotId::Two, exact.map(Some), Noise::Added)
         .unwrap();
-    bus.set_scanner_reading(Robot::One, Some([1.25, -0.5]), Noise::Off)
+    bus.set_scanner_reading(RobotId::One, Some([1.25, -0.5]), Noise::Off)
         .unwrap();
     d.cycle().unwrap();
     // Without noise: exactly the values set (all exact in f32), every cycle.
@@ -328,7 +328,7 @@ fn sensors_report_what_the_caller_sets_with_or_without_noise() {
     // A sensor with no surface in range reads invalid; the others still read.
     d.backend_mut()
         .set_laser_distances(
-            Robot::One,
+            RobotId::One,
             [Some(30.0), None, Some(30.0), Some(30.0)],
             Noise::Off,
         )
@@ -346,7 +346,7 @@ fn sensors_report_what_the_caller_sets_with_or_without_noise() {
     // No hole in view: a triggered scanner never reports one, until a hole
     // is set; then its next measurement does.
     d.backend_mut()
-        .set_scanner_reading(Robot::One, None, Noise::Off)
+        .set_scanner_reading(RobotId::One, None, Noise::Off)
         .unwrap();
     d.scanner[R1].trigger(&mut d.image).unwrap();
     for _ in 0..20 {
@@ -354,7 +354,7 @@ fn sensors_report_what_the_caller_sets_with_or_without_noise() {
         assert_eq!(d.scanner[R1].readout(&d.image).unwrap(), None);
     }
     d.backend_mut()
-        .set_scanner_reading(Robot::One, Some([-2.0, 0.75]), Noise::Off)
+        .set_scanner_reading(RobotId::One, Some([-2.0, 0.75]), Noise::Off)
         .unwrap();
     d.cycle().unwrap();
     let c = d.scanner[R1].readout(&d.image).unwrap().unwrap();
@@ -363,14 +363,14 @@ fn sensors_report_what_the_caller_sets_with_or_without_noise() {
     // Values that are not finite are refused and change nothing.
     let bus = d.backend_mut();
     assert!(matches!(
-        bus.set_laser_distances(Robot::Two, [Some(f64::NAN), None, None, None], Noise::Off),
+        bus.set_laser_distances(RobotId::Two, [Some(f64::NAN), None, None, None], Noise::Off),
         Err(DeviceError::InvalidConfig {
             what: "laser distance",
             ..
         })
     ));
     assert!(matches!(
-        bus.set_scanner_reading(Robot::One, Some([0.0, f64::INFINITY]), Noise::Off),
+        bus.set_scanner_reading(RobotId::One, Some([0.0, f64::INFINITY]), Noise::Off),
         Err(DeviceError::InvalidConfig {
             what: "hole centre",
             ..
@@ -455,7 +455,7 @@ fn spindle_jam_is_a_fault_state_and_a_typed_error_until_acknowledged() {
     for _ in 0..50 {
         d.cycle().unwrap();
     }
-    d.backend_mut().inject(Fault::SpindleJam(Robot::Two));
+    d.backend_mut().inject(Fault::SpindleJam(RobotId::Two));
     d.cycle().unwrap();
     let st = d.spindle[R2].status(&d.image).unwrap();
     assert!(st.fault && !st.busy && !st.done);
@@ -463,11 +463,11 @@ fn spindle_jam_is_a_fault_state_and_a_typed_error_until_acknowledged() {
     assert!(st.load_pct > 100.0);
     assert_eq!(
         d.spindle[R2].is_done(&d.image).unwrap_err(),
-        DeviceError::SpindleJam { robot: Robot::Two }
+        DeviceError::SpindleJam { robot: RobotId::Two }
     );
     assert_eq!(
         d.spindle[R2].start_drill(&mut d.image, params).unwrap_err(),
-        DeviceError::SpindleJam { robot: Robot::Two }
+        DeviceError::SpindleJam { robot: RobotId::Two }
     );
     // Robot 1's spindle is unaffected.
     assert!(d.spindle[R1].check(&d.image).is_ok());
@@ -553,7 +553,7 @@ fn clamp_lost_is_a_fault_state_and_a_typed_error_until_acknowledged() {
     }
     d.cycle().unwrap();
     assert!(d.foot[R2].clamped_within(&d.image, 950.0, 1050.0).unwrap());
-    d.backend_mut().inject(Fault::ClampLost(Robot::Two));
+    d.backend_mut().inject(Fault::ClampLost(RobotId::Two));
     d.cycle().unwrap();
     let st = d.foot[R2].status(&d.image).unwrap();
     assert!(st.fault && !st.clamped);
@@ -562,11 +562,11 @@ fn clamp_lost_is_a_fault_state_and_a_typed_error_until_acknowledged() {
         d.foot[R2]
             .clamped_within(&d.image, 950.0, 1050.0)
             .unwrap_err(),
-        DeviceError::ClampLost { robot: Robot::Two }
+        DeviceError::ClampLost { robot: RobotId::Two }
     );
     assert_eq!(
         d.foot[R2].clamp(&mut d.image, 1000.0).unwrap_err(),
-        DeviceError::ClampLost { robot: Robot::Two }
+        DeviceError::ClampLost { robot: RobotId::Two }
     );
     assert!(d.foot[R1].clamped_within(&d.image, 950.0, 1050.0).unwrap());
     d.foot[R2].acknowledge_fault(&mut d.image).unwrap();
@@ -579,19 +579,19 @@ fn clamp_lost_is_a_fault_state_and_a_typed_error_until_acknowledged() {
 #[test]
 fn emr_not_ready_is_a_fault_state_and_a_typed_error_until_cleared() {
     let mut d = sim_devices(SimConfig::instant(), 13);
-    d.backend_mut().inject(Fault::EmrNotReady(Robot::One));
+    d.backend_mut().inject(Fault::EmrNotReady(RobotId::One));
     d.cycle().unwrap();
     let st = d.emr[R1].status(&d.image).unwrap();
     assert!(!st.ready && st.fault);
     assert_eq!(st.fault_code, fault_code::EMR_NOT_READY);
     assert_eq!(
         d.emr[R1].fire(&mut d.image, 2000.0).unwrap_err(),
-        DeviceError::EmrNotReady { robot: Robot::One }
+        DeviceError::EmrNotReady { robot: RobotId::One }
     );
     // Both or neither: robot 2's gun is not armed either.
     assert_eq!(
         d.fire_both([2000.0, 2000.0]).unwrap_err(),
-        DeviceError::EmrNotReady { robot: Robot::One }
+        DeviceError::EmrNotReady { robot: RobotId::One }
     );
     assert!(!d.image.get::<bool>("emr2.fire").unwrap());
     // A fire command forced onto the bus does nothing.
@@ -600,7 +600,7 @@ fn emr_not_ready_is_a_fault_state_and_a_typed_error_until_cleared() {
     d.cycle().unwrap();
     assert!(!d.emr[R1].status(&d.image).unwrap().fired);
     d.emr[R1].finish(&mut d.image).unwrap();
-    d.backend_mut().clear(Fault::EmrNotReady(Robot::One));
+    d.backend_mut().clear(Fault::EmrNotReady(RobotId::One));
     d.cycle().unwrap();
     assert!(d.emr[R1].status(&d.image).unwrap().ready);
     d.fire_both([2000.0, 2000.0]).unwrap();
@@ -612,11 +612,11 @@ fn emr_not_ready_is_a_fault_state_and_a_typed_error_until_cleared() {
 fn blocked_laser_is_a_bad_reading_naming_the_sensor() {
     let mut d = sim_devices(SimConfig::instant(), 14);
     d.backend_mut().inject(Fault::LaserBlocked {
-        robot: Robot::One,
+        robot: RobotId::One,
         sensor: 3,
     });
     d.backend_mut().inject(Fault::LaserBlocked {
-        robot: Robot::One,
+        robot: RobotId::One,
         sensor: 9, // no such sensor: ignored
     });
     d.cycle().unwrap();
@@ -627,7 +627,7 @@ fn blocked_laser_is_a_bad_reading_naming_the_sensor() {
     ));
     assert!(d.lasers[R2].read(&d.image).is_ok());
     d.backend_mut().clear(Fault::LaserBlocked {
-        robot: Robot::One,
+        robot: RobotId::One,
         sensor: 3,
     });
     d.cycle().unwrap();
@@ -641,7 +641,7 @@ fn out_of_range_setpoints_are_refused_by_the_device_and_by_the_simulator() {
         assert!(matches!(
             d.foot[R1].clamp(&mut d.image, bad),
             Err(DeviceError::InvalidArgument {
-                device: DeviceId::Foot(Robot::One),
+                device: DeviceId::Foot(RobotId::One),
                 ..
             })
         ));
@@ -661,7 +661,7 @@ fn out_of_range_setpoints_are_refused_by_the_device_and_by_the_simulator() {
     assert_eq!(
         d.foot[R1].check(&d.image).unwrap_err(),
         DeviceError::Fault {
-            device: DeviceId::Foot(Robot::One),
+            device: DeviceId::Foot(RobotId::One),
             code: fault_code::PARAM
         }
     );
@@ -763,12 +763,12 @@ proptest! {
         let mut bus = SimBus::new(&layout, config, 1).unwrap();
         for f in faults {
             bus.inject(match f {
-                0 => Fault::SpindleJam(Robot::One),
+                0 => Fault::SpindleJam(RobotId::One),
                 1 => Fault::FeederEmpty,
-                2 => Fault::ClampLost(Robot::Two),
-                3 => Fault::EmrNotReady(Robot::Two),
-                4 => Fault::LaserBlocked { robot: Robot::One, sensor: 0 },
-                _ => Fault::LaserBlocked { robot: Robot::Two, sensor: 4 },
+                2 => Fault::ClampLost(RobotId::Two),
+                3 => Fault::EmrNotReady(RobotId::Two),
+                4 => Fault::LaserBlocked { robot: RobotId::One, sensor: 0 },
+                _ => Fault::LaserBlocked { robot: RobotId::Two, sensor: 4 },
             });
         }
         for t in times {

@@ -7,7 +7,7 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use devices::{Backend, ByteOrder, Devices, DrillParams, Layout, Robot, cell_layout, fault_code};
+use devices::{Backend, ByteOrder, Devices, DrillParams, Layout, RobotId, cell_layout, fault_code};
 use devices_modbus::map::{RawType, SignalMap, packed};
 use devices_modbus::{ModbusBackend, ModbusConfig, ModbusError, RegisterTable};
 use devices_sim::modbus::{ModbusSim, SimClock};
@@ -147,7 +147,7 @@ fn injected_faults_show_through_the_registers() {
     })
     .unwrap();
     twin.sim
-        .with_bus(|b| b.inject(Fault::ClampLost(Robot::Two)));
+        .with_bus(|b| b.inject(Fault::ClampLost(RobotId::Two)));
     d.cycle().unwrap();
     let s = d.foot[R2].status(&d.image).unwrap();
     assert!(!s.clamped && s.fault);

@@ -117,6 +117,7 @@
 use std::fmt;
 use std::ops::RangeInclusive;
 
+pub use cellid::RobotId;
 use serde::{Deserialize, Serialize};
 
 use crate::backend::Backend;
@@ -163,76 +164,20 @@ pub const EMR_ENERGY_J: RangeInclusive<f32> = 1.0..=10_000.0;
 /// Accepted fastener lengths, mm.
 pub const FASTENER_LENGTH_MM: RangeInclusive<f32> = 1.0..=100.0;
 
-/// One of the cell's two robots; also names the side an EMR gun works from.
-///
-/// Robot 1 and robot 2 are positions in the cell, not roles: either may be
-/// the drilling master for a given hole.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-pub enum Robot {
-    /// Robot 1.
-    One,
-    /// Robot 2.
-    Two,
-}
-
-impl Robot {
-    /// Both robots, in order.
-    pub const ALL: [Robot; 2] = [Robot::One, Robot::Two];
-
-    /// Zero-based index (0 or 1), for the per-robot arrays of [`Devices`].
-    pub fn index(self) -> usize {
-        match self {
-            Robot::One => 0,
-            Robot::Two => 1,
-        }
-    }
-
-    /// One-based number (1 or 2), as in signal names.
-    pub fn number(self) -> u8 {
-        match self {
-            Robot::One => 1,
-            Robot::Two => 2,
-        }
-    }
-
-    /// The robot with one-based `number`, if it is 1 or 2.
-    pub fn from_number(number: u8) -> Option<Robot> {
-        match number {
-            1 => Some(Robot::One),
-            2 => Some(Robot::Two),
-            _ => None,
-        }
-    }
-
-    /// The other robot.
-    pub fn other(self) -> Robot {
-        match self {
-            Robot::One => Robot::Two,
-            Robot::Two => Robot::One,
-        }
-    }
-}
-
-impl fmt::Display for Robot {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "robot {}", self.number())
-    }
-}
-
 /// Names one device of the cell, for errors and logs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[non_exhaustive]
 pub enum DeviceId {
     /// A robot's pressure foot.
-    Foot(Robot),
+    Foot(RobotId),
     /// A robot's spindle (drill and countersink unit).
-    Spindle(Robot),
+    Spindle(RobotId),
     /// A robot's laser displacement sensors.
-    Lasers(Robot),
+    Lasers(RobotId),
     /// A robot's 2D line scanner.
-    Scanner(Robot),
+    Scanner(RobotId),
     /// A robot's electromagnetic riveting gun.
-    Emr(Robot),
+    Emr(RobotId),
     /// The cell's tool (pressure foot) magazine.
     Magazine,
     /// The cell's fastener feeder.
@@ -475,7 +420,7 @@ macro_rules! device_block {
 
             /// The device's signals for `robot`, its block starting at
             /// `out_base` in the output area and `in_base` in the input area.
-            pub fn signals(robot: Robot, out_base: usize, in_base: usize) -> Vec<Signal> {
+            pub fn signals(robot: RobotId, out_base: usize, in_base: usize) -> Vec<Signal> {
                 $signals::signals(
                     &format!(concat!($prefix, "{}"), robot.number()),
                     out_base,
@@ -485,7 +430,7 @@ macro_rules! device_block {
 
             /// Binds the device of `robot` to `layout`, checking that every
             /// signal of its map is there with the right type and direction.
-            pub fn bind(layout: &Layout, robot: Robot) -> Result<Self, DeviceError> {
+            pub fn bind(layout: &Layout, robot: RobotId) -> Result<Self, DeviceError> {
                 Ok($device {
                     robot,
                     s: $signals::bind(layout, &format!(concat!($prefix, "{}"), robot.number()))?,
@@ -493,7 +438,7 @@ macro_rules! device_block {
             }
 
             /// The robot carrying the device.
-            pub fn robot(&self) -> Robot {
+            pub fn robot(&self) -> RobotId {
                 self.robot
             }
 
@@ -540,7 +485,7 @@ macro_rules! device_block {
 /// measures the force and the stack thickness. Signal map: module docs.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PressureFoot {
-    robot: Robot,
+    robot: RobotId,
     s: FootSignals,
 }
 
@@ -661,7 +606,7 @@ impl PressureFoot {
 /// docs.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Spindle {
-    robot: Robot,
+    robot: RobotId,
     s: SpindleSignals,
 }
 
@@ -794,7 +739,7 @@ impl Spindle {
 /// distances only (the normal is computed elsewhere). Signal map: module docs.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct LaserSensors {
-    robot: Robot,
+    robot: RobotId,
     s: LaserSignals,
 }
 
@@ -864,7 +809,7 @@ impl LaserSensors {
 /// view. Signal map: module docs.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct LineScanner {
-    robot: Robot,
+    robot: RobotId,
     s: ScannerSignals,
 }
 
@@ -927,7 +872,7 @@ impl LineScanner {
 /// module docs.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct EmrGun {
-    robot: Robot,
+    robot: RobotId,
     s: EmrSignals,
 }
 
@@ -1210,27 +1155,27 @@ impl FastenerFeeder {
 pub fn cell_layout() -> Result<Layout, LayoutError> {
     let mut signals = Vec::new();
     let (mut out, mut inp) = (0usize, 0usize);
-    for robot in Robot::ALL {
+    for robot in RobotId::ALL {
         signals.extend(PressureFoot::signals(robot, out, inp));
         out += PressureFoot::OUT_BYTES;
         inp += PressureFoot::IN_BYTES;
     }
-    for robot in Robot::ALL {
+    for robot in RobotId::ALL {
         signals.extend(Spindle::signals(robot, out, inp));
         out += Spindle::OUT_BYTES;
         inp += Spindle::IN_BYTES;
     }
-    for robot in Robot::ALL {
+    for robot in RobotId::ALL {
         signals.extend(LaserSensors::signals(robot, out, inp));
         out += LaserSensors::OUT_BYTES;
         inp += LaserSensors::IN_BYTES;
     }
-    for robot in Robot::ALL {
+    for robot in RobotId::ALL {
         signals.extend(LineScanner::signals(robot, out, inp));
         out += LineScanner::OUT_BYTES;
         inp += LineScanner::IN_BYTES;
     }
-    for robot in Robot::ALL {
+    for robot in RobotId::ALL {
         signals.extend(EmrGun::signals(robot, out, inp));
         out += EmrGun::OUT_BYTES;
         inp += EmrGun::IN_BYTES;
@@ -1246,12 +1191,12 @@ pub fn cell_layout() -> Result<Layout, LayoutError> {
 
 /// All the cell's fieldbus devices over one process image and one backend.
 ///
-/// Device handles are public fields indexed by [`Robot::index`]; pass
+/// Device handles are public fields indexed by [`RobotId::index`]; pass
 /// `&mut devices.image` (or `&devices.image`) to their calls, then run
 /// [`Devices::cycle`] to exchange the image with the bus:
 ///
 /// ```
-/// use devices::{cell_layout, Backend, DeviceError, Devices, Robot};
+/// use devices::{cell_layout, Backend, DeviceError, Devices, RobotId};
 ///
 /// /// A bus on which no device answers: every input reads zero.
 /// struct Silent;
@@ -1268,7 +1213,7 @@ pub fn cell_layout() -> Result<Layout, LayoutError> {
 ///
 /// let layout = cell_layout()?;
 /// let mut d = Devices::new(&layout, Silent)?;
-/// let r1 = Robot::One.index();
+/// let r1 = RobotId::One.index();
 /// d.foot[r1].clamp(&mut d.image, 1000.0)?;
 /// let clamped = d.cycle_until(5, "clamp", |d| d.foot[r1].clamped_within(&d.image, 950.0, 1050.0));
 /// assert!(matches!(clamped, Err(DeviceError::Timeout { cycles: 5, .. })));
@@ -1313,24 +1258,24 @@ impl<B: Backend> Devices<B> {
     pub fn new(layout: &Layout, backend: B) -> Result<Self, DeviceError> {
         Ok(Devices {
             foot: [
-                PressureFoot::bind(layout, Robot::One)?,
-                PressureFoot::bind(layout, Robot::Two)?,
+                PressureFoot::bind(layout, RobotId::One)?,
+                PressureFoot::bind(layout, RobotId::Two)?,
             ],
             spindle: [
-                Spindle::bind(layout, Robot::One)?,
-                Spindle::bind(layout, Robot::Two)?,
+                Spindle::bind(layout, RobotId::One)?,
+                Spindle::bind(layout, RobotId::Two)?,
             ],
             lasers: [
-                LaserSensors::bind(layout, Robot::One)?,
-                LaserSensors::bind(layout, Robot::Two)?,
+                LaserSensors::bind(layout, RobotId::One)?,
+                LaserSensors::bind(layout, RobotId::Two)?,
             ],
             scanner: [
-                LineScanner::bind(layout, Robot::One)?,
-                LineScanner::bind(layout, Robot::Two)?,
+                LineScanner::bind(layout, RobotId::One)?,
+                LineScanner::bind(layout, RobotId::Two)?,
             ],
             emr: [
-                EmrGun::bind(layout, Robot::One)?,
-                EmrGun::bind(layout, Robot::Two)?,
+                EmrGun::bind(layout, RobotId::One)?,
+                EmrGun::bind(layout, RobotId::Two)?,
             ],
             magazine: ToolMagazine::bind(layout)?,
             feeder: FastenerFeeder::bind(layout)?,

@@ -4,7 +4,7 @@
 //! backend puts behind [`DeviceError::Bus`]. Layout and signal-access errors
 //! are [`crate::process_image`]'s and arrive here wrapped; which device and
 //! which robot an error concerns are named by [`crate::device::DeviceId`] and
-//! [`crate::device::Robot`]; a backend's own errors are its crate's
+//! [`crate::device::RobotId`]; a backend's own errors are its crate's
 //! (`devices_modbus::ModbusError`, `devices_ethercat::ExchangeError`,
 //! [`crate::on_thread::OnThreadError`]).
 
@@ -13,7 +13,7 @@ use std::fmt;
 use std::ops::Deref;
 use std::sync::Arc;
 
-use crate::device::{DeviceId, Robot};
+use crate::device::{DeviceId, RobotId};
 use crate::process_image::{Direction, ImageError, LayoutError};
 
 /// The typed error behind a [`DeviceError::Bus`]: the backend's own error
@@ -145,13 +145,13 @@ pub enum DeviceError {
     #[error("pressure foot of {robot}: clamp lost")]
     ClampLost {
         /// The robot whose foot lost the clamp.
-        robot: Robot,
+        robot: RobotId,
     },
     /// A pressure foot is clamped with a force outside the requested band.
     #[error("pressure foot of {robot}: clamp force {force_n} N outside {min_n}..={max_n} N")]
     ClampOutOfBand {
         /// The robot.
-        robot: Robot,
+        robot: RobotId,
         /// Measured force.
         force_n: f32,
         /// Lower end of the band.
@@ -163,7 +163,7 @@ pub enum DeviceError {
     #[error("spindle of {robot}: jammed")]
     SpindleJam {
         /// The robot carrying the spindle.
-        robot: Robot,
+        robot: RobotId,
     },
     /// The fastener feeder has no fasteners left.
     #[error("fastener feeder is empty")]
@@ -172,7 +172,7 @@ pub enum DeviceError {
     #[error("EMR gun of {robot}: not ready")]
     EmrNotReady {
         /// The robot (side) carrying the gun.
-        robot: Robot,
+        robot: RobotId,
     },
     /// A device reports a fault code with no variant of its own.
     #[error("{device}: fault code {code}")]

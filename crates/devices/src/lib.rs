@@ -27,7 +27,7 @@
 //!
 //! ```
 //! use devices::backend::check_area_sizes;
-//! use devices::{cell_layout, Backend, DeviceError, Devices, ProcessImage, Robot};
+//! use devices::{cell_layout, Backend, DeviceError, Devices, ProcessImage, RobotId};
 //!
 //! /// The device side of the bus: reads the outputs and writes the inputs
 //! /// by signal name.
@@ -54,7 +54,7 @@
 //!
 //! let layout = cell_layout()?;
 //! let mut d = Devices::new(&layout, Foot1 { image: ProcessImage::new(&layout) })?;
-//! let r1 = Robot::One.index();
+//! let r1 = RobotId::One.index();
 //! d.foot[r1].clamp(&mut d.image, 1000.0)?;
 //! // Nothing has crossed the bus yet.
 //! assert!(!d.foot[r1].clamped_within(&d.image, 950.0, 1050.0)?);
@@ -73,7 +73,7 @@ pub use backend::Backend;
 pub use device::{
     DeviceId, Devices, DrillParams, EmrGun, EmrStatus, Fastener, FastenerFeeder, FeederStatus,
     FootStatus, HoleCentre, LaserSensors, LaserStatus, LineScanner, MagazineStatus, PressureFoot,
-    Robot, Spindle, SpindleStatus, ToolMagazine, cell_layout, fault_code,
+    RobotId, Spindle, SpindleStatus, ToolMagazine, cell_layout, fault_code,
 };
 pub use error::{BusSource, DeviceError};
 pub use process_image::{

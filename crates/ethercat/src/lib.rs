@@ -74,7 +74,7 @@
 //! takes the segment back through SAFE-OP and PRE-OP to INIT.
 //!
 //! ```
-//! use devices::{cell_layout, Devices, Robot};
+//! use devices::{cell_layout, Devices, RobotId};
 //! use devices_ethercat::{EthercatBackend, EthercatConfig, PdiRange, SubDeviceMap};
 //! use devices_ethercat::sim::{SimSegment, SimSubDevice};
 //!
@@ -96,7 +96,7 @@
 //! };
 //! let bus = EthercatBackend::simulated(&layout, config, segment.clone())?;
 //! let mut d = Devices::new(&layout, bus)?;
-//! d.foot[Robot::One.index()].clamp(&mut d.image, 1000.0)?;
+//! d.foot[RobotId::One.index()].clamp(&mut d.image, 1000.0)?;
 //! d.cycle()?;
 //! // The clamp bit and the force setpoint reached the SubDevice's outputs.
 //! let out = segment.outputs(0)?;

@@ -11,7 +11,7 @@
 use std::time::Duration;
 
 use devices::{
-    Backend, ByteOrder, DeviceError, Devices, Direction, Layout, ProcessImage, Robot, Signal,
+    Backend, ByteOrder, DeviceError, Devices, Direction, Layout, ProcessImage, RobotId, Signal,
     SignalKind, cell_layout,
 };
 use devices_ethercat::frame::{self, Command, Datagram, Frame, FrameError};
@@ -971,7 +971,7 @@ fn a_pressure_foot_clamp_reaches_the_subdevice_and_its_reply_comes_back() {
     };
     let bus = EthercatBackend::simulated(&layout, config, segment.clone()).unwrap();
     let mut d = Devices::new(&layout, bus).unwrap();
-    let r1 = Robot::One.index();
+    let r1 = RobotId::One.index();
 
     d.foot[r1].clamp(&mut d.image, 1000.0).unwrap();
     d.cycle().unwrap();

@@ -49,6 +49,7 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::time::Duration;
 
+pub use cellid::RobotId;
 use rusqlite::types::{Value as SqlValue, ValueRef};
 use rusqlite::{
     Connection, OpenFlags, OptionalExtension, Row, Transaction, TransactionBehavior, params,
@@ -447,9 +448,9 @@ pub struct PlannedRow {
     pub id: String,
     /// Its position in the sequence (unique).
     pub seq: i64,
-    /// The drilling (master) robot, 1 or 2 (the cell's robot number,
-    /// `cell::hole::RobotId`).
-    pub master: u8,
+    /// The drilling (master) robot (the number 1 or 2 in its serde form and
+    /// in the `master` column).
+    pub master: RobotId,
     /// Planned rail (E1) positions of robot 1 and robot 2 (mm).
     pub e1_mm: [f64; 2],
     /// Fastener part number.
@@ -659,8 +660,9 @@ pub struct HoleRecord {
     pub seq: i64,
     /// State.
     pub state: HoleState,
-    /// Drilling (master) robot, 1 or 2.
-    pub master: u8,
+    /// Drilling (master) robot (the number 1 or 2 in the column and in the
+    /// serde form).
+    pub master: RobotId,
     /// Rail position of robot 1 (mm): planned, then measured.
     pub e1_robot1_mm: Option<f64>,
     /// Rail position of robot 2 (mm): planned, then measured.
@@ -1005,7 +1007,13 @@ impl Journal {
             )?;
             for h in holes {
                 insert.execute(params![
-                    h.id, h.seq, h.master, h.e1_mm[0], h.e1_mm[1], h.fastener, h.stack_mm
+                    h.id,
+                    h.seq,
+                    h.master.number(),
+                    h.e1_mm[0],
+                    h.e1_mm[1],
+                    h.fastener,
+                    h.stack_mm
                 ])?;
             }
         }
@@ -1386,12 +1394,6 @@ fn validate_plan(holes: &[PlannedRow]) -> Result<(), JournalError> {
                 h.seq, h.id
             )));
         }
-        if !matches!(h.master, 1 | 2) {
-            return Err(JournalError::InvalidPlan(format!(
-                "hole {:?}: master robot {} is not 1 or 2",
-                h.id, h.master
-            )));
-        }
         if !h.e1_mm.iter().all(|v| v.is_finite()) || !h.stack_mm.is_finite() {
             return Err(JournalError::InvalidPlan(format!(
                 "hole {:?}: a rail position or the stack is not finite",
@@ -1418,7 +1420,8 @@ fn plan_difference(stored: &[PlannedRow], new: &[PlannedRow]) -> Option<String> 
                 } else if n.master != s.master {
                     format!(
                         "master robot {} in the journal, {} in the new plan",
-                        s.master, n.master
+                        s.master.number(),
+                        n.master.number()
                     )
                 } else if n.e1_mm != s.e1_mm {
                     format!(
@@ -1649,7 +1652,7 @@ mod tests {
             id: "H1".into(),
             seq: 0,
             state: HoleState::Planned,
-            master: 1,
+            master: RobotId::One,
             e1_robot1_mm: None,
             e1_robot2_mm: None,
             corrected_x: None,
@@ -1730,7 +1733,7 @@ mod tests {
         j.plan_holes(&[PlannedRow {
             id: "H1".into(),
             seq: 0,
-            master: 2,
+            master: RobotId::Two,
             e1_mm: [1.0, 2.0],
             fastener: "NAS1097AD4".into(),
             stack_mm: 4.0,
@@ -1798,7 +1801,7 @@ mod tests {
         j.plan_holes(&[PlannedRow {
             id: "H1".into(),
             seq: 0,
-            master: 1,
+            master: RobotId::One,
             e1_mm: [1.0, 2.0],
             fastener: "NAS1097AD5".into(),
             stack_mm: 4.0,
@@ -1833,7 +1836,7 @@ mod tests {
         w.plan_holes(&[PlannedRow {
             id: "H1".into(),
             seq: 0,
-            master: 1,
+            master: RobotId::One,
             e1_mm: [1.0, 2.0],
             fastener: "NAS1097AD5".into(),
             stack_mm: 4.0,

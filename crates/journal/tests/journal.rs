@@ -11,7 +11,8 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use journal::{
-    HOLE_COLUMNS, HoleState, Journal, JournalError, Measurements, Phase, PlannedRow, Step, to_csv,
+    HOLE_COLUMNS, HoleState, Journal, JournalError, Measurements, Phase, PlannedRow, RobotId, Step,
+    to_csv,
 };
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -28,7 +29,11 @@ fn plan(n: i64) -> Vec<PlannedRow> {
         .map(|i| PlannedRow {
             id: format!("H{i:05}"),
             seq: i,
-            master: if i % 2 == 0 { 1 } else { 2 },
+            master: if i % 2 == 0 {
+                RobotId::One
+            } else {
+                RobotId::Two
+            },
             e1_mm: [100.0 + i as f64, 2500.5 - i as f64],
             fastener: "NAS1097AD5".into(),
             stack_mm: 3.2,
@@ -109,7 +114,7 @@ fn full_life_of_a_hole() {
     let h = j.hole("H00000").unwrap();
     assert_eq!(h.state, HoleState::Done);
     assert_eq!(h.drill_count, 1);
-    assert_eq!(h.master, 1);
+    assert_eq!(h.master, RobotId::One);
     assert_eq!(h.e1_robot1_mm, Some(100.25));
     assert_eq!(h.corrected_y, Some(20.5));
     assert_eq!(h.normal_z, Some(1.0));

@@ -11,7 +11,7 @@ use std::thread;
 use std::time::{Duration, Instant};
 
 use devices::{
-    Backend, ByteOrder, DeviceError, Devices, Direction, Layout, ProcessImage, Robot, Signal,
+    Backend, ByteOrder, DeviceError, Devices, Direction, Layout, ProcessImage, RobotId, Signal,
     SignalKind, cell_layout,
 };
 use devices_modbus::{
@@ -647,7 +647,7 @@ fn devices_work_unchanged_over_modbus() {
     let layout = cell_layout().unwrap().with_byte_order(ByteOrder::Big);
     let bus = ModbusBackend::new(&layout, config(peer.addr())).unwrap();
     let mut d = Devices::new(&layout, bus).unwrap();
-    let r1 = Robot::One.index();
+    let r1 = RobotId::One.index();
     // The peer mirrors the output area onto the input area byte for byte, so
     // foot1's `clamp` comes back as `clamped` and `force_set_n` as `force_n`.
     d.foot[r1].clamp(&mut d.image, 1000.0).unwrap();

@@ -26,7 +26,7 @@
 //! what the devices report; the truth (where the tools really are) is for
 //! moving the robots' mirrors and for scoring.
 
-use cell::hole::{Hole, Program};
+use cell::hole::{Hole, Program, RobotId};
 use cell::layout::CellGeometry;
 use geom::{Point3, Vector3};
 use nalgebra::Isometry3;
@@ -499,13 +499,17 @@ impl Twin {
                 diameter_mm: 4.9,
                 fastener: "NAS1097AD6".into(),
                 stack_mm: thickness,
-                side: 1,
+                side: RobotId::One,
                 reference: true,
             });
         }
         for (k, h) in panel.production_holes().take(n).enumerate() {
-            let side = if k % 2 == 0 { 1 } else { 2 };
-            let (position, normal) = if side == 1 {
+            let side = if k % 2 == 0 {
+                RobotId::One
+            } else {
+                RobotId::Two
+            };
+            let (position, normal) = if side == RobotId::One {
                 (h.position, h.normal)
             } else {
                 (h.position - h.normal.into_inner() * thickness, -h.normal)
@@ -702,7 +706,7 @@ impl Twin {
     pub fn score_pair(&mut self, master: usize, hole: &Hole) -> Result<PairScore, SimError> {
         let master_tool = self.true_tool(master);
         let slave_tool = self.true_tool(1 - master);
-        let far_side = if hole.side == 1 { 2 } else { 1 };
+        let far_side = hole.side.other();
         let (coaxiality_mm, coaxiality_deg) = coaxiality(&master_tool, &slave_tool);
         Ok(PairScore {
             master: self.score_tool(&master_tool, hole, hole.side)?,
@@ -717,10 +721,10 @@ impl Twin {
         &self,
         tool: &Isometry3<f64>,
         hole: &Hole,
-        side: u8,
+        side: RobotId,
     ) -> Result<HoleScore, SimError> {
         let (p, n) = self.panel.hole_true_in_world(&hole.id)?;
-        let (true_point, true_normal): (Point3, Vector3) = if side == 1 {
+        let (true_point, true_normal): (Point3, Vector3) = if side == RobotId::One {
             (p, n.into_inner())
         } else {
             (p - n.into_inner() * hole.stack_mm, -n.into_inner())

@@ -72,9 +72,9 @@ fn parse_injection(s: &str) -> Result<(usize, Injection), Failure> {
         .parse()
         .map_err(|_| Failure::input(format!("--inject {s}: \"{at}\" is not a hole number")))?;
     let what = match kind {
-        "spindle-jam" => Injection::Device(devices_sim::Fault::SpindleJam(devices::Robot::One)),
+        "spindle-jam" => Injection::Device(devices_sim::Fault::SpindleJam(devices::RobotId::One)),
         "feeder-empty" => Injection::Device(devices_sim::Fault::FeederEmpty),
-        "clamp-lost" => Injection::Device(devices_sim::Fault::ClampLost(devices::Robot::Two)),
+        "clamp-lost" => Injection::Device(devices_sim::Fault::ClampLost(devices::RobotId::Two)),
         "robot-lost" => Injection::RobotLost,
         other => {
             return Err(Failure::input(format!(

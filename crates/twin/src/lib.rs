@@ -22,7 +22,7 @@ pub mod trial;
 use std::sync::{Arc, Mutex};
 
 use cell::hole::Hole;
-use devices::{Devices, Robot};
+use devices::{Devices, RobotId};
 use devices_sim::{Fault, Noise, SimBus};
 use runner::{Move, RunnerError, Score, ToolScore, World};
 use sim::twin::Twin;
@@ -116,7 +116,7 @@ impl TwinWorld {
     /// Loads the twin with the force each pressure foot pushes with now,
     /// as the simulated bus has it.
     fn load_feet(&mut self, devices: &Devices<SimBus>) {
-        for (k, robot) in [Robot::One, Robot::Two].into_iter().enumerate() {
+        for (k, robot) in [RobotId::One, RobotId::Two].into_iter().enumerate() {
             let force = devices.backend().foot_force_n(robot);
             self.twin.set_tool_load(k, force);
         }
@@ -127,7 +127,7 @@ impl TwinWorld {
     /// panel or are out of range read invalid, a scanner with no datum hole
     /// in its field finds none, as real sensors would.
     fn feed(&mut self, k: usize, devices: &mut Devices<SimBus>) -> Result<(), RunnerError> {
-        let robot = if k == 0 { Robot::One } else { Robot::Two };
+        let robot = if k == 0 { RobotId::One } else { RobotId::Two };
         let lasers = self.twin.laser_distances(k).ok().map(|d| d.map(Some));
         let centre = self.twin.scanner_in_view(k).map(|(x, y)| [x, y]);
         let bus = devices.backend_mut();
