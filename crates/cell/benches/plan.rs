@@ -10,7 +10,7 @@
 
 use std::time::Instant;
 
-use cell::hole::{Hole, Program};
+use cell::hole::{Hole, Program, RobotId};
 use cell::layout::CellGeometry;
 use cell::plan::{
     PlanOptions, minimum_spanning_tree_length, nearest_neighbour_path, plan, sequence,
@@ -42,10 +42,14 @@ fn panel_program(seed: u64) -> Program {
         for row in 0..50 {
             let y = (col as f64 - 49.5) * 60.0 + rng.random_range(-5.0..5.0);
             let arc = (row as f64 - 24.5) * 27.0 + rng.random_range(-5.0..5.0);
-            let side = if rng.random_bool(0.5) { 1 } else { 2 };
+            let side = if rng.random_bool(0.5) {
+                RobotId::One
+            } else {
+                RobotId::Two
+            };
             let phi = arc / RADIUS;
             let (s, c) = phi.sin_cos();
-            let (r, sign) = if side == 1 {
+            let (r, sign) = if side == RobotId::One {
                 (RADIUS, 1.0)
             } else {
                 (RADIUS - SKIN, -1.0)
@@ -68,7 +72,7 @@ fn panel_program(seed: u64) -> Program {
     }
 }
 
-fn world_points(program: &Program, layout: &CellGeometry, side: u8) -> Vec<Point3> {
+fn world_points(program: &Program, layout: &CellGeometry, side: RobotId) -> Vec<Point3> {
     program
         .holes
         .iter()
@@ -121,8 +125,8 @@ fn main() {
         "tour/NN",
         "tour/LB"
     );
-    let p1 = world_points(&program, &layout, 1);
-    let p2 = world_points(&program, &layout, 2);
+    let p1 = world_points(&program, &layout, RobotId::One);
+    let p2 = world_points(&program, &layout, RobotId::Two);
     row("panel grid, side 1", &p1);
     row("panel grid, side 2", &p2);
     let all: Vec<Point3> = program

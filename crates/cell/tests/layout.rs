@@ -81,7 +81,7 @@ fn the_slave_is_right_at_a_non_zero_standoff() {
         diameter_mm: 4.8,
         fastener: "F".into(),
         stack_mm: 4.0,
-        side: 1,
+        side: cell::hole::RobotId::One,
         reference: false,
     };
     let t = flange_targets(&hole, &g).unwrap();

@@ -33,7 +33,7 @@ const SKIN: f64 = 4.0;
 fn hole(id: &str, y: f64, arc: f64, side: RobotId) -> Hole {
     let phi = arc / RADIUS;
     let (s, c) = phi.sin_cos();
-    let (r, sign) = if side == 1 {
+    let (r, sign) = if side == RobotId::One {
         (RADIUS, 1.0)
     } else {
         (RADIUS - SKIN, -1.0)
@@ -74,8 +74,8 @@ fn small(side: RobotId) -> Vec<Hole> {
 #[test]
 fn small_program_is_reachable_within_limits_and_forward_kinematics_reproduces_the_tool_poses() {
     let layout = twin();
-    let mut holes = small(1);
-    let mut datum = hole("D1", 0.0, 720.0, 1);
+    let mut holes = small(RobotId::One);
+    let mut datum = hole("D1", 0.0, 720.0, RobotId::One);
     datum.reference = true;
     holes.push(datum);
     let prog = program(holes);
@@ -86,7 +86,7 @@ fn small_program_is_reachable_within_limits_and_forward_kinematics_reproduces_th
     for s in &p.steps {
         let h = prog.holes.iter().find(|h| h.id == s.id).unwrap();
         let t = flange_targets(h, &layout).unwrap();
-        assert_eq!(s.master, 1);
+        assert_eq!(s.master, RobotId::One);
         for r in 0..2 {
             assert!(
                 model.within_limits(&s.joints_deg[r]),
@@ -137,8 +137,8 @@ fn small_program_is_reachable_within_limits_and_forward_kinematics_reproduces_th
 #[test]
 fn two_sides_give_exactly_one_role_switch() {
     let layout = twin();
-    let mut holes = small(1);
-    holes.extend(small(2));
+    let mut holes = small(RobotId::One);
+    holes.extend(small(RobotId::Two));
     // Interleave the sides in the file: batching must regroup them.
     holes.sort_by(|a, b| a.id[3..].cmp(&b.id[3..]).then(a.side.cmp(&b.side)));
     let opts = PlanOptions::default();
@@ -160,7 +160,7 @@ fn two_sides_give_exactly_one_role_switch() {
     let expected = p.travel_s + p.process_s + opts.role_switch_s;
     assert!((p.estimated_cycle_s - expected).abs() < 1e-9);
     // Robot 2 drilling: its flange X along -n too.
-    for s in p.steps.iter().filter(|s| s.master == 2) {
+    for s in p.steps.iter().filter(|s| s.master == RobotId::Two) {
         let world = layout.world_from_rail[1]
             * layout.model.rail_from_base(s.e1_mm[1])
             * s.master_flange_in_base;
@@ -171,21 +171,21 @@ fn two_sides_give_exactly_one_role_switch() {
     }
     // Forcing the first side.
     let forced = PlanOptions {
-        first_master: Some(2),
+        first_master: Some(RobotId::Two),
         ..opts
     };
-    let mut holes = small(1);
-    holes.extend(small(2));
+    let mut holes = small(RobotId::One);
+    holes.extend(small(RobotId::Two));
     let q = plan(&program(holes), &layout, &forced).unwrap();
-    assert_eq!(q.batches[0].master, 2);
+    assert_eq!(q.batches[0].master, RobotId::Two);
     assert_eq!(q.role_switches, 1);
 }
 
 #[test]
 fn zones_alternate_sides_and_count_switches() {
     let layout = twin();
-    let mut holes = small(1);
-    holes.extend(small(2));
+    let mut holes = small(RobotId::One);
+    holes.extend(small(RobotId::Two));
     let opts = PlanOptions {
         zone_length_mm: Some(2000.0),
         ..PlanOptions::default()
@@ -203,11 +203,11 @@ fn zones_alternate_sides_and_count_switches() {
 #[test]
 fn an_unreachable_hole_is_named() {
     let layout = twin();
-    let mut holes = small(1);
-    let mut far = hole("FAR", 0.0, 0.0, 1);
+    let mut holes = small(RobotId::One);
+    let mut far = hole("FAR", 0.0, 0.0, RobotId::One);
     far.position.x += 5000.0; // 5 m off the panel, towards robot 1 and beyond
     holes.push(far);
-    let mut far2 = hole("HIGH", 0.0, 0.0, 2);
+    let mut far2 = hole("HIGH", 0.0, 0.0, RobotId::Two);
     far2.position.z += 5000.0;
     holes.push(far2);
     match plan(&program(holes), &layout, &PlanOptions::default()) {
@@ -217,7 +217,7 @@ fn an_unreachable_hole_is_named() {
         other => panic!("expected Unreachable, got {other:?}"),
     }
     let e = plan(
-        &program(vec![hole("X", 0.0, 0.0, 1)]),
+        &program(vec![hole("X", 0.0, 0.0, RobotId::One)]),
         &layout,
         &PlanOptions::default(),
     );
@@ -228,7 +228,11 @@ fn an_unreachable_hole_is_named() {
 fn robots_too_close_are_a_collision() {
     let mut layout = twin();
     layout.min_clearance_mm = 5000.0;
-    match plan(&program(small(1)), &layout, &PlanOptions::default()) {
+    match plan(
+        &program(small(RobotId::One)),
+        &layout,
+        &PlanOptions::default(),
+    ) {
         Err(PlanError::Collision { ids }) => assert_eq!(ids.len(), 15),
         other => panic!("expected Collision, got {other:?}"),
     }
@@ -237,24 +241,20 @@ fn robots_too_close_are_a_collision() {
 #[test]
 fn bad_input_is_an_error_not_a_panic() {
     let layout = twin();
-    let mut h = hole("NAN", 0.0, 0.0, 1);
+    let mut h = hole("NAN", 0.0, 0.0, RobotId::One);
     h.position.x = f64::NAN;
     assert!(matches!(
         plan(&program(vec![h]), &layout, &PlanOptions::default()),
         Err(PlanError::InvalidHole { .. })
     ));
-    let mut h = hole("SIDE", 0.0, 0.0, 1);
-    h.side = 3;
-    assert!(matches!(
-        plan(&program(vec![h]), &layout, &PlanOptions::default()),
-        Err(PlanError::InvalidHole { .. })
-    ));
+    // A side other than robot 1 or 2 cannot be built: the type refuses it.
+    assert_eq!(RobotId::from_number(3), None);
     let opts = PlanOptions {
         speed_override: 0.0,
         ..PlanOptions::default()
     };
     assert!(matches!(
-        plan(&program(small(1)), &layout, &opts),
+        plan(&program(small(RobotId::One)), &layout, &opts),
         Err(PlanError::InvalidOptions { .. })
     ));
     let empty = plan(&program(Vec::new()), &layout, &PlanOptions::default()).unwrap();
@@ -356,8 +356,8 @@ fn the_tour_is_between_the_lower_bound_and_nearest_neighbour() {
     }
     // And in a plan, batch changes included.
     let layout = twin();
-    let mut holes = small(1);
-    holes.extend(small(2));
+    let mut holes = small(RobotId::One);
+    holes.extend(small(RobotId::Two));
     let p = plan(&program(holes), &layout, &PlanOptions::default()).unwrap();
     assert!(p.tour_length_mm <= p.nn_tour_length_mm + 1e-9);
     assert!(p.tour_length_mm >= p.lower_bound_mm - 1e-9);
@@ -381,8 +381,8 @@ fn a_grid_is_sequenced_close_to_its_lower_bound() {
 #[test]
 fn output_is_deterministic() {
     let layout = twin();
-    let mut holes = small(1);
-    holes.extend(small(2));
+    let mut holes = small(RobotId::One);
+    holes.extend(small(RobotId::Two));
     let a = plan(&program(holes.clone()), &layout, &PlanOptions::default()).unwrap();
     let b = plan(&program(holes), &layout, &PlanOptions::default()).unwrap();
     assert_eq!(a, b);
@@ -395,8 +395,8 @@ fn output_is_deterministic() {
 #[test]
 fn json_and_text_reports() {
     let layout = twin();
-    let mut holes = small(1);
-    holes.extend(small(2));
+    let mut holes = small(RobotId::One);
+    holes.extend(small(RobotId::Two));
     let p = plan(&program(holes), &layout, &PlanOptions::default()).unwrap();
     let j = plan_json(&p);
     for key in [

@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use cell::hole::{FASTENERS, Hole, Program};
+use cell::hole::{FASTENERS, Hole, Program, RobotId};
 use cell::program::{
     Format, MAX_FILE_BYTES, MAX_PROBLEMS, ProgramError, detect, parse, read, require_references,
     to_csv, to_json,
@@ -67,8 +67,18 @@ fn the_three_samples_are_the_same_program() {
     assert!(c.source.ends_with("sample.csv"));
     assert_eq!(c.holes.len(), 46);
     assert_eq!(c.reference_holes().count(), 4);
-    assert_eq!(c.production_holes().filter(|h| h.side == 1).count(), 21);
-    assert_eq!(c.production_holes().filter(|h| h.side == 2).count(), 21);
+    assert_eq!(
+        c.production_holes()
+            .filter(|h| h.side.number() == 1)
+            .count(),
+        21
+    );
+    assert_eq!(
+        c.production_holes()
+            .filter(|h| h.side.number() == 2)
+            .count(),
+        21
+    );
     require_references(&c, 3).unwrap();
 }
 
@@ -79,7 +89,7 @@ fn sample_holes_lie_on_the_twin_panel() {
         // Distance from the cylinder axis through (-2000, *, 0) along Y.
         let r = ((h.position.x + 2000.0).powi(2) + h.position.z.powi(2)).sqrt();
         let radial = Vector3::new(h.position.x + 2000.0, 0.0, h.position.z) / r;
-        let (want_r, want_n) = if h.side == 1 {
+        let (want_r, want_n) = if h.side.number() == 1 {
             (2000.0, radial)
         } else {
             (1996.0, -radial)
@@ -149,7 +159,7 @@ fn csv_accepts_comments_blanks_crlf_bom_any_column_order_and_spellings() {
     assert_eq!(a.position, Point3::new(1.0, 2.0, 3.0));
     assert_eq!(a.normal.into_inner(), Vector3::new(-1.0, 0.0, 0.0));
     assert_eq!(
-        (a.side, a.reference, a.fastener.as_str()),
+        (a.side.number(), a.reference, a.fastener.as_str()),
         (2, true, "NAS1097AD5")
     );
     assert!(!p.holes[1].reference && p.holes[2].reference && !p.holes[3].reference);
@@ -459,7 +469,10 @@ fn catia_accepts_tabs_comments_aliases_and_defaults() {
     );
     let p = parse("t.txt", &text, Format::Catia).unwrap();
     let h = &p.holes[0];
-    assert_eq!((h.id.as_str(), h.side, h.reference), ("H1", 1, false));
+    assert_eq!(
+        (h.id.as_str(), h.side.number(), h.reference),
+        ("H1", 1, false)
+    );
     assert_eq!(h.position, Point3::new(1.0, 2.0, 3.0));
     assert_eq!(h.normal.into_inner(), Vector3::new(0.0, 0.0, 1.0));
 
@@ -468,7 +481,12 @@ fn catia_accepts_tabs_comments_aliases_and_defaults() {
     let p = parse("t.txt", text, Format::Catia).unwrap();
     let h = &p.holes[0];
     assert_eq!(
-        (h.fastener.as_str(), h.side, h.reference, h.stack_mm),
+        (
+            h.fastener.as_str(),
+            h.side.number(),
+            h.reference,
+            h.stack_mm
+        ),
         ("HL10V6", 2, true, 12.0)
     );
 }
@@ -741,7 +759,7 @@ prop_compose! {
             diameter_mm: fast.hole_min_mm + u * (fast.hole_max_mm - fast.hole_min_mm),
             fastener: fast.part.to_string(),
             stack_mm: fast.grip_min_mm + v * (fast.grip_max_mm - fast.grip_min_mm),
-            side,
+            side: RobotId::from_number(side).unwrap(),
             reference,
         }
     }

@@ -267,7 +267,11 @@ fn sensors_report_configured_values_with_noise() {
     config.hole_centre_mm[R2] = [0.4, -0.25];
     let mut d = sim_devices(config, 8);
     d.backend_mut()
-        .set_laser_distances(RobotId::Two, [30.0, 30.5, 31.0, 29.5].map(Some), Noise::Added)
+        .set_laser_distances(
+            RobotId::Two,
+            [30.0, 30.5, 31.0, 29.5].map(Some),
+            Noise::Added,
+        )
         .unwrap();
     d.cycle().unwrap();
     let mm = d.lasers[R2].read(&d.image).unwrap();
@@ -463,11 +467,15 @@ fn spindle_jam_is_a_fault_state_and_a_typed_error_until_acknowledged() {
     assert!(st.load_pct > 100.0);
     assert_eq!(
         d.spindle[R2].is_done(&d.image).unwrap_err(),
-        DeviceError::SpindleJam { robot: RobotId::Two }
+        DeviceError::SpindleJam {
+            robot: RobotId::Two
+        }
     );
     assert_eq!(
         d.spindle[R2].start_drill(&mut d.image, params).unwrap_err(),
-        DeviceError::SpindleJam { robot: RobotId::Two }
+        DeviceError::SpindleJam {
+            robot: RobotId::Two
+        }
     );
     // Robot 1's spindle is unaffected.
     assert!(d.spindle[R1].check(&d.image).is_ok());
@@ -562,11 +570,15 @@ fn clamp_lost_is_a_fault_state_and_a_typed_error_until_acknowledged() {
         d.foot[R2]
             .clamped_within(&d.image, 950.0, 1050.0)
             .unwrap_err(),
-        DeviceError::ClampLost { robot: RobotId::Two }
+        DeviceError::ClampLost {
+            robot: RobotId::Two
+        }
     );
     assert_eq!(
         d.foot[R2].clamp(&mut d.image, 1000.0).unwrap_err(),
-        DeviceError::ClampLost { robot: RobotId::Two }
+        DeviceError::ClampLost {
+            robot: RobotId::Two
+        }
     );
     assert!(d.foot[R1].clamped_within(&d.image, 950.0, 1050.0).unwrap());
     d.foot[R2].acknowledge_fault(&mut d.image).unwrap();
@@ -586,12 +598,16 @@ fn emr_not_ready_is_a_fault_state_and_a_typed_error_until_cleared() {
     assert_eq!(st.fault_code, fault_code::EMR_NOT_READY);
     assert_eq!(
         d.emr[R1].fire(&mut d.image, 2000.0).unwrap_err(),
-        DeviceError::EmrNotReady { robot: RobotId::One }
+        DeviceError::EmrNotReady {
+            robot: RobotId::One
+        }
     );
     // Both or neither: robot 2's gun is not armed either.
     assert_eq!(
         d.fire_both([2000.0, 2000.0]).unwrap_err(),
-        DeviceError::EmrNotReady { robot: RobotId::One }
+        DeviceError::EmrNotReady {
+            robot: RobotId::One
+        }
     );
     assert!(!d.image.get::<bool>("emr2.fire").unwrap());
     // A fire command forced onto the bus does nothing.

@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use cell::hole::{Hole, Program};
+use cell::hole::{Hole, Program, RobotId};
 use cell::layout::CellGeometry;
 use cell::plan::{Plan, PlanOptions, PlannedHole, backed_off, flange_targets};
 use cell::process::{
@@ -68,8 +68,8 @@ pub struct Outcome {
 /// One robot's part of a move, as commanded.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Move {
-    /// Robot index (0 or 1).
-    pub k: usize,
+    /// The robot.
+    pub robot: RobotId,
     /// The flange pose commanded, in the world: pre-compensated for the
     /// nominal model when the robot has an identified model
     /// (`CellGeometry::command_in_base`).
@@ -85,14 +85,18 @@ pub struct Move {
     pub config: ArmConfig,
 }
 
-/// Robot `k`'s (0 or 1) rail position for the batch of step `i`: the median
+/// Robot `k`'s rail position for the batch of step `i`: the median
 /// of its planned positions, so that datum holes and holes are reached from
 /// one place.
-pub fn batch_rail_position(plan: &Plan, i: usize, k: usize) -> f64 {
+pub fn batch_rail_position(plan: &Plan, i: usize, k: RobotId) -> f64 {
     let batch = plan.batches.iter().find(|b| b.holes.contains(&i));
     let mut e: Vec<f64> = match batch {
-        Some(b) => b.holes.iter().map(|&j| plan.steps[j].e1_mm[k]).collect(),
-        None => vec![plan.steps[i].e1_mm[k]],
+        Some(b) => b
+            .holes
+            .iter()
+            .map(|&j| plan.steps[j].e1_mm[k.index()])
+            .collect(),
+        None => vec![plan.steps[i].e1_mm[k.index()]],
     };
     e.sort_by(f64::total_cmp);
     e[e.len() / 2]
@@ -162,9 +166,9 @@ struct Batch {
 
 /// A referencing's summary for the report: the robot, its role, the hole it
 /// was journaled on, and the fit's residuals.
-fn summary(r: &Referencing, k: usize, role: &str, hole: &str) -> Value {
+fn summary(r: &Referencing, k: RobotId, role: &str, hole: &str) -> Value {
     json!({
-        "robot": k + 1,
+        "robot": k,
         "role": role,
         "before_hole": hole,
         "rigid_max_mm": r.max_mm,
@@ -174,10 +178,10 @@ fn summary(r: &Referencing, k: usize, role: &str, hole: &str) -> Value {
     })
 }
 
-/// `hole` as robot `k` (0 or 1) sees it: on its side of the skin, its normal
+/// `hole` as robot `k` sees it: on its side of the skin, its normal
 /// pointing at that robot.
-fn seen_from(hole: &Hole, k: usize) -> Hole {
-    let side = k as u8 + 1;
+fn seen_from(hole: &Hole, k: RobotId) -> Hole {
+    let side = k;
     if hole.side == side {
         return hole.clone();
     }
@@ -240,18 +244,18 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     /// (`CellGeometry::command_in_base`).
     fn solve(
         &self,
-        k: usize,
+        k: RobotId,
         flange_in_world: &Isometry3<f64>,
         e1: f64,
         near: Option<&[f64; 6]>,
     ) -> Option<([f64; 6], Isometry3<f64>)> {
-        let base = self.geometry.world_from_base(k, e1);
-        let c = self
-            .geometry
-            .command_in_base(k, &(base.inverse() * flange_in_world), near)?;
+        let base = self.geometry.world_from_base(k.index(), e1);
+        let c =
+            self.geometry
+                .command_in_base(k.index(), &(base.inverse() * flange_in_world), near)?;
         // Pre-compensated for the nominal model when the robot has an
         // identified one; the pose itself otherwise.
-        let commanded = if self.geometry.identified_models[k].is_some() {
+        let commanded = if self.geometry.identified_models[k.index()].is_some() {
             base * c.flange_in_base
         } else {
             *flange_in_world
@@ -259,13 +263,13 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         Some((c.joints_deg, commanded))
     }
 
-    /// Where the cell believes robot `m.k`'s flange is after move `m`: the
+    /// Where the cell believes robot `m.robot`'s flange is after move `m`: the
     /// commanded pose, or, with an identified model, that model at the
     /// move's joints (the commanded pose is then pre-compensated).
     fn believed(&self, m: &Move) -> Isometry3<f64> {
-        if self.geometry.identified_models[m.k].is_some() {
+        if self.geometry.identified_models[m.robot.index()].is_some() {
             self.geometry
-                .believed_flange_in_world(m.k, &m.joints_deg, m.e1_mm)
+                .believed_flange_in_world(m.robot.index(), &m.joints_deg, m.e1_mm)
         } else {
             m.flange_in_world
         }
@@ -273,9 +277,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
 
     /// Every within-limits joint solution of robot `k` at `flange_in_world`
     /// from `e1` (through its identified model when it has one).
-    fn solutions(&self, k: usize, flange_in_world: &Isometry3<f64>, e1: f64) -> Vec<[f64; 6]> {
-        let in_base = self.geometry.world_from_base(k, e1).inverse() * flange_in_world;
-        self.geometry.joint_solutions(k, &in_base)
+    fn solutions(&self, k: RobotId, flange_in_world: &Isometry3<f64>, e1: f64) -> Vec<[f64; 6]> {
+        let in_base = self.geometry.world_from_base(k.index(), e1).inverse() * flange_in_world;
+        self.geometry.joint_solutions(k.index(), &in_base)
     }
 
     /// The rail position nearest the batch's `batch_e1` (itself, or up to
@@ -286,7 +290,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     /// are the same at both. `None` when there is none.
     fn rail_position_near(
         &self,
-        k: usize,
+        k: RobotId,
         flange_in_world: &Isometry3<f64>,
         batch_e1: f64,
         near: &[f64; 6],
@@ -307,7 +311,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     /// configuration of `near`.
     fn reaches_in_config(
         &self,
-        k: usize,
+        k: RobotId,
         flange_in_world: &Isometry3<f64>,
         e1: f64,
         near: &[f64; 6],
@@ -323,23 +327,23 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     /// commanded (see [`Runner::solve`]).
     fn plan_move(
         &self,
-        k: usize,
+        k: RobotId,
         flange_in_world: Isometry3<f64>,
         e1_mm: f64,
         motion: MotionType,
         near: Option<&[f64; 6]>,
         what: &str,
     ) -> Result<Move, RunnerError> {
-        let near = near.or(self.commanded[k].as_ref().map(|c| &c.joints_deg));
+        let near = near.or(self.commanded[k.index()].as_ref().map(|c| &c.joints_deg));
         let (joints_deg, commanded) =
             self.solve(k, &flange_in_world, e1_mm, near)
                 .ok_or_else(|| RunnerError::Unreachable {
-                    robot: k as u8 + 1,
+                    robot: k,
                     what: what.to_string(),
                     e1_mm,
                 })?;
         Ok(Move {
-            k,
+            robot: k,
             flange_in_world: commanded,
             e1_mm,
             motion,
@@ -380,9 +384,10 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
 
     /// The believed tool frame of robot `k` in the world: where it was
     /// commanded, through the nominal model.
-    fn tool(&self, k: usize) -> Result<Isometry3<f64>, RunnerError> {
-        let c = self.commanded[k]
-            .ok_or_else(|| RunnerError::World(format!("robot {} has not been moved yet", k + 1)))?;
+    fn tool(&self, k: RobotId) -> Result<Isometry3<f64>, RunnerError> {
+        let c = self.commanded[k.index()].ok_or_else(|| {
+            RunnerError::World(format!("robot {} has not been moved yet", k.number()))
+        })?;
         Ok(self.believed(&c) * self.geometry.end_effector.flange_from_tool())
     }
 
@@ -393,11 +398,11 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let mut ids = Vec::new();
         let mut exact = Vec::new();
         for m in moves {
-            let base = self.geometry.world_from_base(m.k, m.e1_mm);
+            let base = self.geometry.world_from_base(m.robot.index(), m.e1_mm);
             let k = Kuka::from_isometry(&(base.inverse() * m.flange_in_world));
             self.next_move += 1;
             let id = self.next_move;
-            let address = m.k as u16 + 1;
+            let address = m.robot.address();
             ids.push((address, id));
             sections.push(Section {
                 address,
@@ -419,7 +424,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         }
         self.hub.publish(|s| {
             for m in moves {
-                if let Some(r) = s.robots.get_mut(m.k) {
+                if let Some(r) = s.robots.get_mut(m.robot.index()) {
                     r.moving = true;
                 }
             }
@@ -465,11 +470,11 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let mut modelled = 0.0f64;
         for m in &exact {
             modelled = modelled.max(self.world.moved(m, &mut self.devices)?);
-            self.commanded[m.k] = Some(*m);
+            self.commanded[m.robot.index()] = Some(*m);
         }
         self.hub.publish(|s| {
             for m in &exact {
-                if let Some(r) = s.robots.get_mut(m.k) {
+                if let Some(r) = s.robots.get_mut(m.robot.index()) {
                     r.moving = false;
                     r.e1_mm = m.e1_mm;
                     r.joints_deg = m.joints_deg;
@@ -490,11 +495,11 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     }
 
     /// Robot `k`'s four laser distances through the bus (mm).
-    fn read_lasers(&mut self, k: usize) -> Result<Vec<f64>, RunnerError> {
-        let what = || format!("robot {} lasers", k + 1);
+    fn read_lasers(&mut self, k: RobotId) -> Result<Vec<f64>, RunnerError> {
+        let what = || format!("robot {} lasers", k.number());
         let d = &mut self.devices;
         d.cycle().map_err(RunnerError::device(what()))?;
-        let v = d.lasers[k]
+        let v = d.lasers[k.index()]
             .read(&d.image)
             .map_err(RunnerError::device(what()))?;
         Ok(v.iter().map(|x| f64::from(*x)).collect())
@@ -502,20 +507,20 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
 
     /// Robot `k`'s line scanner: trigger, wait for the reading, release.
     /// The hole centre in the scanner's image (mm).
-    fn read_scanner(&mut self, k: usize, id: &str) -> Result<(f64, f64), RunnerError> {
-        let what = format!("datum hole {id}: robot {} line scanner", k + 1);
+    fn read_scanner(&mut self, k: RobotId, id: &str) -> Result<(f64, f64), RunnerError> {
+        let what = format!("datum hole {id}: robot {} line scanner", k.number());
         let d = &mut self.devices;
-        d.scanner[k]
+        d.scanner[k.index()]
             .trigger(&mut d.image)
             .map_err(RunnerError::device(what.clone()))?;
         d.cycle_until(DEVICE_CYCLES, "line scanner", |d| {
-            Ok(d.scanner[k].readout(&d.image)?.is_some())
+            Ok(d.scanner[k.index()].readout(&d.image)?.is_some())
         })
         .map_err(RunnerError::device(what.clone()))?;
-        let c = d.scanner[k]
+        let c = d.scanner[k.index()]
             .readout(&d.image)
             .map_err(RunnerError::device(what.clone()))?;
-        d.scanner[k]
+        d.scanner[k.index()]
             .release(&mut d.image)
             .map_err(RunnerError::device(what.clone()))?;
         d.cycle().map_err(RunnerError::device(what.clone()))?;
@@ -535,7 +540,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         &mut self,
         journal: &mut Journal,
         first_hole: &str,
-        k: usize,
+        k: RobotId,
         program: &Program,
         batch_e1: f64,
         near: &[f64; 6],
@@ -544,7 +549,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             journal,
             first_hole,
             Step::Reference,
-            &json!({"robot": k + 1, "e1_mm": batch_e1}),
+            &json!({"robot": k, "e1_mm": batch_e1}),
         )?;
         let standoff = self.geometry.end_effector.approach_standoff_mm;
         let lasers = self.geometry.end_effector.lasers_in_tool;
@@ -562,16 +567,16 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             let e1 = if let Some(e1) = self.rail_position_near(k, &at, batch_e1, near) {
                 e1
             } else {
-                let seed = self.commanded[k].map(|c| (c.e1_mm, c.joints_deg));
+                let seed = self.commanded[k.index()].map(|c| (c.e1_mm, c.joints_deg));
                 self.geometry
                     .model
                     .choose_e1(
-                        &(self.geometry.world_from_rail[k].inverse() * at),
+                        &(self.geometry.world_from_rail[k.index()].inverse() * at),
                         seed,
                         &kin::rail::E1Options::default(),
                     )
                     .ok_or_else(|| RunnerError::Unreachable {
-                        robot: k as u8 + 1,
+                        robot: k,
                         what: format!("datum hole {}", h.id),
                         e1_mm: batch_e1,
                     })?
@@ -618,7 +623,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     /// them misses the skin at the axis by their mean sagitta (about 0.2 mm
     /// for feet 40 mm out on a 2 m radius). Positive on the outer skin
     /// (convex towards robot 1), negative on the inner one (robot 2).
-    fn sagitta(&self, k: usize, tool_in_world: &Isometry3<f64>) -> f64 {
+    fn sagitta(&self, k: RobotId, tool_in_world: &Isometry3<f64>) -> f64 {
         let shape = &self.geometry.panel;
         let axis_world = self.geometry.world_from_panel.rotation * Vector3::y();
         let a = tool_in_world.rotation.inverse() * axis_world;
@@ -635,7 +640,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             })
             .sum::<f64>()
             / lasers.len() as f64;
-        if k == 0 {
+        if k == RobotId::One {
             mean_sq / (2.0 * shape.radius_mm)
         } else {
             -mean_sq / (2.0 * (shape.radius_mm - shape.thickness_mm))
@@ -646,22 +651,24 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     /// done, reads its final status and drops the command.
     fn spindle_op(
         &mut self,
-        m: usize,
+        m: RobotId,
         what: &'static str,
         start: impl FnOnce(
             &devices::Spindle,
             &mut devices::ProcessImage,
         ) -> Result<(), devices::DeviceError>,
     ) -> Result<devices::SpindleStatus, RunnerError> {
-        let op = || format!("robot {} {what}", m + 1);
+        let op = || format!("robot {} {what}", m.number());
         let d = &mut self.devices;
-        start(&d.spindle[m], &mut d.image).map_err(RunnerError::device(op()))?;
-        d.cycle_until(DEVICE_CYCLES, what, |d| d.spindle[m].is_done(&d.image))
-            .map_err(RunnerError::device(op()))?;
-        let status = d.spindle[m]
+        start(&d.spindle[m.index()], &mut d.image).map_err(RunnerError::device(op()))?;
+        d.cycle_until(DEVICE_CYCLES, what, |d| {
+            d.spindle[m.index()].is_done(&d.image)
+        })
+        .map_err(RunnerError::device(op()))?;
+        let status = d.spindle[m.index()]
             .status(&d.image)
             .map_err(RunnerError::device(op()))?;
-        d.spindle[m]
+        d.spindle[m.index()]
             .finish(&mut d.image)
             .map_err(RunnerError::device(op()))?;
         d.cycle().map_err(RunnerError::device(op()))?;
@@ -672,13 +679,13 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     /// rigid part moves the panel, the residual model shifts the hole by what
     /// the rigid fit left at the datum holes around it.
     ///
-    /// `k` is the robot (0 or 1) and `correction` its own referencing: the
+    /// `k` is the robot and `correction` its own referencing: the
     /// master's clamp pose on the drilling side, or the slave's on the far
     /// side (its datum holes were measured from there).
     fn corrected_clamp_pose(
         &self,
         hole: &Hole,
-        k: usize,
+        k: RobotId,
         correction: &Referencing,
     ) -> Result<Isometry3<f64>, RunnerError> {
         let seen = seen_from(hole, k);
@@ -699,7 +706,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         journal: &mut Journal,
         hole: &Hole,
         step: &PlannedHole,
-        m: usize,
+        m: RobotId,
         clamp_pose: &Isometry3<f64>,
         batch_e1: f64,
     ) -> Result<f64, RunnerError> {
@@ -711,10 +718,10 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         )?;
         let standoff = self.geometry.end_effector.approach_standoff_mm;
         let at = backed_off(clamp_pose, standoff);
-        let planned = step.joints_deg[m];
+        let planned = step.joints_deg[m.index()];
         let e1m = self
             .rail_position_near(m, &at, batch_e1, &planned)
-            .unwrap_or(step.e1_mm[m]);
+            .unwrap_or(step.e1_mm[m.index()]);
         let mv = self.plan_move(
             m,
             at,
@@ -735,7 +742,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         &mut self,
         journal: &mut Journal,
         hole: &Hole,
-        m: usize,
+        m: RobotId,
         e1m: f64,
     ) -> Result<Option<Vector3>, RunnerError> {
         self.begin(journal, &hole.id, Step::Normal, &json!({}))?;
@@ -771,7 +778,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     /// axis (degrees).
     async fn align_normal(
         &mut self,
-        k: usize,
+        k: RobotId,
         e1: f64,
     ) -> Result<(Unit<Vector3>, f64), RunnerError> {
         let ee = self.geometry.end_effector;
@@ -787,8 +794,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             if deviation < 0.05 || attempt == 2 {
                 break;
             }
-            let c = self.commanded[k]
-                .ok_or_else(|| RunnerError::World(format!("robot {} has not been moved", k + 1)))?;
+            let c = self.commanded[k.index()].ok_or_else(|| {
+                RunnerError::World(format!("robot {} has not been moved", k.number()))
+            })?;
             let (believed, q) = (self.believed(&c), c.joints_deg);
             let (corrected, _) = correct_normal(&believed, &n, pivot);
             let mv = self.plan_move(
@@ -814,16 +822,16 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         journal: &mut Journal,
         hole: &Hole,
         step: &PlannedHole,
-        m: usize,
+        m: RobotId,
         e1m: f64,
         batch: &Batch,
     ) -> Result<(), RunnerError> {
-        let s = 1 - m;
+        let s = m.other();
         let force = self.tol.clamp_force_n;
         let (lo, hi) = self.tol.clamp_band_n;
         self.begin(journal, &hole.id, Step::Clamp, &json!({"force_n": force}))?;
         let ee = self.geometry.end_effector;
-        let c = self.commanded[m]
+        let c = self.commanded[m.index()]
             .ok_or_else(|| RunnerError::World("the master has not been moved".into()))?;
         let (approach, q) = (self.believed(&c), c.joints_deg);
         let contact = backed_off(&approach, -ee.approach_standoff_mm);
@@ -837,20 +845,23 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         )?;
         self.move_robots(&[mv]).await?;
 
-        let planned = step.joints_deg[s];
+        let planned = step.joints_deg[s.index()];
         let what = format!("the far side of hole {}", hole.id);
         let slave_normal_deg = match &batch.slave {
             None => {
-                let master_in_base = self.geometry.world_from_base(m, e1m).inverse() * contact;
-                let e1s = step.e1_mm[s];
-                let slave_from_master = self.geometry.base_from_base(s, e1s, m, e1m)?;
+                let master_in_base =
+                    self.geometry.world_from_base(m.index(), e1m).inverse() * contact;
+                let e1s = step.e1_mm[s.index()];
+                let slave_from_master =
+                    self.geometry
+                        .base_from_base(s.index(), e1s, m.index(), e1m)?;
                 let slave_in_base = slave_pose(
                     &master_in_base,
                     &slave_from_master,
                     ee.tool_length_mm,
                     hole.stack_mm,
                 );
-                let slave_contact = self.geometry.world_from_base(s, e1s) * slave_in_base;
+                let slave_contact = self.geometry.world_from_base(s.index(), e1s) * slave_in_base;
                 let slave_at = backed_off(&slave_contact, ee.approach_standoff_mm);
                 let mv =
                     self.plan_move(s, slave_at, e1s, MotionType::Ptp, Some(&planned), &what)?;
@@ -862,7 +873,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 let slave_at = backed_off(&slave_contact, ee.approach_standoff_mm);
                 let e1s = self
                     .rail_position_near(s, &slave_at, batch.slave_e1_mm, &planned)
-                    .unwrap_or(step.e1_mm[s]);
+                    .unwrap_or(step.e1_mm[s.index()]);
                 let mv =
                     self.plan_move(s, slave_at, e1s, MotionType::Ptp, Some(&planned), &what)?;
                 self.move_robots(&[mv]).await?;
@@ -872,14 +883,14 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                         "the far side of hole {}: robot {}'s normal stays {deviation:.3} deg off \
                          (limit {} deg)",
                         hole.id,
-                        s + 1,
+                        s.number(),
                         self.tol.normal_limit_deg
                     )));
                 }
                 Some(deviation)
             }
         };
-        let c = self.commanded[s]
+        let c = self.commanded[s.index()]
             .ok_or_else(|| RunnerError::World("the slave has not been moved".into()))?;
         let (slave_at, e1s, q_s) = (self.believed(&c), c.e1_mm, c.joints_deg);
         let slave_contact = backed_off(&slave_at, -ee.approach_standoff_mm);
@@ -887,8 +898,8 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         self.move_robots(&[mv]).await?;
 
         let d = &mut self.devices;
-        for k in 0..2 {
-            d.foot[k]
+        for k in RobotId::ALL {
+            d.foot[k.index()]
                 .clamp(&mut d.image, force as f32)
                 .map_err(RunnerError::device("clamp"))?;
         }
@@ -897,17 +908,26 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 && d.foot[1].clamped_within(&d.image, lo as f32, hi as f32)?)
         })
         .map_err(RunnerError::device("clamp"))?;
-        let forces: Vec<f64> = (0..2)
+        let forces: Vec<f64> = RobotId::ALL
+            .into_iter()
             .map(|k| {
-                d.foot[k]
+                d.foot[k.index()]
                     .status(&d.image)
                     .map(|s| f64::from(s.force_n))
                     .unwrap_or(f64::NAN)
             })
             .collect();
-        let stack = d.foot[m].stack_mm(&d.image).ok().flatten().map(f64::from);
+        let stack = d.foot[m.index()]
+            .stack_mm(&d.image)
+            .ok()
+            .flatten()
+            .map(f64::from);
         self.process_time(self.times.clamp_unclamp_s / 2.0).await;
-        let (e_r1, e_r2) = if m == 0 { (e1m, e1s) } else { (e1s, e1m) };
+        let (e_r1, e_r2) = if m == RobotId::One {
+            (e1m, e1s)
+        } else {
+            (e1s, e1m)
+        };
         self.finish(
             journal,
             &hole.id,
@@ -931,7 +951,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         &mut self,
         journal: &mut Journal,
         hole: &Hole,
-        m: usize,
+        m: RobotId,
     ) -> Result<Option<Score>, RunnerError> {
         self.begin(
             journal,
@@ -1026,7 +1046,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         &mut self,
         journal: &mut Journal,
         hole: &Hole,
-        m: usize,
+        m: RobotId,
     ) -> Result<(), RunnerError> {
         self.begin(journal, &hole.id, Step::Rivet, &json!({"energy_j": 2000.0}))?;
         let d = &mut self.devices;
@@ -1041,9 +1061,15 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 && d.emr[1].delivered_j(&d.image)?.is_some())
         })
         .map_err(op("EMR fire"))?;
-        let energy = d.emr[m].delivered_j(&d.image).ok().flatten().map(f64::from);
-        for k in 0..2 {
-            d.emr[k].finish(&mut d.image).map_err(op("EMR fire"))?;
+        let energy = d.emr[m.index()]
+            .delivered_j(&d.image)
+            .ok()
+            .flatten()
+            .map(f64::from);
+        for k in RobotId::ALL {
+            d.emr[k.index()]
+                .finish(&mut d.image)
+                .map_err(op("EMR fire"))?;
         }
         self.process_time(self.times.rivet_s).await;
         self.finish(
@@ -1062,16 +1088,16 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     async fn unclamp(&mut self, journal: &mut Journal, hole: &Hole) -> Result<(), RunnerError> {
         self.begin(journal, &hole.id, Step::Unclamp, &json!({}))?;
         let d = &mut self.devices;
-        for k in 0..2 {
-            d.foot[k]
+        for k in RobotId::ALL {
+            d.foot[k.index()]
                 .release(&mut d.image)
                 .map_err(RunnerError::device("unclamp"))?;
         }
         d.cycle().map_err(RunnerError::device("unclamp"))?;
         let standoff = self.geometry.end_effector.approach_standoff_mm;
         let mut retract = Vec::new();
-        for k in 0..2 {
-            if let Some(c) = self.commanded[k] {
+        for k in RobotId::ALL {
+            if let Some(c) = self.commanded[k.index()] {
                 let back = backed_off(&self.believed(&c), standoff);
                 retract.push(self.plan_move(
                     k,
@@ -1107,7 +1133,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             .ok_or_else(|| RunnerError::NotInProgram {
                 id: step.id.clone(),
             })?;
-        let m = usize::from(step.master) - 1;
+        let m = step.master;
         let modelled_before = self.modelled_s;
         self.hub
             .publish(|snap| snap.set_hole(&hole.id, HoleStatus::Active));
@@ -1299,13 +1325,13 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 ));
                 break;
             }
-            let k = usize::from(st.master) - 1;
+            let k = st.master;
             let batch_e1 = batch_rail_position(plan, i, k);
             if current_master != Some(st.master) {
                 let master = st.master;
                 self.hub.publish(|s| {
                     for r in s.robots.iter_mut() {
-                        r.role = Some(if r.address == u16::from(master) {
+                        r.role = Some(if r.address == master.address() {
                             control::RobotRole::Master
                         } else {
                             control::RobotRole::Slave
@@ -1407,11 +1433,18 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         program: &Program,
     ) -> Result<(Batch, Vec<Value>), RunnerError> {
         let st = &plan.steps[i];
-        let m = usize::from(st.master) - 1;
-        let s = 1 - m;
+        let m = st.master;
+        let s = m.other();
         let master_e1 = batch_rail_position(plan, i, m);
         let master = self
-            .reference(journal, &st.id, m, program, master_e1, &st.joints_deg[m])
+            .reference(
+                journal,
+                &st.id,
+                m,
+                program,
+                master_e1,
+                &st.joints_deg[m.index()],
+            )
             .await?;
         let mut found = vec![summary(&master, m, "master", &st.id)];
         let slave_e1_mm = batch_rail_position(plan, i, s);
@@ -1419,16 +1452,23 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             SlavePlacement::Calibration => None,
             SlavePlacement::Referenced => {
                 let r = self
-                    .reference(journal, &st.id, s, program, slave_e1_mm, &st.joints_deg[s])
+                    .reference(
+                        journal,
+                        &st.id,
+                        s,
+                        program,
+                        slave_e1_mm,
+                        &st.joints_deg[s.index()],
+                    )
                     .await?;
                 found.push(summary(&r, s, "slave", &st.id));
                 Some(r)
             }
         };
         let mut configs = [None, None];
-        configs[m] = Some(self.geometry.model.arm_config(&st.joints_deg[m]));
+        configs[m.index()] = Some(self.geometry.model.arm_config(&st.joints_deg[m.index()]));
         if slave.is_some() {
-            configs[s] = Some(self.geometry.model.arm_config(&st.joints_deg[s]));
+            configs[s.index()] = Some(self.geometry.model.arm_config(&st.joints_deg[s.index()]));
         }
         Ok((
             Batch {
@@ -1456,13 +1496,13 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         batch: &mut Batch,
     ) -> Result<Vec<Value>, RunnerError> {
         let st = &plan.steps[i];
-        let m = usize::from(st.master) - 1;
+        let m = st.master;
         let mut found = Vec::new();
-        for k in [m, 1 - m] {
-            let Some(referenced) = batch.configs[k] else {
+        for k in [m, m.other()] {
+            let Some(referenced) = batch.configs[k.index()] else {
                 continue;
             };
-            let planned = self.geometry.model.arm_config(&st.joints_deg[k]);
+            let planned = self.geometry.model.arm_config(&st.joints_deg[k.index()]);
             if planned == referenced {
                 continue;
             }
@@ -1472,7 +1512,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 batch.slave_e1_mm
             };
             let r = self
-                .reference(journal, &st.id, k, program, e1, &st.joints_deg[k])
+                .reference(journal, &st.id, k, program, e1, &st.joints_deg[k.index()])
                 .await?;
             let role = if k == m { "master" } else { "slave" };
             found.push(summary(&r, k, role, &st.id));
@@ -1481,7 +1521,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             } else {
                 batch.slave = Some(r);
             }
-            batch.configs[k] = Some(planned);
+            batch.configs[k.index()] = Some(planned);
         }
         Ok(found)
     }
@@ -1495,9 +1535,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         &mut self,
         journal: &mut Journal,
         next_hole: &str,
-        master: u8,
+        master: RobotId,
     ) -> Result<(), RunnerError> {
-        let tool = if master == 1 { 1 } else { 2 };
+        let tool = u16::from(master.number());
         self.begin(
             journal,
             next_hole,

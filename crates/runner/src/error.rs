@@ -1,6 +1,7 @@
 //! The runner's typed error: what stopped the hole cycle, with the fields an
 //! operator and a log need (robot, device operation, journal, process step).
 
+use cell::hole::RobotId;
 use cell::layout::GeometryError;
 use cell::process::ProcessError;
 use devices::DeviceError;
@@ -61,10 +62,10 @@ pub enum RunnerError {
     #[error("{0}")]
     Geometry(#[from] GeometryError),
     /// A pose a robot cannot reach within its joint limits.
-    #[error("robot {robot} cannot reach {what} from E1 = {e1_mm:.0} mm")]
+    #[error("{robot} cannot reach {what} from E1 = {e1_mm:.0} mm")]
     Unreachable {
-        /// The robot (1 or 2).
-        robot: u8,
+        /// The robot.
+        robot: RobotId,
         /// What it was to reach.
         what: String,
         /// The rail position tried (mm).

@@ -4,7 +4,7 @@
 //! bus, on the twin fed by the twin, exactly as on a real cell.
 
 use crate::{Move, RunnerError};
-use cell::hole::Hole;
+use cell::hole::{Hole, RobotId};
 use devices::{Backend, Devices};
 
 /// Where one robot's tool really was at a hole, on its side of the skin.
@@ -50,7 +50,7 @@ pub trait World<B: Backend> {
     /// Called before the `n`-th hole of this run (fault injection in tests).
     fn before_hole(&mut self, _n: usize, _devices: &mut Devices<B>) {}
 
-    /// Both tools against the truth at `hole` now (robot `master`, 0 or 1,
+    /// Both tools against the truth at `hole` now (robot `master`
     /// drilling), when the world knows the truth (with the devices as they
     /// are now: the twin reads the feet's forces from them).
     ///
@@ -58,7 +58,7 @@ pub trait World<B: Backend> {
     /// [`RunnerError::World`] when the truth cannot be read.
     fn score(
         &mut self,
-        _master: usize,
+        _master: RobotId,
         _hole: &Hole,
         _devices: &mut Devices<B>,
     ) -> Result<Option<Score>, RunnerError> {

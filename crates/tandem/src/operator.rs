@@ -67,7 +67,7 @@ pub fn initial_snapshot(
         .map(|h| HoleGeometry {
             id: h.id.clone(),
             position_mm: [h.position.x, h.position.y, h.position.z],
-            side: h.side,
+            side: h.side.number(),
             reference: h.reference,
         })
         .collect();

@@ -1296,7 +1296,7 @@ fn journal_prints_json_and_csv() {
             .map(|(i, id)| PlannedRow {
                 id: id.to_string(),
                 seq: i as i64,
-                master: 1,
+                master: journal::RobotId::One,
                 e1_mm: [1000.0, 2000.0],
                 fastener: "NAS1097AD5".into(),
                 stack_mm: 4.0,

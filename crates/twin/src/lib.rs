@@ -116,22 +116,22 @@ impl TwinWorld {
     /// Loads the twin with the force each pressure foot pushes with now,
     /// as the simulated bus has it.
     fn load_feet(&mut self, devices: &Devices<SimBus>) {
-        for (k, robot) in [RobotId::One, RobotId::Two].into_iter().enumerate() {
+        for robot in RobotId::ALL {
             let force = devices.backend().foot_force_n(robot);
-            self.twin.set_tool_load(k, force);
+            self.twin.set_tool_load(robot.index(), force);
         }
     }
 
-    /// Feeds robot `k`'s sensors into the bus, exactly as the twin's sensor
+    /// Feeds `robot`'s sensors into the bus, exactly as the twin's sensor
     /// models read them (their noise is the twin's): lasers that miss the
     /// panel or are out of range read invalid, a scanner with no datum hole
     /// in its field finds none, as real sensors would.
-    fn feed(&mut self, k: usize, devices: &mut Devices<SimBus>) -> Result<(), RunnerError> {
-        let robot = if k == 0 { RobotId::One } else { RobotId::Two };
+    fn feed(&mut self, robot: RobotId, devices: &mut Devices<SimBus>) -> Result<(), RunnerError> {
+        let k = robot.index();
         let lasers = self.twin.laser_distances(k).ok().map(|d| d.map(Some));
         let centre = self.twin.scanner_in_view(k).map(|(x, y)| [x, y]);
         let bus = devices.backend_mut();
-        let feed = |e| RunnerError::World(format!("robot {} sensors: {e}", k + 1));
+        let feed = |e| RunnerError::World(format!("{robot} sensors: {e}"));
         bus.set_laser_distances(robot, lasers.unwrap_or([None; 4]), Noise::Off)
             .map_err(feed)?;
         bus.set_scanner_reading(robot, centre, Noise::Off)
@@ -144,14 +144,20 @@ impl World<SimBus> for TwinWorld {
         let linear = m.motion == proto::msg::MotionType::Lin;
         let t = self
             .twin
-            .move_robot(m.k, &m.flange_in_world, m.e1_mm, linear, Some(m.config))
-            .map_err(|e| RunnerError::World(format!("robot {} twin: {e}", m.k + 1)))?;
+            .move_robot(
+                m.robot.index(),
+                &m.flange_in_world,
+                m.e1_mm,
+                linear,
+                Some(m.config),
+            )
+            .map_err(|e| RunnerError::World(format!("{} twin: {e}", m.robot)))?;
         self.load_feet(devices);
-        let robot = &self.twin.robots[m.k];
+        let robot = &self.twin.robots[m.robot.index()];
         let error = robot.nominal_flange_in_world().translation.vector
             - robot.flange_in_world_exact().translation.vector;
-        self.accuracy.push(m.k, error.norm());
-        self.feed(m.k, devices)?;
+        self.accuracy.push(m.robot.index(), error.norm());
+        self.feed(m.robot, devices)?;
         Ok(t)
     }
 
@@ -176,14 +182,14 @@ impl World<SimBus> for TwinWorld {
 
     fn score(
         &mut self,
-        master: usize,
+        master: RobotId,
         hole: &Hole,
         devices: &mut Devices<SimBus>,
     ) -> Result<Option<Score>, RunnerError> {
         self.load_feet(devices);
         let s = self
             .twin
-            .score_pair(master, hole)
+            .score_pair(master.index(), hole)
             .map_err(|e| RunnerError::World(format!("twin truth: {e}")))?;
         let tool = |t: sim::twin::HoleScore| ToolScore {
             position_mm: t.position_mm,

@@ -152,7 +152,7 @@ pub fn plan() -> Vec<PlannedRow> {
         .map(|(i, h)| PlannedRow {
             id: h.id.clone(),
             seq: i as i64 + 1,
-            master: h.side,
+            master: journal::RobotId::from_number(h.side).expect("side 1 or 2"),
             e1_mm: [h.position_mm[0] + 600.0, h.position_mm[0] + 600.0],
             fastener: "HL10-6".into(),
             stack_mm: 6.35,
