@@ -550,7 +550,11 @@ fn pair_out_then_validate() {
             "sum_abs_mm wrong in {p}"
         );
         assert!((dist - (dx * dx + dy * dy + dz * dz).sqrt()).abs() < 1e-9);
-        assert!(sum < 0.5, "{p}");
+        // The sample's coincidence points come from the generator's single
+        // direct correction, on which the full twin's joints change flank
+        // (lost motion): up to 0.91 mm (`tandem experiment coincidence`
+        // corrects from home instead, README).
+        assert!(sum < 1.2, "{p}");
     }
     let sums: Vec<f64> = points.iter().map(|p| num(key(p, "sum_abs_mm"))).collect();
     let max_sum = num(key(&v, "max_sum_abs_mm"));
