@@ -716,23 +716,59 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             Step::Approach,
             &json!({"e1_mm": step.e1_mm}),
         )?;
-        let standoff = self.geometry.end_effector.approach_standoff_mm;
-        let at = backed_off(clamp_pose, standoff);
-        let planned = step.joints_deg[m.index()];
         let e1m = self
-            .rail_position_near(m, &at, batch_e1, &planned)
-            .unwrap_or(step.e1_mm[m.index()]);
-        let mv = self.plan_move(
-            m,
-            at,
-            e1m,
-            MotionType::Ptp,
-            Some(&planned),
-            &format!("hole {}", hole.id),
-        )?;
-        self.move_robots(&[mv]).await?;
+            .approach_standoff(m, clamp_pose, batch_e1, step, &format!("hole {}", hole.id))
+            .await?;
         self.finish(journal, &hole.id, Step::Approach, &Measurements::default())?;
         Ok(e1m)
+    }
+
+    /// Robot `k` to the standoff before `clamp_pose` (PTP, in the planner's
+    /// arm configuration for `step`), from the rail position nearest the
+    /// batch's `batch_e1` that reaches it so, else the planner's. Returns the
+    /// rail position.
+    async fn approach_standoff(
+        &mut self,
+        k: RobotId,
+        clamp_pose: &Isometry3<f64>,
+        batch_e1: f64,
+        step: &PlannedHole,
+        what: &str,
+    ) -> Result<f64, RunnerError> {
+        let at = backed_off(clamp_pose, self.geometry.end_effector.approach_standoff_mm);
+        let planned = step.joints_deg[k.index()];
+        let e1 = self
+            .rail_position_near(k, &at, batch_e1, &planned)
+            .unwrap_or(step.e1_mm[k.index()]);
+        let mv = self.plan_move(k, at, e1, MotionType::Ptp, Some(&planned), what)?;
+        self.move_robots(&[mv]).await?;
+        Ok(e1)
+    }
+
+    /// Robot `k` advances from where it was last commanded to the skin: a
+    /// linear move of the standoff along its tool axis. Returns the contact
+    /// pose (flange, world).
+    async fn advance_to_skin(
+        &mut self,
+        k: RobotId,
+        what: &str,
+    ) -> Result<Isometry3<f64>, RunnerError> {
+        let c = self.commanded[k.index()]
+            .ok_or_else(|| RunnerError::World(format!("{k} has not been moved")))?;
+        let contact = backed_off(
+            &self.believed(&c),
+            -self.geometry.end_effector.approach_standoff_mm,
+        );
+        let mv = self.plan_move(
+            k,
+            contact,
+            c.e1_mm,
+            MotionType::Lin,
+            Some(&c.joints_deg),
+            what,
+        )?;
+        self.move_robots(&[mv]).await?;
+        Ok(contact)
     }
 
     /// Normal: measure with the lasers at the standoff, turn the tool about
@@ -831,19 +867,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let (lo, hi) = self.tol.clamp_band_n;
         self.begin(journal, &hole.id, Step::Clamp, &json!({"force_n": force}))?;
         let ee = self.geometry.end_effector;
-        let c = self.commanded[m.index()]
-            .ok_or_else(|| RunnerError::World("the master has not been moved".into()))?;
-        let (approach, q) = (self.believed(&c), c.joints_deg);
-        let contact = backed_off(&approach, -ee.approach_standoff_mm);
-        let mv = self.plan_move(
-            m,
-            contact,
-            e1m,
-            MotionType::Lin,
-            Some(&q),
-            &format!("hole {} at the skin", hole.id),
-        )?;
-        self.move_robots(&[mv]).await?;
+        let contact = self
+            .advance_to_skin(m, &format!("hole {} at the skin", hole.id))
+            .await?;
 
         let planned = step.joints_deg[s.index()];
         let what = format!("the far side of hole {}", hole.id);
@@ -870,13 +896,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             }
             Some(own) => {
                 let slave_contact = self.corrected_clamp_pose(hole, s, own)?;
-                let slave_at = backed_off(&slave_contact, ee.approach_standoff_mm);
                 let e1s = self
-                    .rail_position_near(s, &slave_at, batch.slave_e1_mm, &planned)
-                    .unwrap_or(step.e1_mm[s.index()]);
-                let mv =
-                    self.plan_move(s, slave_at, e1s, MotionType::Ptp, Some(&planned), &what)?;
-                self.move_robots(&[mv]).await?;
+                    .approach_standoff(s, &slave_contact, batch.slave_e1_mm, step, &what)
+                    .await?;
                 let (_, deviation) = self.align_normal(s, e1s).await?;
                 if deviation > self.tol.normal_limit_deg {
                     return Err(RunnerError::World(format!(
@@ -890,12 +912,8 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 Some(deviation)
             }
         };
-        let c = self.commanded[s.index()]
-            .ok_or_else(|| RunnerError::World("the slave has not been moved".into()))?;
-        let (slave_at, e1s, q_s) = (self.believed(&c), c.e1_mm, c.joints_deg);
-        let slave_contact = backed_off(&slave_at, -ee.approach_standoff_mm);
-        let mv = self.plan_move(s, slave_contact, e1s, MotionType::Lin, Some(&q_s), &what)?;
-        self.move_robots(&[mv]).await?;
+        self.advance_to_skin(s, &what).await?;
+        let e1s = self.commanded[s.index()].map_or(step.e1_mm[s.index()], |c| c.e1_mm);
 
         let d = &mut self.devices;
         for k in RobotId::ALL {
