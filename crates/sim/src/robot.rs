@@ -12,8 +12,10 @@
 //! - the rail is not straight: the true base at E1 sags vertically and waves
 //!   laterally (smoothly, with amplitude `rail_straightness_mm`) and tilts with
 //!   the rail's tangent; the controller believes a straight rail;
-//! - every reading of the flange pose ([`SimRobot::flange_in_world`]) adds
-//!   fresh repeatability noise;
+//! - every arrival at a new pose (a move that changes the joints or the rail
+//!   position) lands off it by fresh repeatability noise, held while the
+//!   robot stands: a robot at rest holds its pose, its scatter is between
+//!   arrivals ([`SimRobot::flange_in_world`] reads it);
 //! - the true joints are the commanded ones plus each gearbox's lost motion
 //!   on the side the joint last approached from ([`Backlash`]) and the
 //!   joints' deflection under gravity and the clamp force ([`Compliance`],
@@ -335,6 +337,9 @@ pub struct SimRobot {
     flange_from_tcp: Isometry3<f64>,
     joints_deg: [f64; 6],
     e1_mm: f64,
+    /// The repeatability scatter of the last arrival: the flange's position
+    /// offset (mm) and a small rotation (rad, flange axes).
+    arrival: (Vector3<f64>, Vector3<f64>),
     rng: ChaCha8Rng,
 }
 
@@ -404,8 +409,33 @@ impl SimRobot {
             flange_from_tcp: Isometry3::identity(),
             joints_deg: HOME_DEG,
             e1_mm: nearest_zero(lo, hi),
+            arrival: (Vector3::zeros(), Vector3::zeros()),
             rng,
         }
+    }
+
+    /// Stands the robot at `joints_deg` on the rail at `e1_mm`: when that is
+    /// a new pose, it arrives with fresh repeatability scatter (per-axis
+    /// sigma `repeatability_sigma_mm` on the position, a rotation of per-axis
+    /// sigma [`ORIENTATION_NOISE_RAD_PER_MM`] times that); a move to where
+    /// the robot already stands leaves it where it is.
+    fn arrive(&mut self, joints_deg: [f64; 6], e1_mm: f64) {
+        let moved = joints_deg
+            .iter()
+            .zip(&self.joints_deg)
+            .any(|(a, b)| (a - b).abs() > 1e-9)
+            || (e1_mm - self.e1_mm).abs() > 1e-9;
+        self.joints_deg = joints_deg;
+        self.e1_mm = e1_mm;
+        if !moved {
+            return;
+        }
+        let s = self.errors.repeatability_sigma_mm;
+        let sr = s * ORIENTATION_NOISE_RAD_PER_MM;
+        let mut draw = || -> f64 { self.rng.sample(StandardNormal) };
+        let dp = Vector3::new(draw(), draw(), draw()) * s;
+        let dr = Vector3::new(draw(), draw(), draw()) * sr;
+        self.arrival = (dp, dr);
     }
 
     /// The error model the truth was made with.
@@ -673,18 +703,12 @@ impl SimRobot {
         self.world_from_base() * self.truth.forward(&self.true_joints_deg(&self.joints_deg))
     }
 
-    /// The true flange pose in the world as one reading finds it: the exact
-    /// pose plus fresh repeatability noise (per-axis sigma
-    /// `repeatability_sigma_mm` on the position; a small rotation of per-axis
-    /// sigma [`ORIENTATION_NOISE_RAD_PER_MM`] times that, about the flange's
-    /// axes).
-    pub fn flange_in_world(&mut self) -> Isometry3<f64> {
+    /// The true flange pose in the world where the robot stands: the exact
+    /// pose plus the last arrival's repeatability scatter (the same for every
+    /// reading until the robot moves again).
+    pub fn flange_in_world(&self) -> Isometry3<f64> {
         let exact = self.flange_in_world_exact();
-        let s = self.errors.repeatability_sigma_mm;
-        let sr = s * ORIENTATION_NOISE_RAD_PER_MM;
-        let mut draw = || -> f64 { self.rng.sample(StandardNormal) };
-        let dp = Vector3::new(draw(), draw(), draw()) * s;
-        let dr = Vector3::new(draw(), draw(), draw()) * sr;
+        let (dp, dr) = self.arrival;
         let rotation = exact.rotation * UnitQuaternion::from_scaled_axis(dr);
         Isometry3::from_parts(Translation3::from(exact.translation.vector + dp), rotation)
     }
@@ -771,7 +795,7 @@ impl SimRobot {
         let f = self.check_speed_factor()?;
         let t = self.joint_time(&joints_deg)? / f;
         self.approach = Self::approach_after(&self.approach, &self.joints_deg, &joints_deg);
-        self.joints_deg = joints_deg;
+        self.arrive(joints_deg, self.e1_mm);
         Ok(t)
     }
 
@@ -785,7 +809,7 @@ impl SimRobot {
         self.check_e1(e1_mm)?;
         let f = self.check_speed_factor()?;
         let t = self.rail_time(e1_mm)? / f;
-        self.e1_mm = e1_mm;
+        self.arrive(self.joints_deg, e1_mm);
         Ok(t)
     }
 
@@ -861,8 +885,7 @@ impl SimRobot {
         let joints = best.joints_deg;
         let t = self.joint_time(&joints)?.max(self.rail_time(e1)?) / f;
         self.approach = Self::approach_after(&self.approach, &self.joints_deg, &joints);
-        self.joints_deg = joints;
-        self.e1_mm = e1;
+        self.arrive(joints, e1);
         Ok(t)
     }
 
@@ -964,8 +987,7 @@ impl SimRobot {
         .max(self.rail_time(e1)?)
             / f;
         self.approach = approach;
-        self.joints_deg = q;
-        self.e1_mm = e1;
+        self.arrive(q, e1);
         Ok(t)
     }
 

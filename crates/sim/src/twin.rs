@@ -49,6 +49,28 @@ use crate::session::{SessionSpec, SessionTruth, generate_with};
 /// prints.
 pub const TWIN_CELL_TOML: &str = include_str!("../../../data/cell/twin.toml");
 
+/// The groups of error sources [`TwinSpec::without`] switches off, each a
+/// switch of [`Twin::error_sources`]: the robots' kinematic parameters,
+/// repeatability, rail straightness, joint compliance (gravity and clamp),
+/// gearbox backlash, the rack and pinion, thermal growth, the tool's and
+/// sensors' mountings, the panel's fixture placement, its shape, its
+/// deflection under the clamp, and the lasers' and scanner's noise (the
+/// tracker's noise stays: it is the calibration's instrument).
+pub const SOURCE_GROUPS: &[&str] = &[
+    "kinematics",
+    "repeatability",
+    "rail-straightness",
+    "compliance",
+    "backlash",
+    "rail-drive",
+    "thermal",
+    "mounting",
+    "fixture",
+    "skin-shape",
+    "skin-deflection",
+    "sensor-noise",
+];
+
 /// The twin's own choices on top of the cell geometry.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TwinSpec {
@@ -120,6 +142,40 @@ impl TwinSpec {
             mounting: Some(Mounting::default()),
             sensor_noise: true,
         }
+    }
+
+    /// The same twin with one group of its error sources switched off
+    /// (one of [`SOURCE_GROUPS`]): what an error budget compares against.
+    ///
+    /// # Errors
+    /// [`SimError::InvalidSpec`] naming the group when it is not one of
+    /// [`SOURCE_GROUPS`].
+    pub fn without(mut self, group: &str) -> Result<TwinSpec, SimError> {
+        let e = &mut self.errors;
+        match group {
+            "kinematics" => {
+                e.link_sigma_mm = 0.0;
+                e.joint_zero_sigma_deg = 0.0;
+            }
+            "repeatability" => e.repeatability_sigma_mm = 0.0,
+            "rail-straightness" => e.rail_straightness_mm = 0.0,
+            "compliance" => e.compliance = None,
+            "backlash" => e.backlash = None,
+            "rail-drive" => e.rail_drive = None,
+            "thermal" => e.thermal = None,
+            "mounting" => self.mounting = None,
+            "fixture" => self.fixture_error = (0.0, 0.0),
+            "skin-shape" => self.skin.shape = None,
+            "skin-deflection" => self.skin.deflection = None,
+            "sensor-noise" => self.sensor_noise = false,
+            other => {
+                return Err(SimError::InvalidSpec {
+                    field: "error source group".into(),
+                    problem: format!("{other:?} is not one of {}", SOURCE_GROUPS.join(", ")),
+                });
+            }
+        }
+        Ok(self)
     }
 
     /// The twin with no error at all: robots, rails, panel placement and
@@ -559,8 +615,8 @@ impl Twin {
         self.geometry.end_effector.flange_from_tool() * self.tool_from_true_tool
     }
 
-    /// The true tool frame of robot `k` in the world, with the robot's
-    /// repeatability noise drawn afresh.
+    /// The true tool frame of robot `k` in the world where it stands (its
+    /// last arrival's repeatability scatter included).
     pub fn true_tool(&mut self, k: usize) -> Isometry3<f64> {
         self.robots[k].flange_in_world() * self.flange_from_true_tool()
     }
@@ -697,9 +753,8 @@ impl Twin {
     /// Both tools at `hole` now, the master (`master`, 0 or 1) drilling from
     /// `hole.side` and the other robot on the far side, against the truth:
     /// each tool's position and axis error on its own side of the skin, and
-    /// how coaxial the two tools are. Each tool is read once (one draw of
-    /// its repeatability noise), so the three figures describe the same
-    /// instant.
+    /// how coaxial the two tools are, each where it stands (its last
+    /// arrival's repeatability scatter included), at the same instant.
     ///
     /// The coaxiality offset is where the slave's tool axis crosses the plane
     /// through the master's tool point normal to the master's axis, measured
@@ -808,5 +863,21 @@ mod tests {
         let want = 0.1 + 3.0 * 1f64.to_radians().tan();
         assert!((mm - want).abs() < 1e-9, "{mm} against {want}");
         assert!((deg - 1.0).abs() < 1e-9, "{deg}");
+    }
+
+    #[test]
+    fn each_group_switches_off_exactly_its_sources_and_an_unknown_one_is_named() {
+        let full = TwinSpec::new(7);
+        for group in SOURCE_GROUPS {
+            let off = full.clone().without(group).unwrap();
+            assert_ne!(off, full, "{group} changed nothing");
+            // Switching the same group off twice changes nothing more.
+            assert_eq!(off.clone().without(group).unwrap(), off, "{group}");
+        }
+        let err = full.without("gravity").unwrap_err().to_string();
+        assert!(
+            err.contains("\"gravity\"") && err.contains("kinematics"),
+            "{err}"
+        );
     }
 }

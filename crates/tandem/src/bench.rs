@@ -42,6 +42,17 @@ pub enum BenchCommand {
         /// The cell description (default: the shipped twin cell).
         #[arg(long)]
         config: Option<std::path::PathBuf>,
+        /// Only these methods (`paper`, `kin`, `referenced`,
+        /// `kin+referenced`; comma-separated or repeated; default all).
+        #[arg(long, value_delimiter = ',')]
+        method: Vec<String>,
+        /// Twins with these groups of error sources switched off (an error
+        /// budget: compare with the full twin's figures). Groups:
+        /// kinematics, repeatability, rail-straightness, compliance,
+        /// backlash, rail-drive, thermal, mounting, fixture, skin-shape,
+        /// skin-deflection, sensor-noise.
+        #[arg(long, value_delimiter = ',')]
+        without: Vec<String>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -71,8 +82,19 @@ pub fn run(cmd: BenchCommand) -> Result<(), Failure> {
             seeds,
             holes,
             config,
+            method,
+            without,
             json,
-        } => accuracy(seeds, holes, config.as_deref(), json)?,
+        } => accuracy(
+            &AccuracyOptions {
+                seeds,
+                holes,
+                config,
+                methods: method,
+                without,
+            },
+            json,
+        )?,
         BenchCommand::Comm {
             robots,
             rounds,
@@ -407,44 +429,80 @@ fn mean_max(v: &[f64]) -> (f64, f64) {
     )
 }
 
-/// `tandem bench accuracy`: every placement of the slave on the same twins.
-fn accuracy(
+/// What `tandem bench accuracy` runs.
+#[derive(Debug)]
+struct AccuracyOptions {
     seeds: u64,
     holes: usize,
-    config: Option<&std::path::Path>,
-    json: bool,
-) -> Result<(), Failure> {
+    config: Option<std::path::PathBuf>,
+    /// Method keys to run; empty: all.
+    methods: Vec<String>,
+    /// Groups of twin error sources switched off.
+    without: Vec<String>,
+}
+
+/// `tandem bench accuracy`: every placement of the slave on the same twins.
+fn accuracy(opts: &AccuracyOptions, json: bool) -> Result<(), Failure> {
     use cell::process::SlavePlacement;
     use serde_json::json;
 
+    let (seeds, holes) = (opts.seeds, opts.holes);
     if seeds == 0 || holes == 0 {
         return Err(Failure::input("--seeds and --holes must be at least 1"));
     }
-    let (base, _) = crate::config_cmd::cell_description(config)?;
+    let (base, _) = crate::config_cmd::cell_description(opts.config.as_deref())?;
     // Each robot identified from this many tracker-measured poses.
     const POSES: usize = 300;
-    let methods = [
+    let all = [
         (
+            "paper",
             "nominal robots, slave through the calibration (the paper's)",
             SlavePlacement::Calibration,
             None,
         ),
         (
+            "kin",
             "+ kinematic calibration, slave through the calibration",
             SlavePlacement::Calibration,
             Some(POSES),
         ),
         (
+            "referenced",
             "nominal robots, slave referenced from its side",
             SlavePlacement::Referenced,
             None,
         ),
         (
+            "kin+referenced",
             "+ kinematic calibration, slave referenced from its side",
             SlavePlacement::Referenced,
             Some(POSES),
         ),
     ];
+    for m in &opts.methods {
+        if !all.iter().any(|(key, ..)| key == m) {
+            let keys: Vec<&str> = all.iter().map(|(key, ..)| *key).collect();
+            return Err(Failure::input(format!(
+                "--method {m:?} is not one of {}",
+                keys.join(", ")
+            )));
+        }
+    }
+    let methods: Vec<_> = all
+        .into_iter()
+        .filter(|(key, ..)| opts.methods.is_empty() || opts.methods.iter().any(|m| m == key))
+        .map(|(_, name, placement, identify)| (name, placement, identify))
+        .collect();
+    let twin_spec = |seed: u64| -> Result<sim::twin::TwinSpec, Failure> {
+        opts.without
+            .iter()
+            .try_fold(sim::twin::TwinSpec::new(seed), |spec, group| {
+                spec.without(group)
+                    .map_err(|e| Failure::input(format!("--without: {e}")))
+            })
+    };
+    // Bad groups are refused before anything runs.
+    twin_spec(1)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -460,7 +518,7 @@ fn accuracy(
             cfg.slave_placement = placement;
             let dir = tempfile::tempdir()
                 .map_err(|e| Failure::other(format!("a temporary folder: {e}")))?;
-            let spec = sim::twin::TwinSpec::new(seed);
+            let spec = twin_spec(seed)?;
             let outcome = runtime
                 .block_on(twin::trial::run_trial(
                     &cfg,
@@ -501,7 +559,7 @@ fn accuracy(
         }));
     }
     if json {
-        let report = json!({"seeds": seeds, "holes_per_run": holes, "cell": base.cell.name, "methods": rows});
+        let report = json!({"seeds": seeds, "holes_per_run": holes, "cell": base.cell.name, "without": opts.without, "methods": rows});
         outln!(
             "{}",
             serde_json::to_string_pretty(&report).unwrap_or_default()
@@ -512,6 +570,12 @@ fn accuracy(
         "Dual-robot accuracy on the twin of {:?}: seeds 1..={seeds}, {holes} holes each, against the twin's truth",
         base.cell.name
     );
+    if !opts.without.is_empty() {
+        outln!(
+            "  twin error sources switched off: {}",
+            opts.without.join(", ")
+        );
+    }
     outln!(
         "  {:<62} {:>6} {:>15} {:>15} {:>15} {:>9} {:>5}",
         "method",
