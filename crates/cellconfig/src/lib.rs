@@ -250,6 +250,10 @@ pub struct CellConfig {
     /// `[process] slave_placement`: how the slave is placed at a hole
     /// (default `referenced`).
     pub slave_placement: cell::process::SlavePlacement,
+    /// `[process] tracker_guided`: whether both tools are brought onto each
+    /// hole by a laser tracker on each side before clamping (default
+    /// false; needs a cell with trackers).
+    pub tracker_guided: bool,
     /// `[layout]` and `[end_effector]`, as a cell geometry without its
     /// calibration ([`CellConfig::geometry`] adds it).
     pub layout: CellGeometry,
@@ -309,6 +313,7 @@ struct RawFile {
 #[serde(deny_unknown_fields)]
 struct RawProcess {
     slave_placement: Option<String>,
+    tracker_guided: Option<bool>,
 }
 
 /// A KUKA frame as the file writes it: `{ x, y, z, a, b, c }` (mm, degrees).
@@ -1081,6 +1086,7 @@ impl CellConfig {
             devices,
             tolerances,
             slave_placement,
+            tracker_guided: raw.process.tracker_guided.unwrap_or(false),
             layout,
             lines,
         })

@@ -1143,3 +1143,25 @@ fn a_bad_identified_model_is_named_with_its_key_and_field() {
         "{shown}"
     );
 }
+
+#[test]
+fn tracker_guidance_is_read_and_off_by_default() {
+    let c = CellConfig::parse(&example(), Path::new("/c/cell.toml")).unwrap();
+    assert!(!c.tracker_guided);
+    let text = edit(
+        &example(),
+        "slave_placement = \"referenced\"",
+        "slave_placement = \"referenced\"\ntracker_guided = true",
+    );
+    let c = CellConfig::parse(&text, Path::new("/c/cell.toml")).unwrap();
+    assert!(c.tracker_guided);
+    let text = edit(
+        &example(),
+        "slave_placement = \"referenced\"",
+        "slave_placement = \"referenced\"\ntracker_guided = \"yes\"",
+    );
+    let err = CellConfig::parse(&text, Path::new("/c/cell.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("tracker_guided"), "{err}");
+}

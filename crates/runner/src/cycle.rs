@@ -22,6 +22,7 @@ use nalgebra::{Isometry3, Translation3, Unit};
 use proto::msg::{ArmConfig, Command, MotionType, MoveCommand, Section};
 use serde_json::{Value, json};
 
+use crate::tracker::Tracker;
 use crate::world::Score;
 use crate::{Pace, RunnerError, World};
 
@@ -149,6 +150,12 @@ pub struct Runner<'a, B: Backend, W: World<B>> {
     commanded: [Option<Move>; 2],
     /// How the slave is placed at a hole.
     slave_placement: SlavePlacement,
+    /// Whether both tools are brought onto the hole by the trackers before
+    /// clamping ([`crate::tracker`]).
+    tracker_guided: bool,
+    /// Each tracker's registration of the panel (robot 1's side first), once
+    /// per run, when tracker-guided.
+    registered: Option<[Referencing; 2]>,
 }
 
 /// The referencing of a batch: the master's, and the slave's when it
@@ -224,6 +231,8 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             open: None,
             commanded: [None, None],
             slave_placement: SlavePlacement::default(),
+            tracker_guided: false,
+            registered: None,
         }
     }
 
@@ -232,6 +241,132 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     pub fn with_slave_placement(mut self, placement: SlavePlacement) -> Self {
         self.slave_placement = placement;
         self
+    }
+
+    /// The runner bringing both tools onto each hole with the world's
+    /// trackers before clamping ([`crate::tracker`]); the run refuses to
+    /// start when the world has none.
+    pub fn with_tracker_guidance(mut self, guided: bool) -> Self {
+        self.tracker_guided = guided;
+        self
+    }
+
+    /// The world's trackers, or an error saying that tracker guidance needs
+    /// them.
+    fn trackers(&mut self) -> Result<&mut dyn Tracker, RunnerError> {
+        self.world.tracker().ok_or_else(|| {
+            RunnerError::World(
+                "tracker guidance is configured ([process] tracker_guided) but this cell has \
+                 no tracker interface"
+                    .into(),
+            )
+        })
+    }
+
+    /// Each tracker registers the panel from its robot's side: the datum
+    /// holes measured with a target in a hole adapter, fitted to their
+    /// nominal positions as the scanner's referencing is (the fit maps the
+    /// world's nominal points into the tracker's frame). Once per run;
+    /// returns each fit's summary.
+    async fn register_panel(&mut self, program: &Program) -> Result<Vec<Value>, RunnerError> {
+        if !self.tracker_guided || self.registered.is_some() {
+            return Ok(Vec::new());
+        }
+        let holes: Vec<Hole> = program.reference_holes().cloned().collect();
+        let ids: Vec<String> = holes.iter().map(|h| h.id.clone()).collect();
+        let limits = ReferencingLimits {
+            rigid_max_mm: self.tol.best_fit_limit_mm,
+            after_model_max_mm: self.tol.after_model_limit_mm,
+            ..ReferencingLimits::default()
+        };
+        let mut fits = Vec::new();
+        let mut found = Vec::new();
+        for k in RobotId::ALL {
+            let nominal: Vec<(String, geom::Point3)> = holes
+                .iter()
+                .map(|h| {
+                    (
+                        h.id.clone(),
+                        self.geometry.world_from_panel * seen_from(h, k).position,
+                    )
+                })
+                .collect();
+            let measured = self.trackers()?.datum_holes(k, &ids)?;
+            let r = reference(&nominal, &measured, &limits).map_err(|e| {
+                RunnerError::World(format!("tracker {} registering the panel: {e}", k.number()))
+            })?;
+            found.push(summary(&r, k, "tracker", "-"));
+            fits.push(r);
+        }
+        self.process_time(crate::tracker::DATUM_READING_S * ids.len() as f64)
+            .await;
+        let [a, b]: [Referencing; 2] = fits
+            .try_into()
+            .map_err(|_| RunnerError::World("two tracker registrations".into()))?;
+        self.registered = Some([a, b]);
+        Ok(found)
+    }
+
+    /// Robot `k`, at the skin with its foot clear, is brought onto `hole`
+    /// by its tracker: moved across its tool axis by what its tracker sees
+    /// between the tool point and the hole (as it registered the panel)
+    /// until within [`crate::tracker::LATERAL_TOLERANCE_MM`], at most
+    /// [`crate::tracker::MAX_CORRECTIONS`] times. Returns the moves made.
+    async fn track_onto(&mut self, hole: &Hole, k: RobotId) -> Result<usize, RunnerError> {
+        use crate::tracker::{
+            LATERAL_TOLERANCE_MM, MAX_CORRECTIONS, TOOL_READING_S, lateral_error,
+        };
+        let registered = self.registered.as_ref().ok_or_else(|| {
+            RunnerError::World("the trackers have not registered the panel".into())
+        })?;
+        let r = &registered[k.index()];
+        let nominal = self.geometry.world_from_panel * seen_from(hole, k).position;
+        let shift = r
+            .residual_model
+            .map(|m| m.at(&nominal))
+            .unwrap_or_else(Vector3::zeros);
+        let target = r.measured_from_nominal * nominal + shift;
+        let flange_from_tool = self.geometry.end_effector.flange_from_tool();
+        let what = format!("hole {}, tracker-corrected", hole.id);
+        let mut moves = 0;
+        loop {
+            let seen = self.trackers()?.tool(k)?;
+            self.process_time(TOOL_READING_S).await;
+            let e = lateral_error(&seen, &target);
+            if e.norm() <= LATERAL_TOLERANCE_MM || moves == MAX_CORRECTIONS {
+                return Ok(moves);
+            }
+            let c = self.commanded[k.index()]
+                .ok_or_else(|| RunnerError::World(format!("{k} has not been moved")))?;
+            let tool = self.believed(&c) * flange_from_tool;
+            let flange = tool * Translation3::from(e) * flange_from_tool.inverse();
+            // Back to the standoff, moved across, and the advance again: the
+            // last motion is the advance along the tool axis the tool was
+            // measured after, so each joint's gearbox lost motion stays on the
+            // flank it was on (a direct sideways move of a tenth of a
+            // millimetre would turn some joints back through theirs).
+            let standoff = self.geometry.end_effector.approach_standoff_mm;
+            let back = backed_off(&flange, standoff);
+            let mv = self.plan_move(
+                k,
+                back,
+                c.e1_mm,
+                MotionType::Lin,
+                Some(&c.joints_deg),
+                &what,
+            )?;
+            self.move_robots(&[mv]).await?;
+            let mv = self.plan_move(
+                k,
+                flange,
+                c.e1_mm,
+                MotionType::Lin,
+                Some(&mv.joints_deg),
+                &what,
+            )?;
+            self.move_robots(&[mv]).await?;
+            moves += 1;
+        }
     }
 
     /// A within-limits arm configuration for robot `k` at `flange_in_world`
@@ -913,6 +1048,11 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             }
         };
         self.advance_to_skin(s, &what).await?;
+        if self.tracker_guided {
+            for k in [m, s] {
+                self.track_onto(hole, k).await?;
+            }
+        }
         let e1s = self.commanded[s.index()].map_or(step.e1_mm[s.index()], |c| c.e1_mm);
 
         let d = &mut self.devices;
@@ -1464,7 +1604,8 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 &st.joints_deg[m.index()],
             )
             .await?;
-        let mut found = vec![summary(&master, m, "master", &st.id)];
+        let mut found = self.register_panel(program).await?;
+        found.push(summary(&master, m, "master", &st.id));
         let slave_e1_mm = batch_rail_position(plan, i, s);
         let slave = match self.slave_placement {
             SlavePlacement::Calibration => None,

@@ -25,13 +25,19 @@
 //! This crate owns the sequence and its interlocks; the geometry is
 //! [`cell::layout`] and [`cell::process`], the journal [`journal`],
 //! the robot link [`comm`], the devices [`devices`].
+//!
+//! With tracker guidance ([`Runner::with_tracker_guidance`], the paper's
+//! second, tracker-corrected positioning) both tools are brought onto each
+//! hole by a laser tracker on each side before clamping ([`tracker`]).
 
 mod cycle;
 mod error;
 pub mod pace;
+pub mod tracker;
 pub mod world;
 
 pub use cycle::{HoleResult, Move, Outcome, Runner, batch_rail_position, planned_rows};
 pub use error::RunnerError;
 pub use pace::Pace;
+pub use tracker::Tracker;
 pub use world::{RealCell, Score, ToolScore, World};

@@ -3,7 +3,7 @@
 //! distances and the scanner's hole centres always come through the device
 //! bus, on the twin fed by the twin, exactly as on a real cell.
 
-use crate::{Move, RunnerError};
+use crate::{Move, RunnerError, Tracker};
 use cell::hole::{Hole, RobotId};
 use devices::{Backend, Devices};
 
@@ -46,6 +46,12 @@ pub trait World<B: Backend> {
     /// The cell's modelled time went on by `modelled_s` (a set of moves or
     /// a process step): the twin's clock. A real cell ignores it.
     fn elapsed(&mut self, _modelled_s: f64) {}
+
+    /// The cell's laser trackers, when it has them (tracker guidance,
+    /// [`crate::tracker`]); none by default.
+    fn tracker(&mut self) -> Option<&mut dyn Tracker> {
+        None
+    }
 
     /// Called before the `n`-th hole of this run (fault injection in tests).
     fn before_hole(&mut self, _n: usize, _devices: &mut Devices<B>) {}

@@ -110,7 +110,9 @@ impl Default for Compliance {
 /// clamp force, from [`Compliance`]'s model) is above `preload_nm` rests on
 /// the flank that torque pushes it to, half the band from mid position in
 /// the torque's direction, whichever way it came; a joint below it lags half
-/// the band behind the side it last moved towards. 100 Nm is an assumption:
+/// the band behind the side it last moved towards, as a play (hysteresis)
+/// operator: after a reversal shorter than the band the input has moved
+/// within it and the link has not. 100 Nm is an assumption:
 /// the order of the output-side friction of a heavy robot's axis, which a
 /// smaller torque does not overcome.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -131,9 +133,10 @@ impl Default for Backlash {
 }
 
 impl Backlash {
-    /// The offset of each joint (degrees) for approach directions `dir`
-    /// (+1, -1, or 0 for a joint that has not moved yet, at mid band) and
-    /// static load torques `torque_nm`.
+    /// The offset of each joint (degrees) for places in the band `dir`
+    /// (+1 or -1 on the flank behind a move in + or -, 0 at mid band, in
+    /// between after a reversal shorter than the band) and static load
+    /// torques `torque_nm`.
     pub fn offsets_deg(&self, dir: &[f64; 6], torque_nm: &[f64; 6]) -> [f64; 6] {
         let mut out = [0.0; 6];
         for (((o, b), d), t) in out

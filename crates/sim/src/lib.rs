@@ -7,6 +7,8 @@
 //!   experiment coincidence`;
 //! - [`errors`]: the robots' compliance, backlash, rail drive and thermal
 //!   growth, and the summary of every error source of the twin;
+//! - [`guidance`]: the two laser trackers of a tracker-guided hole cycle
+//!   (datum holes and each robot's tool frame, with their errors);
 //! - [`tracker`]: a laser tracker measuring from a station with its MPE noise;
 //! - [`panel`]: a fuselage skin section with holes, placed with a fixture error;
 //! - [`sensors`]: the pressure foot's laser displacement sensors and the 2D
@@ -19,6 +21,7 @@
 
 pub mod coincidence;
 pub mod errors;
+pub mod guidance;
 pub mod panel;
 pub mod robot;
 pub mod robot_session;

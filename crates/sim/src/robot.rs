@@ -17,7 +17,7 @@
 //!   robot stands: a robot at rest holds its pose, its scatter is between
 //!   arrivals ([`SimRobot::flange_in_world`] reads it);
 //! - the true joints are the commanded ones plus each gearbox's lost motion
-//!   on the side the joint last approached from ([`Backlash`]) and the
+//!   on the side the joint last approached from, a play operator ([`Backlash`]), and the
 //!   joints' deflection under gravity and the clamp force ([`Compliance`],
 //!   the clamp force set by [`SimRobot::set_tool_load`]);
 //! - the true carriage position is the commanded E1 plus the rack and
@@ -327,7 +327,8 @@ pub struct SimRobot {
     /// The truth with parts of the arm left off, whose flanges are the
     /// shoulder, the elbow and the wrist centre (for the load points).
     arm_points: Box<[RobotModel; 3]>,
-    /// The side each joint last moved towards (+1, -1; 0 before it moved).
+    /// Where each joint sits in its lost-motion band (+1, -1 on the flanks
+    /// after a move in + or -; 0 before it moved).
     approach: [f64; 6],
     /// The twin's clock (s into the run).
     time_s: f64,
@@ -555,7 +556,9 @@ impl SimRobot {
         self.clamp_force_n
     }
 
-    /// The side each joint last moved towards (+1, -1; 0 before it moved).
+    /// Where each joint sits in its lost-motion band: +1 after a move in +
+    /// longer than the band, -1 after one in -, in between after a shorter
+    /// reversal (0 before it moved; see the play operator of the moves).
     pub fn approach_directions(&self) -> [f64; 6] {
         self.approach
     }
@@ -670,15 +673,29 @@ impl SimRobot {
         out
     }
 
-    /// The approach directions after the joints went from `from` to `to`
-    /// (a joint that did not move keeps its side).
-    fn approach_after(approach: &[f64; 6], from: &[f64; 6], to: &[f64; 6]) -> [f64; 6] {
+    /// Where each joint sits in its lost-motion band after the joints went
+    /// from `from` to `to`: a play (hysteresis) operator. The output stays
+    /// put while the input crosses the band, so a reversal smaller than the
+    /// band moves the joint's place in it and not the link; a longer move
+    /// ends on the far flank (+1 after a move in +, -1 after one in -). A
+    /// joint that did not move keeps its place. Without backlash, the side
+    /// last moved towards.
+    fn approach_after(&self, approach: &[f64; 6], from: &[f64; 6], to: &[f64; 6]) -> [f64; 6] {
         let mut out = *approach;
-        for ((o, a), b) in out.iter_mut().zip(from).zip(to) {
+        for (i, ((o, a), b)) in out.iter_mut().zip(from).zip(to).enumerate() {
             let d = b - a;
-            if d.abs() > 1e-9 {
-                *o = d.signum();
+            if d.abs() <= 1e-12 {
+                continue;
             }
+            let half_deg = self
+                .errors
+                .backlash
+                .map_or(0.0, |bl| bl.lost_motion_arcmin[i] / 60.0 / 2.0);
+            *o = if half_deg > 0.0 {
+                (*o + d / half_deg).clamp(-1.0, 1.0)
+            } else {
+                d.signum()
+            };
         }
         out
     }
@@ -794,7 +811,7 @@ impl SimRobot {
         self.check_joints(&joints_deg)?;
         let f = self.check_speed_factor()?;
         let t = self.joint_time(&joints_deg)? / f;
-        self.approach = Self::approach_after(&self.approach, &self.joints_deg, &joints_deg);
+        self.approach = self.approach_after(&self.approach, &self.joints_deg, &joints_deg);
         self.arrive(joints_deg, self.e1_mm);
         Ok(t)
     }
@@ -884,7 +901,7 @@ impl SimRobot {
         };
         let joints = best.joints_deg;
         let t = self.joint_time(&joints)?.max(self.rail_time(e1)?) / f;
-        self.approach = Self::approach_after(&self.approach, &self.joints_deg, &joints);
+        self.approach = self.approach_after(&self.approach, &self.joints_deg, &joints);
         self.arrive(joints, e1);
         Ok(t)
     }
@@ -964,7 +981,7 @@ impl SimRobot {
                     at()
                 )));
             }
-            approach = Self::approach_after(&approach, &q, &next.joints_deg);
+            approach = self.approach_after(&approach, &q, &next.joints_deg);
             q = next.joints_deg;
         }
         if let Some(c) = config

@@ -617,7 +617,7 @@ impl Twin {
 
     /// The true tool frame of robot `k` in the world where it stands (its
     /// last arrival's repeatability scatter included).
-    pub fn true_tool(&mut self, k: usize) -> Isometry3<f64> {
+    pub fn true_tool(&self, k: usize) -> Isometry3<f64> {
         self.robots[k].flange_in_world() * self.flange_from_true_tool()
     }
 

@@ -535,3 +535,67 @@ fn balanced_feet_do_not_deflect_the_skin_and_one_foot_does() {
         "the net 200 N of robot 1's foot pushes the skin its way: {moved}"
     );
 }
+
+#[test]
+fn a_reversal_shorter_than_the_lost_motion_leaves_the_link_where_it_was() {
+    // Backlash only: the link lags the input by half the band on the side
+    // it last moved towards, and a short reversal only crosses the band.
+    let r0 = robot(ErrorModel {
+        backlash: Some(Backlash::default()),
+        ..ErrorModel::none()
+    });
+    let mut r = r0;
+    let mut q = WORK;
+    r.move_joints(q).unwrap();
+    q[0] += 1.0;
+    r.move_joints(q).unwrap();
+    let settled = r.flange_in_world_exact();
+    // Back by a fifth of the 1 arcmin band: the input crosses part of the
+    // band, the link does not move.
+    let fifth = 1.0 / 60.0 / 5.0;
+    q[0] -= fifth;
+    r.move_joints(q).unwrap();
+    let after_short = r.flange_in_world_exact();
+    assert!(
+        (after_short.translation.vector - settled.translation.vector).norm() < 1e-9,
+        "the link moved on a reversal inside the band"
+    );
+    assert!((r.approach_directions()[0] - 0.6).abs() < 1e-9);
+    // Back by a full degree: the link follows on the other flank, a whole
+    // band behind where the commanded joint alone would put it.
+    q[0] -= 1.0;
+    r.move_joints(q).unwrap();
+    assert_eq!(r.approach_directions()[0], -1.0);
+}
+
+#[test]
+fn the_hole_trackers_see_the_datum_holes_and_the_tools_where_they_truly_are() {
+    let g = twin_geometry();
+    let mut twin = Twin::new(&g, &TwinSpec::new(5)).unwrap();
+    let mut trackers = sim::guidance::HoleTrackers::new(&twin);
+    let ids: Vec<String> = twin.panel.reference_holes().map(|h| h.id.clone()).collect();
+    for side in 0..2 {
+        let w = trackers.world_from_tracker(side);
+        for id in &ids {
+            let (p, n) = twin.panel.hole_true_in_world(id).unwrap();
+            let truth = if side == 0 {
+                p
+            } else {
+                p - n.into_inner() * g.panel.thickness_mm
+            };
+            let seen = w * trackers.datum_hole(&twin, side, id).unwrap();
+            // A few hundredths at a few metres: the tracker's MPE.
+            assert!((seen - truth).norm() < 0.1, "side {side} {id}");
+        }
+        twin.robots[side].move_joints(WORK).unwrap();
+        let truth = twin.true_tool(side);
+        let seen = w * trackers.tool(&twin, side);
+        let off = (seen.translation.vector - truth.translation.vector).norm();
+        let turn = seen.rotation.angle_to(&truth.rotation).to_degrees();
+        // The probe's relation (0.02 mm, 0.01 deg) and its noise over the
+        // lever.
+        assert!(off < 0.2 && off > 0.0, "side {side}: {off} mm");
+        assert!(turn < 0.05, "side {side}: {turn} deg");
+    }
+    assert!(trackers.datum_hole(&twin, 0, "NOPE").is_err());
+}

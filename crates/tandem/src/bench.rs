@@ -43,7 +43,8 @@ pub enum BenchCommand {
         #[arg(long)]
         config: Option<std::path::PathBuf>,
         /// Only these methods (`paper`, `kin`, `referenced`,
-        /// `kin+referenced`; comma-separated or repeated; default all).
+        /// `kin+referenced`, `tracked`; comma-separated or repeated; default
+        /// all).
         #[arg(long, value_delimiter = ',')]
         method: Vec<String>,
         /// Twins with these groups of error sources switched off (an error
@@ -459,24 +460,35 @@ fn accuracy(opts: &AccuracyOptions, json: bool) -> Result<(), Failure> {
             "nominal robots, slave through the calibration (the paper's)",
             SlavePlacement::Calibration,
             None,
+            false,
         ),
         (
             "kin",
             "+ kinematic calibration, slave through the calibration",
             SlavePlacement::Calibration,
             Some(POSES),
+            false,
         ),
         (
             "referenced",
             "nominal robots, slave referenced from its side",
             SlavePlacement::Referenced,
             None,
+            false,
         ),
         (
             "kin+referenced",
             "+ kinematic calibration, slave referenced from its side",
             SlavePlacement::Referenced,
             Some(POSES),
+            false,
+        ),
+        (
+            "tracked",
+            "+ both tools tracker-guided onto the hole (two-stage)",
+            SlavePlacement::Referenced,
+            Some(POSES),
+            true,
         ),
     ];
     for m in &opts.methods {
@@ -491,7 +503,7 @@ fn accuracy(opts: &AccuracyOptions, json: bool) -> Result<(), Failure> {
     let methods: Vec<_> = all
         .into_iter()
         .filter(|(key, ..)| opts.methods.is_empty() || opts.methods.iter().any(|m| m == key))
-        .map(|(_, name, placement, identify)| (name, placement, identify))
+        .map(|(_, name, placement, identify, tracked)| (name, placement, identify, tracked))
         .collect();
     let twin_spec = |seed: u64| -> Result<sim::twin::TwinSpec, Failure> {
         opts.without
@@ -509,13 +521,14 @@ fn accuracy(opts: &AccuracyOptions, json: bool) -> Result<(), Failure> {
         .build()
         .map_err(|e| Failure::other(format!("the async runtime: {e}")))?;
     let mut rows = Vec::new();
-    for (name, placement, identify) in methods {
+    for (name, placement, identify, tracked) in methods {
         let (mut pos, mut slave, mut coax, mut coax_deg) = (vec![], vec![], vec![], vec![]);
         let mut held = Vec::new();
         let mut per_seed = Vec::new();
         for seed in 1..=seeds {
             let mut cfg = base.clone();
             cfg.slave_placement = placement;
+            cfg.tracker_guided = tracked;
             let dir = tempfile::tempdir()
                 .map_err(|e| Failure::other(format!("a temporary folder: {e}")))?;
             let spec = twin_spec(seed)?;
@@ -549,6 +562,7 @@ fn accuracy(opts: &AccuracyOptions, json: bool) -> Result<(), Failure> {
             "method": name,
             "slave_placement": placement.as_str(),
             "kinematic_calibration_poses": identify,
+            "tracker_guided": tracked,
             "holes": pos.len(),
             "position_error_mm": stat(&pos),
             "slave_position_error_mm": stat(&slave),

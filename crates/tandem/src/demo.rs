@@ -287,7 +287,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         // Losing robot 2: its robot-sim process dies (as a controller crash would).
         let mut children = children;
         let twin_errors = twin.error_sources();
-        let world = TwinWorld::new(
+        let mut world = TwinWorld::new(
             twin,
             injections,
             Box::new(move || {
@@ -296,6 +296,9 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
                 }
             }),
         );
+        if config.tracker_guided {
+            world = world.with_trackers();
+        }
         let accuracy = world.accuracy();
         let run = Runner::new(
             &cell,
@@ -307,7 +310,8 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             times,
             Pace::from_speed(factor),
         )
-        .with_slave_placement(config.slave_placement);
+        .with_slave_placement(config.slave_placement)
+        .with_tracker_guidance(config.tracker_guided);
         let bar = indicatif::ProgressBar::new(plan.steps.len() as u64);
         bar.set_style(
             indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} holes {msg}")

@@ -130,6 +130,14 @@ fn connect_timeout(args: &RunArgs) -> Duration {
 /// Runs `tandem run`.
 pub fn run(args: RunArgs) -> Result<(), Failure> {
     let loaded = CellConfig::load(&args.config).map_err(Failure::input)?;
+    if loaded.config.tracker_guided {
+        return Err(Failure::input(format!(
+            "{}: [process] tracker_guided = true needs an interface to the cell's laser \
+             trackers, which tandem run does not have yet (the twin's trackers serve \
+             tandem demo and tandem bench accuracy)",
+            loaded.config.path.display()
+        )));
+    }
     if args.check {
         return check(&loaded, &args);
     }

@@ -458,6 +458,20 @@ fn a_bad_config_is_refused_with_file_line_and_key_before_anything_starts() {
     assert!(err.contains("heartbeat_ms"), "{err}");
     // Nothing started: no journal was created.
     assert!(!dir.path().join("journal.sqlite").exists());
+    // Tracker guidance needs a tracker interface, which a real cell's run
+    // does not have: refused before anything starts, naming the key.
+    std::fs::write(&config, format!("{text}\n[process]\ntracker_guided = true\n")).unwrap();
+    let o = Command::new(BIN)
+        .args(["run", "--start", "--config"])
+        .arg(&config)
+        .arg("--program")
+        .arg(&program)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("tracker_guided"), "{err}");
+    assert!(!dir.path().join("journal.sqlite").exists());
     // A missing key file names the key.
     std::fs::write(&config, text.replace("keys/robot2.key", "keys/missing.key")).unwrap();
     let o = Command::new(BIN)

@@ -24,7 +24,9 @@ use std::sync::{Arc, Mutex};
 use cell::hole::Hole;
 use devices::{Devices, RobotId};
 use devices_sim::{Fault, Noise, SimBus};
-use runner::{Move, RunnerError, Score, ToolScore, World};
+use nalgebra::{Isometry3, Point3};
+use runner::{Move, RunnerError, Score, ToolScore, Tracker, World};
+use sim::guidance::HoleTrackers;
 use sim::twin::Twin;
 
 /// A fault to inject before a hole.
@@ -89,6 +91,8 @@ pub struct TwinWorld {
     injections: Vec<(usize, Injection)>,
     robot_lost: Box<dyn FnMut() + Send>,
     accuracy: AccuracyLog,
+    /// The hole trackers, when the cell is tracker-guided.
+    trackers: Option<HoleTrackers>,
 }
 
 impl TwinWorld {
@@ -105,7 +109,15 @@ impl TwinWorld {
             injections,
             robot_lost,
             accuracy: AccuracyLog::default(),
+            trackers: None,
         }
+    }
+
+    /// The world with a laser tracker on each side of the panel
+    /// ([`sim::guidance`]) for a tracker-guided cycle.
+    pub fn with_trackers(mut self) -> TwinWorld {
+        self.trackers = Some(HoleTrackers::new(&self.twin));
+        self
     }
 
     /// The log of the mirrored moves' absolute errors (a shared handle).
@@ -161,6 +173,14 @@ impl World<SimBus> for TwinWorld {
         Ok(t)
     }
 
+    fn tracker(&mut self) -> Option<&mut dyn Tracker> {
+        if self.trackers.is_some() {
+            Some(self)
+        } else {
+            None
+        }
+    }
+
     fn elapsed(&mut self, modelled_s: f64) {
         self.twin.advance_clock(modelled_s);
     }
@@ -201,5 +221,34 @@ impl World<SimBus> for TwinWorld {
             coaxiality_mm: s.coaxiality_mm,
             coaxiality_deg: s.coaxiality_deg,
         }))
+    }
+}
+
+impl Tracker for TwinWorld {
+    fn datum_holes(
+        &mut self,
+        side: RobotId,
+        ids: &[String],
+    ) -> Result<Vec<(String, Point3<f64>)>, RunnerError> {
+        let trackers = self
+            .trackers
+            .as_mut()
+            .ok_or_else(|| RunnerError::World("the twin has no trackers".into()))?;
+        ids.iter()
+            .map(|id| {
+                trackers
+                    .datum_hole(&self.twin, side.index(), id)
+                    .map(|p| (id.clone(), p))
+                    .map_err(|e| RunnerError::World(format!("tracker {}: {e}", side.number())))
+            })
+            .collect()
+    }
+
+    fn tool(&mut self, k: RobotId) -> Result<Isometry3<f64>, RunnerError> {
+        let trackers = self
+            .trackers
+            .as_mut()
+            .ok_or_else(|| RunnerError::World("the twin has no trackers".into()))?;
+        Ok(trackers.tool(&self.twin, k.index()))
     }
 }

@@ -206,7 +206,10 @@ pub async fn run_trial(
     let hub = control::Hub::new(control::Snapshot::new());
     hub.command(control::Command::Start, &control::Identity::local())
         .map_err(|e| TrialError::Hub(e.to_string()))?;
-    let world = TwinWorld::new(twin, Vec::new(), Box::new(|| {}));
+    let mut world = TwinWorld::new(twin, Vec::new(), Box::new(|| {}));
+    if config.tracker_guided {
+        world = world.with_trackers();
+    }
     let run = Runner::new(
         &cell,
         devices,
@@ -217,7 +220,8 @@ pub async fn run_trial(
         times,
         Pace::Devices,
     )
-    .with_slave_placement(config.slave_placement);
+    .with_slave_placement(config.slave_placement)
+    .with_tracker_guidance(config.tracker_guided);
     let outcome = run.run_program(&mut journal, &p, &program, |_, _| {}).await;
     for c in clients {
         c.abort();

@@ -166,3 +166,35 @@ async fn runner_drills_with_identified_robot_models() {
     let outcome = run_cell(&dir, TWIN_CELL_TOML, 4, 2016, Some(200)).await;
     check(&outcome, 4);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tracker_guided_tools_are_brought_onto_each_hole_from_both_sides() {
+    // Without the robots' repeatability a tracker correction lands where it
+    // is sent, so what the trackers bring must show: both tools registered
+    // to the panel by their trackers, each brought onto the hole.
+    let text = TWIN_CELL_TOML.replace(
+        "slave_placement = \"referenced\"",
+        "slave_placement = \"referenced\"\ntracker_guided = true",
+    );
+    let config = CellConfig::parse(&text, Path::new("cell.toml")).unwrap();
+    assert!(config.tracker_guided);
+    let spec = TwinSpec::new(2016).without("repeatability").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let tracked = run_trial(&config, &spec, 6, None, dir.path())
+        .await
+        .unwrap();
+    assert_eq!(tracked.held, None);
+    let trackers = tracked
+        .references
+        .iter()
+        .filter(|r| r["role"] == "tracker")
+        .count();
+    assert_eq!(trackers, 2, "one registration per tracker and run");
+    let (mean, max) = coaxiality(&tracked);
+    assert!(max < 0.2, "tracker-guided: up to {max} mm (mean {mean})");
+    for r in &tracked.results {
+        let s = r.score.unwrap();
+        assert!(s.master.position_mm < 0.2, "{s:?}");
+        assert!(s.slave.position_mm < 0.2, "{s:?}");
+    }
+}
