@@ -1,7 +1,14 @@
 //! The Modbus TCP backend against a third-party peer (`tests/modbus_peer.py`,
 //! a pymodbus server that mirrors holding registers into input registers),
 //! against in-test servers that answer garbage, and against nobody.
+//!
+//! The peer needs python3 with pymodbus: `./test` at the repository root
+//! sets it up, at the pinned version; without it the tests that need it
+//! fail saying so, unless `TANDEM_SKIP_MODBUS=1` skips them.
 #![allow(clippy::unwrap_used)]
+
+#[path = "../../tandem/tests/support/python.rs"]
+mod python;
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpListener};
@@ -26,6 +33,12 @@ struct Peer {
     port: u16,
 }
 
+/// Whether python3 with pymodbus is here; fails the test naming it and
+/// `./test` unless TANDEM_SKIP_MODBUS=1 says to skip.
+fn pymodbus_ready() -> bool {
+    python::ready("pymodbus", "TANDEM_SKIP_MODBUS")
+}
+
 impl Peer {
     /// Starts the peer on `port` (0: any free port) and waits for `ready`.
     fn start(port: u16) -> Peer {
@@ -37,7 +50,7 @@ impl Peer {
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
-            .expect("python3 must be installed (with pymodbus)");
+            .expect("python3 must be on PATH (with pymodbus: see ./test)");
         let stdout = child.stdout.take().unwrap();
         let (tx, rx) = mpsc::channel();
         thread::spawn(move || {
@@ -157,6 +170,9 @@ fn mirrored_layout() -> Layout {
 
 #[test]
 fn round_trip_of_every_type_through_real_registers() {
+    if !pymodbus_ready() {
+        return;
+    }
     let peer = Peer::start(0);
     let layout = mirrored_layout();
     let mut bus = ModbusBackend::new(&layout, config(peer.addr())).unwrap();
@@ -243,6 +259,9 @@ fn round_trip_of_every_type_through_real_registers() {
 /// registers (function 3), and an `f32` signal carried as scaled `u32`.
 #[test]
 fn per_signal_map_through_every_table_of_real_registers() {
+    if !pymodbus_ready() {
+        return;
+    }
     use devices_modbus::RegisterTable::{Coil, DiscreteInput, Holding, Input};
     use devices_modbus::map::{RawType, SignalMap, WordOrder};
 
@@ -349,6 +368,9 @@ fn outputs_of(layout: &Layout) -> Vec<u8> {
 
 #[test]
 fn areas_larger_than_one_request_are_split() {
+    if !pymodbus_ready() {
+        return;
+    }
     let peer = Peer::start(0);
     // 300 registers each way: writes of 123 + 123 + 54, reads of 125 + 125 + 50.
     let layout = Layout::new(600, 599, [])
@@ -373,6 +395,9 @@ fn areas_larger_than_one_request_are_split() {
 
 #[test]
 fn peer_loss_fails_fast_stays_failed_and_recovers() {
+    if !pymodbus_ready() {
+        return;
+    }
     let mut peer = Peer::start(0);
     let port = peer.port;
     let layout = mirrored_layout();
@@ -643,6 +668,9 @@ fn little_endian_and_misaligned_layouts_are_refused() {
 
 #[test]
 fn devices_work_unchanged_over_modbus() {
+    if !pymodbus_ready() {
+        return;
+    }
     let peer = Peer::start(0);
     let layout = cell_layout().unwrap().with_byte_order(ByteOrder::Big);
     let bus = ModbusBackend::new(&layout, config(peer.addr())).unwrap();

@@ -1,12 +1,15 @@
 //! `tandem demo --opcua` end to end with a third-party OPC UA client
-//! (Python `asyncua` through `crates/ua/tests/ua_client.py`; install with
-//! `python3 -m pip install asyncua==2.1.0`, or set `TANDEM_SKIP_OPCUA=1` to
-//! skip): a subscription sees HolesDone rise during the run, an anonymous
-//! Hold is refused, an operator's Hold over SignAndEncrypt holds the cell,
+//! (Python `asyncua` through `crates/ua/tests/ua_client.py`; `./test` at the
+//! repository root sets it up, or set `TANDEM_SKIP_OPCUA=1` to skip): a
+//! subscription sees HolesDone rise during the run, an anonymous Hold is
+//! refused, an operator's Hold over SignAndEncrypt holds the cell,
 //! and an Abort ends the run. The twin runs at twice real time (`--speed 2`,
 //! about 2 s a hole) so that the run outlasts the client's steps.
 
 #![allow(clippy::unwrap_used)] // a failed unwrap in a test is a failed test
+
+#[path = "support/python.rs"]
+mod python;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -25,23 +28,10 @@ fn script() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../ua/tests/ua_client.py")
 }
 
+/// Whether python3 with asyncua is here; fails the test naming it and
+/// `./test` unless TANDEM_SKIP_OPCUA=1 says to skip.
 fn python_ready() -> bool {
-    let ready = Command::new("python3")
-        .args(["-c", "import asyncua"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    if !ready {
-        if std::env::var("TANDEM_SKIP_OPCUA").as_deref() == Ok("1") {
-            eprintln!("skipped: python3 with asyncua is not installed (TANDEM_SKIP_OPCUA=1)");
-            return false;
-        }
-        panic!(
-            "this test needs python3 with asyncua: `python3 -m pip install asyncua==2.1.0` \
-             (or set TANDEM_SKIP_OPCUA=1 to skip it)"
-        );
-    }
-    true
+    python::ready("asyncua", "TANDEM_SKIP_OPCUA")
 }
 
 /// Waits for `child` at most `limit`; kills it after that.

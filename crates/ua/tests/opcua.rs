@@ -1,14 +1,17 @@
 #![allow(clippy::unwrap_used)]
 //! The server against a third-party client: Python `asyncua`, driven through
-//! `tests/ua_client.py` (install: `python3 -m pip install asyncua==2.1.0`;
-//! `TANDEM_SKIP_OPCUA=1` skips the tests that need it).
+//! `tests/ua_client.py` (`./test` at the repository root sets it up, at the
+//! pinned version; `TANDEM_SKIP_OPCUA=1` skips the tests that need it).
 //!
 //! Each test starts a server on a free loopback port with its own PKI
 //! folder, over a hub fed by a small runner that works holes and honours
 //! Hold at its checkpoint between holes.
 
+#[path = "../../tandem/tests/support/python.rs"]
+mod python;
+
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, OnceLock};
+use std::sync::Arc;
 use std::time::Duration;
 
 use control::{CellState, Checkpoint, Command, Hub, Identity, Role, Snapshot, Users};
@@ -31,28 +34,10 @@ fn script() -> PathBuf {
         .join("ua_client.py")
 }
 
-/// Whether python3 with asyncua is here; panics with the fix unless
-/// TANDEM_SKIP_OPCUA=1 says to skip.
+/// Whether python3 with asyncua is here; fails the test naming it and
+/// `./test` unless TANDEM_SKIP_OPCUA=1 says to skip.
 fn python_ready() -> bool {
-    static READY: OnceLock<bool> = OnceLock::new();
-    let ready = *READY.get_or_init(|| {
-        std::process::Command::new("python3")
-            .args(["-c", "import asyncua"])
-            .output()
-            .map(|o| o.status.success())
-            .unwrap_or(false)
-    });
-    if !ready {
-        if std::env::var("TANDEM_SKIP_OPCUA").as_deref() == Ok("1") {
-            eprintln!("skipped: python3 with asyncua is not installed (TANDEM_SKIP_OPCUA=1)");
-            return false;
-        }
-        panic!(
-            "these tests need python3 with asyncua: `python3 -m pip install asyncua==2.1.0` \
-             (or set TANDEM_SKIP_OPCUA=1 to skip them)"
-        );
-    }
-    true
+    python::ready("asyncua", "TANDEM_SKIP_OPCUA")
 }
 
 /// Runs the client; returns its exit code and the JSON lines it printed.

@@ -4,8 +4,8 @@
 //! chromedriver is started on a free loopback port in its own process
 //! group, Chromium with a fresh profile directory; both are killed when the
 //! [`Browser`] is dropped, also when a test fails. A missing chromedriver or
-//! Chromium fails the test with the install command, unless
-//! `TANDEM_SKIP_BROWSER=1` is set.
+//! Chromium fails the test naming it and `./test` (which installs both),
+//! unless `TANDEM_SKIP_BROWSER=1` is set.
 //!
 //! Shared by `crates/hmi/tests/browser.rs` and the `tandem` demo's browser
 //! test (included there by path).
@@ -23,7 +23,9 @@ use fantoccini::{Client, ClientBuilder, Locator};
 pub const WAIT_LIMIT: Duration = Duration::from_secs(30);
 const POLL: Duration = Duration::from_millis(50);
 
-const INSTALL: &str = "install them with `apt-get update && apt-get install -y chromium chromium-driver`, \
+const INSTALL: &str = "run the tests with `./test` at the repository root, which installs \
+                       Chromium and chromedriver through apt-get where they are missing, \
+                       or install them yourself (Debian: `apt-get install chromium chromium-driver`), \
                        or set TANDEM_SKIP_BROWSER=1 to skip the browser tests";
 
 /// A running headless Chromium session.
