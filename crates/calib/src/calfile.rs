@@ -288,22 +288,14 @@ impl CalibrationFile {
         Ok(cal)
     }
 
-    /// Reads and checks a calibration file.
+    /// Reads (at most [`MAX_FILE_BYTES`], [`fileio::read_bytes`]) and
+    /// checks a calibration file.
     pub fn read(path: &Path) -> Result<Self, CalibError> {
         let file = path.display().to_string();
-        let meta = std::fs::metadata(path).map_err(|e| CalibError::CalibrationFile {
+        let limit = fileio::Limit::new("calibration file", MAX_FILE_BYTES);
+        let bytes = fileio::read_bytes(path, limit).map_err(|e| CalibError::CalibrationFile {
             file: file.clone(),
-            problem: format!("cannot read: {e}"),
-        })?;
-        if meta.len() > MAX_FILE_BYTES {
-            return Err(CalibError::CalibrationFile {
-                file,
-                problem: format!("{} bytes is too large for a calibration file", meta.len()),
-            });
-        }
-        let bytes = std::fs::read(path).map_err(|e| CalibError::CalibrationFile {
-            file: file.clone(),
-            problem: format!("cannot read: {e}"),
+            problem: e.problem.to_string(),
         })?;
         Self::parse(&file, &bytes)
     }
@@ -327,32 +319,11 @@ impl CalibrationFile {
 }
 
 /// Writes `bytes` to `path` through a temporary file in the same directory and
-/// a rename, so readers see the old file or the new one, never a partial one.
+/// a rename, so readers see the old file or the new one, never a partial one
+/// ([`fileio::write_atomic`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CalibError> {
-    use std::io::Write;
-    let file = path.display().to_string();
-    let err = |source| CalibError::Write {
-        file: file.clone(),
-        source,
-    };
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => std::path::PathBuf::from("."),
-    };
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(err(e));
-    }
-    Ok(())
+    fileio::write_atomic(path, bytes).map_err(|e| CalibError::Write {
+        file: path.display().to_string(),
+        source: e.source,
+    })
 }

@@ -30,7 +30,6 @@
 //! ```
 
 use std::fmt::Write as _;
-use std::io::Read;
 use std::path::Path;
 
 use nalgebra::Point3;
@@ -59,15 +58,10 @@ pub struct PoseMeasurement {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum PoseFileError {
-    /// The file could not be read.
-    #[error("{file}: cannot read file: {source}")]
-    Io {
-        /// The file.
-        file: String,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// The file is larger than [`MAX_FILE_BYTES`].
+    /// The file could not be read, or has more than [`MAX_FILE_BYTES`].
+    #[error(transparent)]
+    Read(#[from] fileio::ReadError),
+    /// The bytes given to [`parse_poses`] are more than [`MAX_FILE_BYTES`].
     #[error("{file}: file is {bytes} bytes, larger than the 64 MiB limit")]
     TooLarge {
         /// The file.
@@ -172,27 +166,15 @@ pub fn parse_poses(file: &str, bytes: &[u8]) -> Result<Vec<PoseMeasurement>, Pos
     Ok(poses)
 }
 
-/// Reads and parses a pose file (its size checked before reading).
+/// Reads and parses a pose file, at most [`MAX_FILE_BYTES`] of it
+/// ([`fileio::read_bytes`]).
 ///
 /// # Errors
-/// [`PoseFileError::Io`], otherwise as [`parse_poses`].
+/// [`PoseFileError::Read`], otherwise as [`parse_poses`].
 pub fn read_pose_file(path: &Path) -> Result<Vec<PoseMeasurement>, PoseFileError> {
-    let file = path.display().to_string();
-    let io = |source: std::io::Error| PoseFileError::Io {
-        file: file.clone(),
-        source,
-    };
-    let handle = std::fs::File::open(path).map_err(io)?;
-    let len = handle.metadata().map_err(io)?.len();
-    if len > MAX_FILE_BYTES {
-        return Err(PoseFileError::TooLarge { file, bytes: len });
-    }
-    let mut bytes = Vec::new();
-    handle
-        .take(MAX_FILE_BYTES.saturating_add(1))
-        .read_to_end(&mut bytes)
-        .map_err(io)?;
-    parse_poses(&file, &bytes)
+    let limit = fileio::Limit::new("pose file", MAX_FILE_BYTES);
+    let bytes = fileio::read_bytes(path, limit)?;
+    parse_poses(&path.display().to_string(), &bytes)
 }
 
 /// The text of a pose file: `comment` as `#` lines (if any), the header,

@@ -62,7 +62,6 @@
 
 use std::collections::HashMap;
 use std::fmt;
-use std::io::Read;
 use std::path::Path;
 
 use nalgebra::Point3;
@@ -70,6 +69,9 @@ use nalgebra::Point3;
 /// Largest file accepted, in bytes (64 MiB). Larger inputs are refused with
 /// [`TrackerError::TooLarge`] before any parsing.
 pub const MAX_FILE_BYTES: u64 = 64 * 1024 * 1024;
+
+/// The read limit of a tracker file.
+const LIMIT: fileio::Limit = fileio::Limit::new("tracker file", MAX_FILE_BYTES);
 
 /// One measured point from a tracker file.
 #[derive(Debug, Clone, PartialEq)]
@@ -91,15 +93,12 @@ pub struct TrackerPoint {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum TrackerError {
-    /// The file could not be opened or read.
-    #[error("{file}: cannot read file: {source}")]
-    Io {
-        /// The file, as named in messages.
-        file: String,
-        /// The underlying I/O error.
-        source: std::io::Error,
-    },
-    /// The file is larger than [`MAX_FILE_BYTES`].
+    /// The file could not be opened or read, or has more than
+    /// [`MAX_FILE_BYTES`] (checked while reading: at most that many bytes
+    /// and one more are read).
+    #[error(transparent)]
+    Read(#[from] fileio::ReadError),
+    /// The bytes given to [`parse_tracker`] are more than [`MAX_FILE_BYTES`].
     #[error("{file}: file is {bytes} bytes, larger than the 64 MiB limit")]
     TooLarge {
         /// The file, as named in messages.
@@ -144,7 +143,7 @@ impl TrackerError {
     pub fn line(&self) -> Option<usize> {
         match self {
             Self::Line { line, .. } | Self::Duplicate { line, .. } => Some(*line),
-            Self::Io { .. } | Self::TooLarge { .. } | Self::Empty { .. } => None,
+            Self::Read(_) | Self::TooLarge { .. } | Self::Empty { .. } => None,
         }
     }
 }
@@ -249,31 +248,18 @@ pub fn parse_tracker(file: &str, bytes: &[u8]) -> Result<Vec<TrackerPoint>, Trac
 
 /// Reads and parses a tracker point file from disk.
 ///
-/// The file's size is checked against [`MAX_FILE_BYTES`] before it is read,
-/// and at most one byte more than the limit is ever read. Messages name the
-/// file by `path` as displayed.
+/// The file is read through [`fileio::read_bytes`]: its size is checked
+/// against [`MAX_FILE_BYTES`] before it is read, and at most one byte more
+/// than the limit is ever read. Messages name the file by `path` as
+/// displayed.
 ///
 /// # Errors
 ///
-/// [`TrackerError::Io`] if the file cannot be opened or read, otherwise as
-/// [`parse_tracker`].
+/// [`TrackerError::Read`] if the file cannot be opened or read or is too
+/// large, otherwise as [`parse_tracker`].
 pub fn read_tracker_file(path: &Path) -> Result<Vec<TrackerPoint>, TrackerError> {
-    let file = path.display().to_string();
-    let io = |source: std::io::Error| TrackerError::Io {
-        file: file.clone(),
-        source,
-    };
-    let handle = std::fs::File::open(path).map_err(io)?;
-    let len = handle.metadata().map_err(io)?.len();
-    if len > MAX_FILE_BYTES {
-        return Err(TrackerError::TooLarge { file, bytes: len });
-    }
-    let mut bytes = Vec::with_capacity(usize::try_from(len).unwrap_or(0));
-    handle
-        .take(MAX_FILE_BYTES.saturating_add(1))
-        .read_to_end(&mut bytes)
-        .map_err(io)?;
-    parse_tracker(&file, &bytes)
+    let bytes = fileio::read_bytes(path, LIMIT)?;
+    parse_tracker(&path.display().to_string(), &bytes)
 }
 
 /// Checks that no two points share a [`name`](TrackerPoint::name).

@@ -707,7 +707,10 @@ fn read_errors_name_the_file() {
     f.set_len(MAX_FILE_BYTES + 1).unwrap();
     match CalibrationFile::read(&large) {
         Err(CalibError::CalibrationFile { problem, .. }) => {
-            assert!(problem.contains("too large"), "{problem}");
+            assert_eq!(
+                problem,
+                format!("larger than {MAX_FILE_BYTES} bytes, the most a calibration file may have")
+            );
         }
         other => panic!("unexpected {other:?}"),
     }

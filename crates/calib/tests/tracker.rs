@@ -488,14 +488,25 @@ fn too_large_file_is_refused_before_reading() {
     file.as_file().set_len(MAX_FILE_BYTES + 1).unwrap();
     let err = read_tracker_file(file.path()).unwrap_err();
     assert!(
-        matches!(&err, TrackerError::TooLarge { bytes, .. } if *bytes == MAX_FILE_BYTES + 1),
+        matches!(&err, TrackerError::Read(e) if matches!(e.problem, fileio::ReadProblem::TooLarge { .. })),
         "{err:?}"
     );
-    assert!(
-        err.to_string()
-            .starts_with(&format!("{}: file is ", file.path().display())),
-        "{err}"
+    assert_eq!(
+        err.to_string(),
+        format!(
+            "{}: larger than {MAX_FILE_BYTES} bytes, the most a tracker file may have",
+            file.path().display()
+        )
     );
+}
+
+#[cfg(unix)]
+#[test]
+fn an_endless_file_is_refused_at_the_limit() {
+    let started = std::time::Instant::now();
+    let err = read_tracker_file(std::path::Path::new("/dev/zero")).unwrap_err();
+    assert!(matches!(&err, TrackerError::Read(_)), "{err:?}");
+    assert!(started.elapsed() < std::time::Duration::from_secs(20));
 }
 
 #[test]
@@ -503,10 +514,10 @@ fn missing_file_is_an_io_error() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("missing.csv");
     let err = read_tracker_file(&path).unwrap_err();
-    assert!(matches!(&err, TrackerError::Io { .. }), "{err:?}");
+    assert!(matches!(&err, TrackerError::Read(_)), "{err:?}");
     assert!(
         err.to_string()
-            .starts_with(&format!("{}: cannot read file: ", path.display())),
+            .starts_with(&format!("{}: cannot read: ", path.display())),
         "{err}"
     );
     assert!(std::error::Error::source(&err).is_some());

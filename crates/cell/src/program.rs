@@ -130,7 +130,6 @@
 
 use std::collections::HashMap;
 use std::fmt;
-use std::io::Read;
 use std::path::Path;
 
 use geom::{Point3, Vector3};
@@ -185,16 +184,11 @@ impl fmt::Display for Problem {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ProgramError {
-    /// The file could not be read.
-    #[error("{file}: cannot read: {source}")]
-    Io {
-        /// The path.
-        file: String,
-        /// The I/O error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// The file is larger than [`MAX_FILE_BYTES`].
+    /// The file could not be read, or has more than [`MAX_FILE_BYTES`]
+    /// (at most that many bytes and one more are read).
+    #[error(transparent)]
+    Read(#[from] fileio::ReadError),
+    /// The text given to [`parse`] is larger than [`MAX_FILE_BYTES`].
     #[error("{file}: file too large ({bytes} bytes, the limit is {MAX_FILE_BYTES} bytes = 32 MiB)")]
     TooLarge {
         /// The file.
@@ -269,38 +263,18 @@ pub fn detect(path: &Path, text: &str) -> Format {
 /// `source` of the program is the path as displayed.
 pub fn read(path: &Path) -> Result<Program, ProgramError> {
     let file = path.display().to_string();
-    let io = |source| ProgramError::Io {
-        file: file.clone(),
-        source,
-    };
-    let f = std::fs::File::open(path).map_err(io)?;
-    let len = f.metadata().map_err(io)?.len();
-    if len > MAX_FILE_BYTES as u64 {
-        return Err(ProgramError::TooLarge { file, bytes: len });
-    }
-    let mut bytes = Vec::new();
-    f.take(MAX_FILE_BYTES as u64 + 1)
-        .read_to_end(&mut bytes)
-        .map_err(io)?;
-    if bytes.len() > MAX_FILE_BYTES {
-        return Err(ProgramError::TooLarge {
-            file,
-            bytes: bytes.len() as u64,
-        });
-    }
-    let text = match String::from_utf8(bytes) {
+    let limit = fileio::Limit::new("hole program", MAX_FILE_BYTES as u64);
+    let text = match fileio::read_text(path, limit) {
         Ok(text) => text,
-        Err(e) => {
-            let valid = e.utf8_error().valid_up_to();
-            let line = e.as_bytes()[..valid]
-                .iter()
-                .filter(|&&b| b == b'\n')
-                .count()
-                + 1;
+        Err(fileio::ReadError {
+            problem: fileio::ReadProblem::NotUtf8 { line, byte },
+            ..
+        }) => {
             let mut c = Collector::new(&file);
-            c.push(Some(line), format!("not UTF-8 text (byte {valid})"));
+            c.push(Some(line), format!("not UTF-8 text (byte {byte})"));
             return Err(c.into_error());
         }
+        Err(e) => return Err(e.into()),
     };
     let format = detect(path, &text);
     parse(&file, &text, format)

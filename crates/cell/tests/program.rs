@@ -393,7 +393,19 @@ fn too_large_text_and_file() {
     let f = std::fs::File::create(&path).unwrap();
     f.set_len(MAX_FILE_BYTES as u64 + 10).unwrap();
     let e = read(&path).unwrap_err();
-    assert!(matches!(e, ProgramError::TooLarge { .. }), "{e}");
+    assert_eq!(
+        e.to_string(),
+        format!(
+            "{}: larger than {MAX_FILE_BYTES} bytes, the most a hole program may have",
+            path.display()
+        )
+    );
+    // A file with no end is refused at the limit too.
+    #[cfg(unix)]
+    assert!(matches!(
+        read(std::path::Path::new("/dev/zero")).unwrap_err(),
+        ProgramError::Read(_)
+    ));
 }
 
 #[test]
@@ -401,7 +413,7 @@ fn read_reports_io_and_non_utf8_with_the_line() {
     let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("missing.csv");
     let e = read(&missing).unwrap_err();
-    assert!(matches!(e, ProgramError::Io { .. }));
+    assert!(matches!(e, ProgramError::Read(_)));
     assert!(
         e.to_string()
             .starts_with(&format!("{}: cannot read: ", missing.display())),

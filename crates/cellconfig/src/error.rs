@@ -12,15 +12,10 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ConfigError {
-    /// The config file itself could not be read.
-    #[error("{}: cannot read: {source}", path.display())]
-    Read {
-        /// The config file.
-        path: PathBuf,
-        /// The cause.
-        #[source]
-        source: std::io::Error,
-    },
+    /// The config file itself could not be read, is larger than
+    /// [`MAX_FILE_BYTES`](crate::MAX_FILE_BYTES) or is not UTF-8.
+    #[error(transparent)]
+    Read(#[from] fileio::ReadError),
     /// The config's syntax, structure or a value is wrong.
     #[error("{}:{line}: key {key}: {what}", path.display())]
     Invalid {
@@ -54,16 +49,15 @@ impl ConfigError {
     /// The config file the error is about.
     pub fn path(&self) -> &Path {
         match self {
-            ConfigError::Read { path, .. }
-            | ConfigError::Invalid { path, .. }
-            | ConfigError::Referenced { path, .. } => path,
+            ConfigError::Read(e) => &e.path,
+            ConfigError::Invalid { path, .. } | ConfigError::Referenced { path, .. } => path,
         }
     }
 
     /// The 1-based line in the config file, when the error has one.
     pub fn line(&self) -> Option<usize> {
         match self {
-            ConfigError::Read { .. } => None,
+            ConfigError::Read(_) => None,
             ConfigError::Invalid { line, .. } | ConfigError::Referenced { line, .. } => Some(*line),
         }
     }
@@ -71,7 +65,7 @@ impl ConfigError {
     /// The key the error is about, when it has one.
     pub fn key(&self) -> Option<&str> {
         match self {
-            ConfigError::Read { .. } => None,
+            ConfigError::Read(_) => None,
             ConfigError::Invalid { key, .. } | ConfigError::Referenced { key, .. } => Some(key),
         }
     }

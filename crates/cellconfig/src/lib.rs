@@ -121,8 +121,10 @@ use index::{KeyIndex, join, key_near, line_of};
 /// The robots' address codes a cell has: robot 1 and robot 2.
 pub const ROBOTS: [Address; 2] = [1, 2];
 
-/// Largest key file read (bytes); a key file is a few lines of hex.
-pub const MAX_KEY_FILE_BYTES: u64 = 64 * 1024;
+/// The most bytes a cell config may have: a config is a few kilobytes
+/// (the twin's, with comments, under 4 KiB; a per-signal Modbus map adds
+/// about 80 bytes a signal).
+pub const MAX_FILE_BYTES: u64 = 1024 * 1024;
 
 /// The `[cell]` table, paths resolved.
 #[derive(Debug, Clone, PartialEq)]
@@ -1093,11 +1095,21 @@ impl CellConfig {
     /// [`ConfigError::Read`] if the file cannot be read, and those of
     /// [`CellConfig::parse`] and [`CellConfig::load_files`].
     pub fn load(path: &Path) -> Result<LoadedConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
+        let text = CellConfig::read_text(path)?;
         CellConfig::parse(&text, path)?.load_files()
+    }
+
+    /// The text of the config file at `path`, at most [`MAX_FILE_BYTES`]
+    /// of UTF-8 ([`fileio::read_text`]).
+    ///
+    /// # Errors
+    /// [`ConfigError::Read`] if it cannot be read, is too large or is not
+    /// UTF-8.
+    pub fn read_text(path: &Path) -> Result<String, ConfigError> {
+        Ok(fileio::read_text(
+            path,
+            fileio::Limit::new("cell config", MAX_FILE_BYTES),
+        )?)
     }
 
     /// The 1-based line of a key of the file (`server.listen`,
@@ -1144,18 +1156,7 @@ impl CellConfig {
     }
 
     fn read_key(&self, key: &str, file: &Path) -> Result<Psk, ConfigError> {
-        let meta = std::fs::metadata(file)
-            .map_err(|e| self.referenced(key, file, format!("cannot read: {e}")))?;
-        if meta.len() > MAX_KEY_FILE_BYTES {
-            return Err(self.referenced(
-                key,
-                file,
-                format!("{} bytes is too large for a key file", meta.len()),
-            ));
-        }
-        let text = std::fs::read_to_string(file)
-            .map_err(|e| self.referenced(key, file, format!("cannot read: {e}")))?;
-        Psk::parse_key_file(&text).map_err(|e| self.referenced(key, file, e.to_string()))
+        comm::keyfile::read_key_file(file).map_err(|e| self.referenced(key, file, e.problem()))
     }
 
     /// Each robot's identified kinematic model, robot 1 first, read from the
@@ -1171,8 +1172,9 @@ impl CellConfig {
                 continue;
             };
             let key = format!("{}.identified_model", r.table);
-            let text = std::fs::read_to_string(file)
-                .map_err(|e| self.referenced(&key, file, format!("cannot read: {e}")))?;
+            let limit = fileio::Limit::new("robot model", kin::model::MAX_FILE_BYTES);
+            let text = fileio::read_text(file, limit)
+                .map_err(|e| self.referenced(&key, file, e.problem.to_string()))?;
             let model = ChainModel::parse(&file.display().to_string(), &text).map_err(|e| {
                 // The model's own message names the file first; keep the rest.
                 let msg = e.to_string();
@@ -1238,7 +1240,8 @@ impl CellConfig {
         let users_file = &self.cell.users;
         let users = Users::load(users_file).map_err(|e| {
             let what = match e {
-                UsersError::Io { source, .. } => format!("cannot read: {source}"),
+                UsersError::Read(e) => e.problem.to_string(),
+                UsersError::Write(e) => e.to_string(),
                 UsersError::Invalid { line, what, .. } if line > 0 => {
                     format!("line {line}: {what}")
                 }

@@ -778,6 +778,71 @@ fn a_missing_key_file_is_named() {
     );
 }
 
+/// Every file the config names, pointed at a device that never ends: each
+/// is refused at its limit, naming the key and the file, in bounded time.
+#[cfg(unix)]
+#[test]
+fn named_files_without_end_are_refused_at_their_limits() {
+    let cases = [
+        (
+            "key_file = \"keys/robot2.key\"",
+            "robot[1].key_file",
+            4096,
+            "key file",
+        ),
+        (
+            "users = \"users.toml\"",
+            "cell.users",
+            1024 * 1024,
+            "users file",
+        ),
+        (
+            "calibration = \"calibration.json\"",
+            "cell.calibration",
+            calib::calfile::MAX_FILE_BYTES,
+            "calibration file",
+        ),
+    ];
+    for (needle, key, limit, kind) in cases {
+        let dir = cell_dir();
+        let (name, _) = needle.split_once(" = ").unwrap();
+        let text = example().replace(needle, &format!("{name} = \"/dev/zero\""));
+        std::fs::write(dir.path().join("cell.toml"), &text).unwrap();
+        let started = std::time::Instant::now();
+        let err = load_err(dir.path());
+        assert!(started.elapsed() < Duration::from_secs(20), "{key}");
+        assert_eq!(err.key(), Some(key));
+        assert!(
+            err.to_string().ends_with(&format!(
+                "/dev/zero: larger than {limit} bytes, the most a {kind} may have"
+            )),
+            "{err}"
+        );
+    }
+    // The robot model, which the example does not name.
+    let dir = cell_dir();
+    let text = example().replace(
+        "key_file = \"keys/robot1.key\"",
+        "key_file = \"keys/robot1.key\"\nidentified_model = \"/dev/zero\"",
+    );
+    std::fs::write(dir.path().join("cell.toml"), &text).unwrap();
+    let err = load_err(dir.path());
+    assert_eq!(err.key(), Some("robot[0].identified_model"));
+    assert!(
+        err.to_string().contains("the most a robot model may have"),
+        "{err}"
+    );
+    // And the config itself.
+    let err = CellConfig::load(Path::new("/dev/zero")).unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        format!(
+            "/dev/zero: larger than {} bytes, the most a cell config may have",
+            cellconfig::MAX_FILE_BYTES
+        )
+    );
+}
+
 #[test]
 fn a_bad_key_file_is_named_with_its_own_line() {
     let dir = cell_dir();

@@ -8,12 +8,14 @@
 //! - [`client`]: a robot's side of the link, driving a [`client::Robot`]
 //!   implementation (the simulated robot, or a test double);
 //! - [`link`]: one connection's framing for either encoding;
+//! - [`keyfile`]: a robot's pre-shared key file, read within its size limit;
 //! - [`clock`], [`stats`]: time base and latency statistics.
 //!
 //! The codecs are `proto`'s; this crate owns sockets, tasks and timing.
 
 pub mod client;
 pub mod clock;
+pub mod keyfile;
 pub mod link;
 pub mod server;
 pub mod stats;

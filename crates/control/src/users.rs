@@ -49,14 +49,13 @@ impl Role {
 /// Errors of the users file.
 #[derive(Debug, thiserror::Error)]
 pub enum UsersError {
-    /// The file could not be read or written.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
-    },
+    /// The file could not be read (missing, unreadable, larger than
+    /// [`MAX_FILE_BYTES`], not UTF-8).
+    #[error(transparent)]
+    Read(#[from] fileio::ReadError),
+    /// The file could not be written.
+    #[error(transparent)]
+    Write(#[from] fileio::WriteError),
     /// The file is not a valid users file.
     #[error("{path}:{line}: {what}")]
     Invalid {
@@ -71,6 +70,10 @@ pub enum UsersError {
     #[error("{0}")]
     Bad(String),
 }
+
+/// The most bytes a users file may have: a user takes about 150 bytes
+/// (name, role, Argon2id hash), so this is thousands of users.
+pub const MAX_FILE_BYTES: u64 = 1024 * 1024;
 
 /// One user.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -155,12 +158,10 @@ impl Users {
         Ok(Users { users: file.user })
     }
 
-    /// Reads a users file.
+    /// Reads a users file (at most [`MAX_FILE_BYTES`]).
     pub fn load(path: &Path) -> Result<Users, UsersError> {
-        let text = std::fs::read_to_string(path).map_err(|source| UsersError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
+        let limit = fileio::Limit::new("users file", MAX_FILE_BYTES);
+        let text = fileio::read_text(path, limit)?;
         Users::parse(&text, path)
     }
 
@@ -226,27 +227,11 @@ impl Users {
     }
 
     /// Writes the file atomically (a temporary file renamed into place),
-    /// readable by its owner only on Unix.
+    /// readable and writable by its owner only (mode 0600 on Unix, from the
+    /// moment it exists).
     pub fn write(&self, path: &Path) -> Result<(), UsersError> {
-        let io = |source| UsersError::Io {
-            path: path.to_owned(),
-            source,
-        };
-        let tmp = path.with_extension("toml.tmp");
-        {
-            use std::io::Write;
-            let mut opts = std::fs::OpenOptions::new();
-            opts.write(true).create(true).truncate(true);
-            #[cfg(unix)]
-            {
-                use std::os::unix::fs::OpenOptionsExt;
-                opts.mode(0o600);
-            }
-            let mut f = opts.open(&tmp).map_err(io)?;
-            f.write_all(self.to_toml().as_bytes()).map_err(io)?;
-            f.sync_all().map_err(io)?;
-        }
-        std::fs::rename(&tmp, path).map_err(io)
+        fileio::write_private(path, self.to_toml().as_bytes())?;
+        Ok(())
     }
 }
 
@@ -285,6 +270,38 @@ mod tests {
         let back = Users::load(&p).unwrap();
         assert_eq!(back, u);
         assert!(!u.to_toml().contains("correct horse"));
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn the_file_is_written_owner_only_and_never_through_a_planted_link() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("users.toml");
+        std::fs::write(&p, "").unwrap();
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let victim = dir.path().join("victim");
+        std::fs::write(&victim, "untouched").unwrap();
+        std::os::unix::fs::symlink(&victim, dir.path().join("users.toml.tmp")).unwrap();
+        let mut u = Users::default();
+        u.set("ana", Role::Operator, "correct horse").unwrap();
+        u.write(&p).unwrap();
+        assert_eq!(std::fs::read_to_string(&victim).unwrap(), "untouched");
+        let mode = std::fs::metadata(&p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600);
+        assert_eq!(Users::load(&p).unwrap(), u);
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn an_endless_file_is_refused_at_the_limit() {
+        let e = Users::load(Path::new("/dev/zero")).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            format!(
+                "/dev/zero: larger than {MAX_FILE_BYTES} bytes, the most a users file may have"
+            )
+        );
     }
 
     #[test]

@@ -13,6 +13,12 @@ pub const FORMAT: &str = "tandem-robot-model";
 /// The model-file version this build reads.
 pub const VERSION: u32 = 1;
 
+/// The most bytes a robot model file may have (this one and the chain model
+/// of [`crate::chain`] alike): a model is about 2 KiB of JSON, so 1 MiB
+/// leaves room for any formatting. Readers refuse a larger file before
+/// parsing it.
+pub const MAX_FILE_BYTES: u64 = 1024 * 1024;
+
 /// The KR 500 R2830 model shipped with Tandem.
 pub const KR500_R2830_JSON: &str = include_str!("../models/kr500_r2830.json");
 

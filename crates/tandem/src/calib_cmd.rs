@@ -602,14 +602,7 @@ fn robot(
     target: Option<[f64; 3]>,
     json: bool,
 ) -> Result<(), Failure> {
-    let nominal = match model {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| Failure::input(format!("{}: cannot read: {e}", path.display())))?;
-            kin::RobotModel::parse(&path.display().to_string(), &text).map_err(Failure::input)?
-        }
-        None => kin::RobotModel::kr500_r2830().map_err(Failure::other)?,
-    };
+    let nominal = crate::kin_cmd::load(model)?;
     let file = poses.display().to_string();
     let measured = read_pose_file(poses).map_err(Failure::input)?;
     let options = IdOptions {

@@ -110,9 +110,7 @@ impl Robot for TwinRobot {
 }
 
 fn read_key(path: &Path) -> Result<Psk, Failure> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| Failure::input(format!("{}: cannot read: {e}", path.display())))?;
-    Psk::parse_key_file(&text).map_err(|e| Failure::input(format!("{}: {e}", path.display())))
+    comm::keyfile::read_key_file(path).map_err(Failure::input)
 }
 
 /// Runs `tandem robot-sim`: connects, serves, and reconnects after a lost link.

@@ -25,26 +25,6 @@ pub fn config_cmd(c: ConfigCommand) -> Result<(), Failure> {
     Ok(())
 }
 
-/// Largest cell config read (bytes): a config is a few kilobytes.
-const MAX_CONFIG_BYTES: u64 = 1024 * 1024;
-
-/// Reads a config file, refusing one larger than [`MAX_CONFIG_BYTES`].
-fn read_bounded(p: &Path) -> Result<String, Failure> {
-    use std::io::Read as _;
-    let f = std::fs::File::open(p).map_err(|e| Failure::input(format!("{}: {e}", p.display())))?;
-    let mut text = String::new();
-    f.take(MAX_CONFIG_BYTES + 1)
-        .read_to_string(&mut text)
-        .map_err(|e| Failure::input(format!("{}: {e}", p.display())))?;
-    if text.len() as u64 > MAX_CONFIG_BYTES {
-        return Err(Failure::input(format!(
-            "{}: larger than {MAX_CONFIG_BYTES} bytes: not a cell config",
-            p.display()
-        )));
-    }
-    Ok(text)
-}
-
 /// Where the built-in twin cell says it comes from, in messages.
 pub const TWIN_CELL_PATH: &str = "data/cell/twin.toml";
 
@@ -53,7 +33,7 @@ pub const TWIN_CELL_PATH: &str = "data/cell/twin.toml";
 pub fn cell_description(path: Option<&Path>) -> Result<(CellConfig, String), Failure> {
     let (text, path) = match path {
         Some(p) => {
-            let text = read_bounded(p)?;
+            let text = CellConfig::read_text(p).map_err(Failure::input)?;
             (text, p.to_path_buf())
         }
         None => (

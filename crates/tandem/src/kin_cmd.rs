@@ -1,6 +1,6 @@
 //! `tandem kin ...`: forward and inverse kinematics and rail placement on the command line.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::Subcommand;
 use geom::frame::Kuka;
@@ -78,12 +78,14 @@ fn parse_six(s: &str) -> Result<[f64; 6], String> {
         .map_err(|v: Vec<f64>| format!("expected 6 comma-separated numbers, got {}", v.len()))
 }
 
-fn load(model: &Option<PathBuf>) -> Result<RobotModel, Failure> {
+/// The robot model in the file `model` (at most
+/// [`kin::model::MAX_FILE_BYTES`]), or the shipped KR 500 R2830.
+pub(crate) fn load(model: Option<&Path>) -> Result<RobotModel, Failure> {
     match model {
         None => RobotModel::kr500_r2830().map_err(Failure::other),
         Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| Failure::input(format!("{}: cannot read: {e}", path.display())))?;
+            let limit = fileio::Limit::new("robot model", kin::model::MAX_FILE_BYTES);
+            let text = fileio::read_text(path, limit).map_err(Failure::input)?;
             RobotModel::parse(&path.display().to_string(), &text).map_err(Failure::input)
         }
     }
@@ -131,7 +133,7 @@ pub fn run(cmd: KinCommand) -> Result<(), Failure> {
             model,
             json,
         } => {
-            let m = load(&model)?;
+            let m = load(model.as_deref())?;
             check_e1(&m, e1)?;
             let pose = match e1 {
                 Some(e) => m.forward_on_rail(&joints, e),
@@ -177,7 +179,7 @@ pub fn run(cmd: KinCommand) -> Result<(), Failure> {
             model,
             json,
         } => {
-            let m = load(&model)?;
+            let m = load(model.as_deref())?;
             check_e1(&m, e1)?;
             let target = pose_from(&pose);
             let sols = match e1 {
@@ -235,7 +237,7 @@ pub fn run(cmd: KinCommand) -> Result<(), Failure> {
             model,
             json,
         } => {
-            let m = load(&model)?;
+            let m = load(model.as_deref())?;
             check_e1(&m, current_e1)?;
             let target = pose_from(&pose);
             let current = current_e1.map(|e| {

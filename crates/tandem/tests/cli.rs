@@ -1330,3 +1330,98 @@ fn journal_prints_json_and_csv() {
         &["none.sqlite"],
     );
 }
+
+/// Every kind of input file pointed at a device that never ends: each
+/// command is refused as bad input with one line naming the file and its
+/// limit, at once, instead of growing without bound.
+#[cfg(unix)]
+#[test]
+fn files_without_end_are_refused_at_their_limits_in_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = path_str(&dir.path().join("demo"));
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (
+            [
+                "robot-sim",
+                "--server",
+                "127.0.0.1:9",
+                "--address",
+                "1",
+                "--key",
+                "/dev/zero",
+            ]
+            .map(String::from)
+            .to_vec(),
+            "larger than 4096 bytes, the most a key file may have",
+        ),
+        (
+            ["user", "list", "--users", "/dev/zero"]
+                .map(String::from)
+                .to_vec(),
+            "the most a users file may have",
+        ),
+        (
+            [
+                "kin",
+                "fk",
+                "--joints",
+                "0,-90,90,0,0,0",
+                "--model",
+                "/dev/zero",
+            ]
+            .map(String::from)
+            .to_vec(),
+            "the most a robot model may have",
+        ),
+        (
+            validate_args("/dev/zero"),
+            "the most a calibration file may have",
+        ),
+        (
+            ["run", "--check", "--config", "/dev/zero"]
+                .map(String::from)
+                .to_vec(),
+            "the most a cell config may have",
+        ),
+        (
+            ["demo", "--config", "/dev/zero", "--out", &out]
+                .map(String::from)
+                .to_vec(),
+            "the most a cell config may have",
+        ),
+        (
+            ["plan", "--program", "/dev/zero"]
+                .map(String::from)
+                .to_vec(),
+            "the most a hole program may have",
+        ),
+        (
+            [
+                "calib",
+                "base",
+                "--plane",
+                "/dev/zero",
+                "--circle",
+                &sample("robot1_circle.csv"),
+                "--x-point",
+                &sample("robot1_xpoint.csv"),
+            ]
+            .map(String::from)
+            .to_vec(),
+            "the most a tracker file may have",
+        ),
+    ];
+    for (args, says) in &cases {
+        let started = std::time::Instant::now();
+        let line = input_error(&strs(args), &["/dev/zero: larger than ", says]);
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(30),
+            "tandem {args:?} took {:?}: {line}",
+            started.elapsed()
+        );
+    }
+    assert!(
+        !dir.path().join("demo").join("journal.sqlite").exists(),
+        "a refused demo starts no journal"
+    );
+}

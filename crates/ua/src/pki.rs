@@ -8,6 +8,10 @@
 //! pki/rejected/             certificates of clients that tried and were refused
 //! ```
 //!
+//! `private/` is kept for the owner only (mode 0700), so the key is never
+//! readable by others, even before its own mode is set. Certificates and
+//! the key are read within [`MAX_CERTIFICATE_BYTES`] ([`fileio`]).
+//!
 //! A certificate is looked up by file name, `CN [SHA1 thumbprint].der`, as
 //! the OPC UA stack writes it into `rejected/`; [`trust_client_certificate`]
 //! files one under that name.
@@ -15,7 +19,7 @@
 use std::net::IpAddr;
 use std::path::{Path, PathBuf};
 
-use opcua::crypto::{CertificateStore, X509Data};
+use opcua::crypto::{CertificateStore, PrivateKey, X509, X509Data};
 use opcua::types::{ApplicationDescription, ApplicationType, LocalizedText, UAString};
 
 use crate::{APPLICATION_NAME, APPLICATION_URI, PRODUCT_URI, UaError};
@@ -31,8 +35,39 @@ fn pki_err(path: &Path, what: impl Into<String>) -> UaError {
     }
 }
 
+/// The most bytes a certificate or key file may have: a certificate is 1
+/// to 2 KiB, an RSA key in PEM about 3 KiB; 64 KiB fits any of them.
+pub const MAX_CERTIFICATE_BYTES: u64 = 64 * 1024;
+
 fn ensure_dir(path: &Path) -> Result<(), UaError> {
     std::fs::create_dir_all(path).map_err(|e| pki_err(path, e.to_string()))
+}
+
+/// The bytes of a certificate or key file, within [`MAX_CERTIFICATE_BYTES`].
+fn read_limited(path: &Path, kind: &'static str) -> Result<Vec<u8>, UaError> {
+    fileio::read_bytes(path, fileio::Limit::new(kind, MAX_CERTIFICATE_BYTES))
+        .map_err(|e| pki_err(path, e.problem.to_string()))
+}
+
+/// A certificate file, `.der` or `.pem`.
+fn read_certificate(path: &Path) -> Result<X509, UaError> {
+    let der = match path.extension().and_then(|e| e.to_str()) {
+        Some("der") => true,
+        Some("pem") => false,
+        _ => {
+            return Err(pki_err(
+                path,
+                "only .der and .pem certificates are supported",
+            ));
+        }
+    };
+    let bytes = read_limited(path, "certificate")?;
+    let cert = if der {
+        X509::from_der(&bytes)
+    } else {
+        X509::from_pem(&bytes)
+    };
+    cert.map_err(|_| pki_err(path, "not a certificate"))
 }
 
 /// The server certificate's path in `pki_dir`.
@@ -51,12 +86,14 @@ pub fn ensure_own_certificate(pki_dir: &Path, host: &str, ip: IpAddr) -> Result<
     for sub in ["own", "private", "trusted", "rejected"] {
         ensure_dir(&pki_dir.join(sub))?;
     }
+    restrict(&pki_dir.join("private"), 0o700)?;
     let cert = own_certificate(pki_dir);
     let key = own_private_key(pki_dir);
     match (cert.exists(), key.exists()) {
         (true, true) => {
-            CertificateStore::read_cert(&cert).map_err(|e| pki_err(&cert, e))?;
-            CertificateStore::read_pkey(&key).map_err(|e| pki_err(&key, e))?;
+            read_certificate(&cert)?;
+            PrivateKey::from_pem(&read_limited(&key, "private key")?)
+                .map_err(|_| pki_err(&key, "not a PEM private key"))?;
             Ok(())
         }
         (false, false) => {
@@ -82,7 +119,7 @@ pub fn ensure_own_certificate(pki_dir: &Path, host: &str, ip: IpAddr) -> Result<
             data.certificate_duration_days = CERTIFICATE_DAYS;
             CertificateStore::create_certificate_and_key(&data, false, &cert, &key)
                 .map_err(|e| pki_err(&cert, e))?;
-            restrict(&key)
+            restrict(&key, 0o600)
         }
         (true, false) => Err(pki_err(
             &key,
@@ -95,15 +132,16 @@ pub fn ensure_own_certificate(pki_dir: &Path, host: &str, ip: IpAddr) -> Result<
     }
 }
 
+/// Sets the mode of `path` (the key 0600, its folder 0700).
 #[cfg(unix)]
-fn restrict(path: &Path) -> Result<(), UaError> {
+fn restrict(path: &Path, mode: u32) -> Result<(), UaError> {
     use std::os::unix::fs::PermissionsExt;
-    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
         .map_err(|e| pki_err(path, e.to_string()))
 }
 
 #[cfg(not(unix))]
-fn restrict(_path: &Path) -> Result<(), UaError> {
+fn restrict(_path: &Path, _mode: u32) -> Result<(), UaError> {
     Ok(())
 }
 
@@ -112,7 +150,7 @@ fn restrict(_path: &Path) -> Result<(), UaError> {
 /// `pki_dir/rejected`. Returns the trusted file's path. Takes effect for the
 /// next connection, without a restart.
 pub fn trust_client_certificate(pki_dir: &Path, certificate: &Path) -> Result<PathBuf, UaError> {
-    let cert = CertificateStore::read_cert(certificate).map_err(|e| pki_err(certificate, e))?;
+    let cert = read_certificate(certificate)?;
     let der = cert
         .to_der()
         .map_err(|e| pki_err(certificate, e.to_string()))?;
@@ -150,6 +188,11 @@ mod tests {
                 .permissions()
                 .mode();
             assert_eq!(mode & 0o077, 0, "the key is for the owner only: {mode:o}");
+            let mode = std::fs::metadata(pki.join("private"))
+                .unwrap()
+                .permissions()
+                .mode();
+            assert_eq!(mode & 0o777, 0o700, "its folder too: {mode:o}");
         }
 
         // A client certificate (the server's own will do) is trusted by
@@ -182,5 +225,18 @@ mod tests {
         let missing =
             trust_client_certificate(dir.path(), &dir.path().join("none.der")).unwrap_err();
         assert!(missing.to_string().contains("none.der"), "{missing}");
+        // A file without end is refused at the limit.
+        #[cfg(unix)]
+        {
+            let endless = dir.path().join("endless.der");
+            std::os::unix::fs::symlink("/dev/zero", &endless).unwrap();
+            let e = trust_client_certificate(dir.path(), &endless)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains(&format!("larger than {MAX_CERTIFICATE_BYTES} bytes")),
+                "{e}"
+            );
+        }
     }
 }
