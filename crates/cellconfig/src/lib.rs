@@ -23,7 +23,7 @@
 //!   [`ServerConfig`], so that nothing starts half-configured.
 //!
 //! Every error is a [`ConfigError`] naming the file, the line and the key,
-//! e.g. `cell.toml:14: key server.heartbeat_ms: must be more than 0`, or for
+//! e.g. `cell.toml:14: key server.heartbeat_ms: 1 ms is outside 5..=10000 ms`, or for
 //! a named file `cell.toml:22: key robot[0].key_file: /cell/keys/robot1.key:
 //! key file holds no key (only blanks and comments)`.
 //!
@@ -592,16 +592,51 @@ fn check_cell(src: &Source<'_>, dir: &Path, raw: RawCell) -> Result<CellSettings
     })
 }
 
+/// `value` within `range`, else an error naming `key` and the range.
+fn within<T: PartialOrd + std::fmt::Display>(
+    src: &Source<'_>,
+    key: &str,
+    value: T,
+    range: &std::ops::RangeInclusive<T>,
+    unit: &str,
+) -> Result<T, ConfigError> {
+    if range.contains(&value) {
+        Ok(value)
+    } else {
+        Err(src.invalid(
+            key,
+            format!(
+                "{value}{unit} is outside {}..={}{unit}",
+                range.start(),
+                range.end()
+            ),
+        ))
+    }
+}
+
 fn check_server(src: &Source<'_>, raw: &RawServer) -> Result<ServerSettings, ConfigError> {
-    if raw.heartbeat_ms == 0 {
-        return Err(src.invalid("server.heartbeat_ms", "must be more than 0"));
-    }
-    if raw.lost_after_beats == 0 {
-        return Err(src.invalid("server.lost_after_beats", "must be at least 1"));
-    }
-    if raw.handshake_timeout_ms == 0 {
-        return Err(src.invalid("server.handshake_timeout_ms", "must be more than 0"));
-    }
+    use comm::server::{HANDSHAKE_TIMEOUT_MS, HEARTBEAT_MS, LOST_AFTER_BEATS};
+    within(
+        src,
+        "server.heartbeat_ms",
+        raw.heartbeat_ms,
+        &HEARTBEAT_MS,
+        " ms",
+    )?;
+    within(
+        src,
+        "server.lost_after_beats",
+        raw.lost_after_beats,
+        &LOST_AFTER_BEATS,
+        "",
+    )?;
+    within(
+        src,
+        "server.handshake_timeout_ms",
+        raw.handshake_timeout_ms,
+        &HANDSHAKE_TIMEOUT_MS,
+        " ms",
+    )?;
     Ok(ServerSettings {
         listen: raw.listen,
         eki_listen: raw.eki_listen,
@@ -761,14 +796,11 @@ fn check_robots(
 
 fn check_devices(src: &Source<'_>, raw: RawDevices) -> Result<DeviceBackend, ConfigError> {
     if let Some(m) = &raw.modbus {
-        for (k, d) in [
-            ("timeout", m.timeout),
-            ("stale_after", m.stale_after),
-            ("reconnect_every", m.reconnect_every),
-        ] {
-            if d.is_zero() {
-                return Err(src.invalid(&format!("devices.modbus.{k}"), "must be more than 0 ms"));
-            }
+        if let Err(devices_modbus::ModbusError::DurationOutOfRange { what, value, range }) =
+            m.check_durations()
+        {
+            let ms = u64::try_from(value.as_millis()).unwrap_or(u64::MAX);
+            within(src, &format!("devices.modbus.{what}"), ms, &range, " ms")?;
         }
         // The register map must hold the cell's process image.
         let layout = devices::cell_layout()

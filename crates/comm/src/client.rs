@@ -147,7 +147,8 @@ pub async fn run(config: &ClientConfig, robot: &mut dyn Robot) -> Result<(), Com
             hb
         }
     };
-    let period = Duration::from_millis(u64::from(heartbeat_ms.clamp(5, 10_000)));
+    let range = crate::server::HEARTBEAT_MS;
+    let period = Duration::from_millis(u64::from(heartbeat_ms).clamp(*range.start(), *range.end()));
     let mut tick = tokio::time::interval(period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut beats = 0u32;

@@ -22,6 +22,7 @@
 
 use std::collections::{HashMap, HashSet};
 use std::net::{IpAddr, SocketAddr};
+use std::ops::RangeInclusive;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -36,6 +37,24 @@ use tokio::task::JoinHandle;
 use crate::clock::{now_us, offset_sample};
 use crate::link::{Encoding, Link, LinkError, Side};
 
+/// The heartbeat periods a cell may use (ms). A robot clamps the period
+/// it is given into this range ([`crate::client`]): below 5 ms a period is
+/// shorter than a controller's interpolation cycle (KUKA: 4 ms, 12 ms for
+/// EKI's fastest channel), above 10 s a lost robot goes unnoticed for too
+/// long to stop the other one safely.
+pub const HEARTBEAT_MS: RangeInclusive<u64> = 5..=10_000;
+
+/// The silent heartbeat periods after which a robot may be declared lost.
+/// At the longest heartbeat this bounds the watchdog at 1000 s, and keeps
+/// `heartbeat × lost_after_beats` far from any overflow.
+pub const LOST_AFTER_BEATS: RangeInclusive<u32> = 1..=100;
+
+/// The handshake timeouts a cell may use (ms): the handshake is two round
+/// trips and the robot's first status report, tens of milliseconds on a
+/// cell's network; below 100 ms a healthy controller may be refused, above
+/// a minute an unauthenticated connection holds its socket for nothing.
+pub const HANDSHAKE_TIMEOUT_MS: RangeInclusive<u64> = 100..=60_000;
+
 /// Server settings.
 #[derive(Debug, Clone)]
 pub struct ServerConfig {
@@ -46,11 +65,11 @@ pub struct ServerConfig {
     /// Address code -> the only IP a binary robot may connect from (robots
     /// not listed may connect from anywhere, their key authenticates them).
     pub binary_from: HashMap<Address, IpAddr>,
-    /// Heartbeat period.
+    /// Heartbeat period, within [`HEARTBEAT_MS`].
     pub heartbeat: Duration,
-    /// Silent periods after which a robot is lost.
+    /// Silent periods after which a robot is lost, within [`LOST_AFTER_BEATS`].
     pub lost_after_beats: u32,
-    /// Time allowed for a handshake.
+    /// Time allowed for a handshake, within [`HANDSHAKE_TIMEOUT_MS`].
     pub handshake_timeout: Duration,
     /// Clock probes right after joining.
     pub clock_probes: usize,
@@ -67,6 +86,45 @@ impl Default for ServerConfig {
             handshake_timeout: Duration::from_secs(2),
             clock_probes: 16,
         }
+    }
+}
+
+impl ServerConfig {
+    /// Checks the timing settings against their ranges ([`HEARTBEAT_MS`],
+    /// [`LOST_AFTER_BEATS`], [`HANDSHAKE_TIMEOUT_MS`]).
+    ///
+    /// # Errors
+    /// [`CommError::Config`] naming the first setting out of its range.
+    pub fn check(&self) -> Result<(), CommError> {
+        let ms = |d: Duration| u64::try_from(d.as_millis()).unwrap_or(u64::MAX);
+        let out = |what: &'static str, value: String, range: String| CommError::Config {
+            what,
+            value,
+            range,
+        };
+        let heartbeat = ms(self.heartbeat);
+        if !HEARTBEAT_MS.contains(&heartbeat) {
+            return Err(out(
+                "heartbeat",
+                format!("{:?}", self.heartbeat),
+                format!("{HEARTBEAT_MS:?} ms"),
+            ));
+        }
+        if !LOST_AFTER_BEATS.contains(&self.lost_after_beats) {
+            return Err(out(
+                "lost_after_beats",
+                self.lost_after_beats.to_string(),
+                format!("{LOST_AFTER_BEATS:?}"),
+            ));
+        }
+        if !HANDSHAKE_TIMEOUT_MS.contains(&ms(self.handshake_timeout)) {
+            return Err(out(
+                "handshake_timeout",
+                format!("{:?}", self.handshake_timeout),
+                format!("{HANDSHAKE_TIMEOUT_MS:?} ms"),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -162,6 +220,16 @@ pub enum CommError {
     /// A link error.
     #[error(transparent)]
     Link(#[from] LinkError),
+    /// A server setting is out of its range ([`ServerConfig::check`]).
+    #[error("server setting {what} = {value} is outside {range}")]
+    Config {
+        /// The setting.
+        what: &'static str,
+        /// Its value.
+        value: String,
+        /// The range it must be in.
+        range: String,
+    },
 }
 
 /// The outcome of one broadcast.
@@ -206,6 +274,18 @@ struct Shared {
 }
 
 impl Shared {
+    fn new(config: ServerConfig) -> Shared {
+        let (events, _) = broadcast::channel(4096);
+        Shared {
+            config,
+            robots: Mutex::new(HashMap::new()),
+            seen: Mutex::new(HashSet::new()),
+            pending: Mutex::new(HashMap::new()),
+            events,
+            next_id: std::sync::atomic::AtomicU64::new(1),
+        }
+    }
+
     fn emit(&self, e: CellEvent) {
         let _ = self.events.send(e);
     }
@@ -247,11 +327,17 @@ impl Drop for Cell {
 
 impl Cell {
     /// Starts serving binary robots on `listener` and, if given, EKI robots on `eki`.
+    ///
+    /// # Errors
+    /// [`CommError::Config`] for a timing setting out of its range
+    /// ([`ServerConfig::check`]), [`CommError::Io`] for a listener whose
+    /// address cannot be read.
     pub fn start(
         listener: TcpListener,
         eki: Option<TcpListener>,
         config: ServerConfig,
     ) -> Result<Cell, CommError> {
+        config.check()?;
         let local = listener.local_addr().map_err(|source| CommError::Io {
             context: "listener address".into(),
             source,
@@ -263,15 +349,7 @@ impl Cell {
             })?),
             None => None,
         };
-        let (events, _) = broadcast::channel(4096);
-        let shared = Arc::new(Shared {
-            config,
-            robots: Mutex::new(HashMap::new()),
-            seen: Mutex::new(HashSet::new()),
-            pending: Mutex::new(HashMap::new()),
-            events,
-            next_id: std::sync::atomic::AtomicU64::new(1),
-        });
+        let shared = Arc::new(Shared::new(config));
         let mut tasks = vec![tokio::spawn(accept_loop(
             listener,
             Encoding::Binary,
@@ -321,7 +399,8 @@ impl Cell {
         addresses: &[Address],
         timeout: Duration,
     ) -> Result<(), CommError> {
-        let deadline = Instant::now() + timeout;
+        // A timeout too long to add to now is no deadline.
+        let deadline = Instant::now().checked_add(timeout);
         loop {
             let missing: Vec<Address> = {
                 let robots = lock(&self.shared.robots);
@@ -334,7 +413,7 @@ impl Cell {
             if missing.is_empty() {
                 return Ok(());
             }
-            if Instant::now() >= deadline {
+            if deadline.is_some_and(|d| Instant::now() >= d) {
                 return Err(CommError::NotJoined {
                     missing,
                     timeout_ms: timeout.as_millis() as u64,
@@ -474,6 +553,41 @@ impl Conn {
     }
 }
 
+/// A robot's hold on its address code, from registration to the end of its
+/// connection's task however that ends (returned, failed, panicked or
+/// aborted): dropping it frees the address (if this connection still holds
+/// it), stops pending broadcasts waiting for the robot, and reports the
+/// robot [`CellEvent::Lost`].
+struct Held {
+    shared: Arc<Shared>,
+    address: Address,
+    conn_id: u64,
+    /// Why the connection ended; set when its loop returns.
+    reason: Option<String>,
+}
+
+impl Drop for Held {
+    fn drop(&mut self) {
+        let address = self.address;
+        {
+            let mut robots = lock(&self.shared.robots);
+            if robots.get(&address).is_some_and(|r| r.conn == self.conn_id) {
+                robots.remove(&address);
+            }
+        }
+        for p in lock(&self.shared.pending).values_mut() {
+            if p.waiting.remove(&address) && p.waiting.is_empty() {
+                p.done.take().map(|tx| tx.send(()));
+            }
+        }
+        let reason = self
+            .reason
+            .take()
+            .unwrap_or_else(|| "its connection's task ended unexpectedly".into());
+        self.shared.emit(CellEvent::Lost { address, reason });
+    }
+}
+
 async fn refuse(conn: &mut Conn, shared: &Shared, peer: SocketAddr, reason: String) {
     let _ = conn
         .send(&Message::Refused {
@@ -555,6 +669,12 @@ async fn connection(
         .await;
         return;
     }
+    let mut held = Held {
+        shared: shared.clone(),
+        address,
+        conn_id,
+        reason: None,
+    };
     let rejoined = !lock(&shared.seen).insert(address);
     shared.emit(CellEvent::Joined {
         address,
@@ -563,21 +683,15 @@ async fn connection(
         rejoined,
         status,
     });
-    let reason = serve_robot(&mut conn, &shared, address, &mut rx).await;
-    {
-        let mut robots = lock(&shared.robots);
-        if robots.get(&address).is_some_and(|r| r.conn == conn_id) {
-            robots.remove(&address);
-        }
-    }
-    // Pending broadcasts stop waiting for this robot.
-    for p in lock(&shared.pending).values_mut() {
-        if p.waiting.remove(&address) && p.waiting.is_empty() {
-            p.done.take().map(|tx| tx.send(()));
-        }
-    }
+    held.reason = Some(serve_robot(&mut conn, &shared, address, &mut rx).await);
+    // The address is free again before the socket is closed.
+    drop(held);
     let _ = conn.wr.shutdown().await;
-    shared.emit(CellEvent::Lost { address, reason });
+}
+
+/// The heartbeat period a Welcome gives the robot (ms).
+fn heartbeat_ms(config: &ServerConfig) -> u32 {
+    u32::try_from(config.heartbeat.as_millis()).unwrap_or(u32::MAX)
 }
 
 /// Runs the handshake; the robot's address, or why it was refused.
@@ -619,7 +733,7 @@ async fn handshake(
             }
             conn.send(&Message::Welcome {
                 mac: [0; 32],
-                heartbeat_ms: shared.config.heartbeat.as_millis() as u32,
+                heartbeat_ms: heartbeat_ms(&shared.config),
             })
             .await
             .map_err(|e| e.to_string())?;
@@ -653,7 +767,7 @@ async fn handshake(
             let proof = auth::server_mac(psk, address, &client_nonce, &server_nonce);
             conn.send(&Message::Welcome {
                 mac: proof,
-                heartbeat_ms: shared.config.heartbeat.as_millis() as u32,
+                heartbeat_ms: heartbeat_ms(&shared.config),
             })
             .await
             .map_err(|e| e.to_string())?;
@@ -672,8 +786,10 @@ async fn serve_robot(
     address: Address,
     rx: &mut mpsc::UnboundedReceiver<Outgoing>,
 ) -> String {
-    let period = shared.config.heartbeat;
-    let lost_after = period * shared.config.lost_after_beats.max(1);
+    // Checked when the cell started (ServerConfig::check); the arithmetic
+    // stays checked all the same.
+    let period = shared.config.heartbeat.max(Duration::from_millis(1));
+    let lost_after = period.saturating_mul(shared.config.lost_after_beats.max(1));
     let mut tick = tokio::time::interval(period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut last_rx = Instant::now();
@@ -776,12 +892,157 @@ async fn serve_robot(
 fn convert_start(s: &Section, address: Address, offset_us: i64) -> Section {
     match s.command {
         Command::Move(mut m) if s.address == address && m.start_at_us != 0 => {
-            m.start_at_us = (m.start_at_us as i64 + offset_us).max(1) as u64;
+            m.start_at_us = (m.start_at_us as i64).saturating_add(offset_us).max(1) as u64;
             Section {
                 address: s.address,
                 command: Command::Move(m),
             }
         }
         _ => *s,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A shared state with robot `address` registered by connection 7, a
+    /// broadcast waiting for its acknowledgement, and that connection's hold.
+    fn registered(address: Address) -> (Arc<Shared>, oneshot::Receiver<()>, Held) {
+        let shared = Arc::new(Shared::new(ServerConfig::default()));
+        let (tx, _rx) = mpsc::unbounded_channel();
+        lock(&shared.robots).insert(
+            address,
+            RobotEntry {
+                tx,
+                conn: 7,
+                offset_us: 0,
+            },
+        );
+        let (done, waiting) = oneshot::channel();
+        lock(&shared.pending).insert(
+            1,
+            Pending {
+                sent: Instant::now(),
+                waiting: HashSet::from([address]),
+                acks: Vec::new(),
+                done: Some(done),
+            },
+        );
+        let held = Held {
+            shared: shared.clone(),
+            address,
+            conn_id: 7,
+            reason: None,
+        };
+        (shared, waiting, held)
+    }
+
+    #[tokio::test]
+    async fn a_connection_task_that_panics_frees_its_address_and_reports_the_robot_lost() {
+        let (shared, waiting, held) = registered(1);
+        let mut events = shared.events.subscribe();
+        let task = tokio::spawn(async move {
+            let _held = held;
+            panic!("a bug in the connection's loop");
+        });
+        assert!(task.await.unwrap_err().is_panic());
+        assert!(lock(&shared.robots).is_empty(), "address 1 is free again");
+        assert!(waiting.await.is_ok(), "the broadcast stopped waiting");
+        match events.try_recv().unwrap() {
+            CellEvent::Lost { address: 1, reason } => {
+                assert!(reason.contains("ended unexpectedly"), "{reason}");
+            }
+            other => panic!("expected Lost, got {other:?}"),
+        }
+    }
+
+    #[tokio::test]
+    async fn an_aborted_connection_task_frees_its_address() {
+        let (shared, _waiting, held) = registered(2);
+        let task = tokio::spawn(async move {
+            let _held = held;
+            std::future::pending::<()>().await;
+        });
+        task.abort();
+        assert!(task.await.unwrap_err().is_cancelled());
+        assert!(lock(&shared.robots).is_empty());
+    }
+
+    #[test]
+    fn a_newer_connection_of_the_same_robot_keeps_its_address() {
+        let (shared, _waiting, mut held) = registered(1);
+        held.conn_id = 6;
+        drop(held);
+        assert!(lock(&shared.robots).contains_key(&1));
+    }
+
+    #[tokio::test]
+    async fn a_cell_does_not_start_with_settings_out_of_range() {
+        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let config = ServerConfig {
+            heartbeat: Duration::from_millis(9_223_372_036_854_775_807),
+            lost_after_beats: u32::MAX,
+            ..ServerConfig::default()
+        };
+        match Cell::start(listener, None, config) {
+            Err(e @ CommError::Config { .. }) => {
+                assert!(
+                    e.to_string().starts_with("server setting heartbeat = "),
+                    "{e}"
+                );
+            }
+            Err(e) => panic!("{e}"),
+            Ok(_) => panic!("a cell started with a heartbeat of 292 million years"),
+        }
+    }
+
+    #[test]
+    fn timing_settings_out_of_range_are_refused_by_name() {
+        let ok = ServerConfig::default();
+        assert!(ok.check().is_ok());
+        let cases = [
+            (
+                ServerConfig {
+                    heartbeat: Duration::from_millis(1),
+                    ..ok.clone()
+                },
+                "heartbeat",
+            ),
+            (
+                ServerConfig {
+                    heartbeat: Duration::from_millis(9_223_372_036_854_775_807),
+                    ..ok.clone()
+                },
+                "heartbeat",
+            ),
+            (
+                ServerConfig {
+                    lost_after_beats: u32::MAX,
+                    ..ok.clone()
+                },
+                "lost_after_beats",
+            ),
+            (
+                ServerConfig {
+                    lost_after_beats: 0,
+                    ..ok.clone()
+                },
+                "lost_after_beats",
+            ),
+            (
+                ServerConfig {
+                    handshake_timeout: Duration::ZERO,
+                    ..ok.clone()
+                },
+                "handshake_timeout",
+            ),
+        ];
+        for (config, setting) in cases {
+            match config.check() {
+                Err(CommError::Config { what, .. }) => assert_eq!(what, setting),
+                other => panic!("{setting}: {other:?}"),
+            }
+        }
     }
 }

@@ -84,6 +84,7 @@ use std::fmt;
 use std::fmt::Write as _;
 use std::io;
 use std::net::SocketAddr;
+use std::ops::RangeInclusive;
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
@@ -98,6 +99,22 @@ use map::{RegisterMap, SignalMap, Tables};
 pub const MAX_WRITE_REGISTERS: u16 = 123;
 /// Most registers one read input registers request (function 4) may ask for.
 pub const MAX_READ_REGISTERS: u16 = 125;
+
+/// The range of [`ModbusConfig::timeout`] (ms): a Modbus TCP request on
+/// the cell's network answers in a few milliseconds; below 10 ms a busy PLC
+/// fails requests it would answer, above 10 s one poll could stall the hole
+/// cycle that long.
+pub const TIMEOUT_MS: RangeInclusive<u64> = 10..=10_000;
+
+/// The range of [`ModbusConfig::stale_after`] (ms): a read takes up to its
+/// timeout, so below 10 ms every read would count as stale; above 10 s the
+/// cell would act on inputs that old.
+pub const STALE_AFTER_MS: RangeInclusive<u64> = 10..=10_000;
+
+/// The range of [`ModbusConfig::reconnect_every`] (ms): at least 10 ms
+/// between connection attempts (no busy loop against a PLC that is down),
+/// at most a minute (a PLC that is back is found within that).
+pub const RECONNECT_EVERY_MS: RangeInclusive<u64> = 10..=60_000;
 
 /// Where one Modbus server is and how the image maps onto its registers.
 ///
@@ -127,13 +144,16 @@ pub struct ModbusConfig {
     /// First input register of the input area (default 0).
     #[serde(default)]
     pub input_start: u16,
-    /// Timeout of the connect and of each request (default 100 ms).
+    /// Timeout of the connect and of each request (default 100 ms; within
+    /// [`TIMEOUT_MS`]).
     #[serde(default = "default_timeout", with = "millis")]
     pub timeout: Duration,
-    /// Age after which the inputs count as stale (default 500 ms).
+    /// Age after which the inputs count as stale (default 500 ms; within
+    /// [`STALE_AFTER_MS`]).
     #[serde(default = "default_stale_after", with = "millis")]
     pub stale_after: Duration,
-    /// Least time between two connection attempts (default 250 ms).
+    /// Least time between two connection attempts (default 250 ms; within
+    /// [`RECONNECT_EVERY_MS`]).
     #[serde(default = "default_reconnect_every", with = "millis")]
     pub reconnect_every: Duration,
     /// The per-signal register map ([`map`]), keyed by signal name. Empty
@@ -443,11 +463,16 @@ pub enum ModbusError {
         /// Its number of registers.
         registers: usize,
     },
-    /// A duration in the config is zero.
-    #[error("modbus config: {what} must be more than zero")]
-    ZeroDuration {
+    /// A duration in the config is out of its range ([`TIMEOUT_MS`],
+    /// [`STALE_AFTER_MS`], [`RECONNECT_EVERY_MS`]).
+    #[error("modbus config: {what} = {} ms is outside {}..={} ms", ms(*value), range.start(), range.end())]
+    DurationOutOfRange {
         /// The field.
         what: &'static str,
+        /// Its value.
+        value: Duration,
+        /// Its range (ms).
+        range: RangeInclusive<u64>,
     },
     /// A request (or the connect) got no answer in time.
     #[error("{address}: {operation}: no answer within {after:?}")]
@@ -653,22 +678,39 @@ pub fn block_registers(layout: &Layout, config: &ModbusConfig) -> Result<(u16, u
     ))
 }
 
+/// A duration in whole milliseconds, saturating.
+fn ms(d: Duration) -> u64 {
+    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
+}
+
+impl ModbusConfig {
+    /// Checks each duration against its range; the first out of it, with
+    /// its field's name.
+    ///
+    /// # Errors
+    /// [`ModbusError::DurationOutOfRange`].
+    pub fn check_durations(&self) -> Result<(), ModbusError> {
+        for (what, value, range) in [
+            ("timeout", self.timeout, TIMEOUT_MS),
+            ("stale_after", self.stale_after, STALE_AFTER_MS),
+            ("reconnect_every", self.reconnect_every, RECONNECT_EVERY_MS),
+        ] {
+            if !range.contains(&ms(value)) {
+                return Err(ModbusError::DurationOutOfRange { what, value, range });
+            }
+        }
+        Ok(())
+    }
+}
+
 impl ModbusBackend {
     /// A backend for `layout` on the server `config` names. Checks the
-    /// durations (non-zero) and either the per-signal map ([`map`]'s rules)
+    /// durations ([`ModbusConfig::check_durations`]) and either the per-signal map ([`map`]'s rules)
     /// or, without one, the layout against the block rule (big-endian,
     /// multi-byte signals at even offsets, both areas within the register
     /// space); does not connect yet (the first exchange does).
     pub fn new(layout: &Layout, config: ModbusConfig) -> Result<Self, ModbusError> {
-        for (what, d) in [
-            ("timeout", config.timeout),
-            ("stale_after", config.stale_after),
-            ("reconnect_every", config.reconnect_every),
-        ] {
-            if d.is_zero() {
-                return Err(ModbusError::ZeroDuration { what });
-            }
-        }
+        config.check_durations()?;
         let mapping = if config.map.is_empty() {
             block_registers(layout, &config)?;
             Mapping::Block {
@@ -1058,6 +1100,44 @@ mod tests {
     #![allow(clippy::unwrap_used)]
 
     use super::*;
+
+    #[test]
+    fn durations_out_of_their_ranges_are_refused_by_name() {
+        let layout = devices::cell_layout()
+            .unwrap()
+            .with_byte_order(devices::ByteOrder::Big);
+        let ok = ModbusConfig::new("127.0.0.1:502".parse().unwrap());
+        assert!(ok.check_durations().is_ok());
+        for (config, field) in [
+            (
+                ModbusConfig {
+                    timeout: Duration::ZERO,
+                    ..ok.clone()
+                },
+                "timeout",
+            ),
+            (
+                ModbusConfig {
+                    stale_after: Duration::from_millis(u64::MAX),
+                    ..ok.clone()
+                },
+                "stale_after",
+            ),
+            (
+                ModbusConfig {
+                    reconnect_every: Duration::from_millis(9),
+                    ..ok.clone()
+                },
+                "reconnect_every",
+            ),
+        ] {
+            match ModbusBackend::new(&layout, config) {
+                Err(ModbusError::DurationOutOfRange { what, .. }) => assert_eq!(what, field),
+                Err(e) => panic!("{field}: {e}"),
+                Ok(_) => panic!("{field}: accepted"),
+            }
+        }
+    }
 
     #[test]
     fn an_odd_area_takes_a_padded_register_and_an_area_past_65535_is_refused() {

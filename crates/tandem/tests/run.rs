@@ -472,3 +472,64 @@ fn a_bad_config_is_refused_with_file_line_and_key_before_anything_starts() {
         "{err}"
     );
 }
+
+/// `run --check` on timing settings out of their ranges and on named files
+/// without end: refused as bad input (exit 2), one line naming the key.
+#[test]
+fn run_check_refuses_timing_out_of_range_and_files_without_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = cell_dir(dir.path(), free_port(), "[devices]\nbackend = \"sim\"\n");
+    let text = std::fs::read_to_string(&config).unwrap();
+    let check = |edited: String| {
+        std::fs::write(&config, edited).unwrap();
+        let started = std::time::Instant::now();
+        let o = Command::new(BIN)
+            .args(["run", "--check", "--config"])
+            .arg(&config)
+            .output()
+            .unwrap();
+        assert!(started.elapsed() < Duration::from_secs(30));
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+        err
+    };
+    let cases = [
+        (
+            "heartbeat_ms = 100",
+            "heartbeat_ms = 9223372036854775807\nlost_after_beats = 4294967295",
+            "key server.heartbeat_ms: 9223372036854775807 ms is outside 5..=10000 ms",
+        ),
+        (
+            "heartbeat_ms = 100",
+            "heartbeat_ms = 1",
+            "key server.heartbeat_ms: 1 ms",
+        ),
+        (
+            "heartbeat_ms = 100",
+            "heartbeat_ms = 100\nlost_after_beats = 4294967295",
+            "key server.lost_after_beats: 4294967295",
+        ),
+        (
+            "keys/robot1.key",
+            "/dev/zero",
+            "key robot[0].key_file: /dev/zero: larger than 4096 bytes",
+        ),
+        (
+            "users.toml",
+            "/dev/zero",
+            "key cell.users: /dev/zero: larger than",
+        ),
+        (
+            "calibration.json",
+            "/dev/zero",
+            "key cell.calibration: /dev/zero: larger than",
+        ),
+    ];
+    for (old, new, says) in cases {
+        let err = check(text.replace(old, new));
+        assert!(err.contains(says), "{err}");
+    }
+    // Nothing was created.
+    assert!(!dir.path().join("journal.sqlite").exists());
+}
