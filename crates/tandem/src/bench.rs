@@ -259,7 +259,7 @@ fn comm(robots: u16, rounds: usize, json: bool) -> Result<(), Failure> {
         .build()
         .map_err(Failure::other)?;
     let (stack, raw) = rt.block_on(async {
-        let (cell, children, _dir) = crate::comm_cmd::sim_cell(
+        let sim = crate::sim_robots::start(
             robots,
             comm::link::Encoding::Binary,
             &["--speed", "instant"],
@@ -268,9 +268,10 @@ fn comm(robots: u16, rounds: usize, json: bool) -> Result<(), Failure> {
         )
         .await?;
         let addrs: Vec<u16> = (1..=robots).collect();
-        let stack = crate::comm_cmd::measure(&cell, &addrs, rounds).await?;
-        drop(children);
-        drop(cell);
+        let stack = sim
+            .supervise(crate::comm_cmd::measure(sim.cell(), &addrs, rounds))
+            .await?;
+        drop(sim);
         let raw = raw_echo(robots, rounds, stack.frame_bytes).await?;
         Ok::<_, Failure>((stack, raw))
     })?;

@@ -254,98 +254,6 @@ pub struct PingResult {
     pub offsets_ms: HashMap<Address, f64>,
 }
 
-/// Random hex key text.
-fn new_key_text() -> Result<String, Failure> {
-    let a = proto::auth::nonce().map_err(Failure::other)?;
-    let b = proto::auth::nonce().map_err(Failure::other)?;
-    Ok(a.iter()
-        .chain(b.iter())
-        .map(|x| format!("{x:02x}"))
-        .collect::<String>()
-        + "\n")
-}
-
-/// A loopback cell with `n` robot-sim processes; returns the cell and the children.
-pub async fn sim_cell(
-    n: u16,
-    encoding: Encoding,
-    extra: &[&str],
-    offsets_ms: &[f64],
-    heartbeat: Duration,
-) -> Result<(Cell, Vec<tokio::process::Child>, tempdir::Dir), Failure> {
-    let dir = tempdir::Dir::new()?;
-    let exe = std::env::current_exe().map_err(Failure::other)?;
-    let mut config = ServerConfig {
-        heartbeat,
-        ..ServerConfig::default()
-    };
-    for a in 1..=n {
-        let text = new_key_text()?;
-        let path = dir.path().join(format!("robot{a}.key"));
-        std::fs::write(&path, &text).map_err(Failure::other)?;
-        config
-            .keys
-            .insert(a, Psk::parse_key_file(&text).map_err(Failure::other)?);
-    }
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .map_err(Failure::other)?;
-    let (eki, server) = match encoding {
-        Encoding::Binary => (None, listener),
-        Encoding::Eki => {
-            config.eki_allow.insert(IpAddr::from([127, 0, 0, 1]), 1);
-            (
-                Some(
-                    tokio::net::TcpListener::bind("127.0.0.1:0")
-                        .await
-                        .map_err(Failure::other)?,
-                ),
-                listener,
-            )
-        }
-    };
-    if encoding == Encoding::Eki && n > 1 {
-        return Err(Failure::input(
-            "the EKI allowlist binds one address per controller IP: simulate one EKI robot at a time on loopback",
-        ));
-    }
-    let cell = Cell::start(server, eki, config).map_err(Failure::other)?;
-    let target = match encoding {
-        Encoding::Binary => cell.local_addr(),
-        Encoding::Eki => cell.local_eki_addr().unwrap_or(cell.local_addr()),
-    };
-    let mut children = Vec::new();
-    for a in 1..=n {
-        let mut cmd = tokio::process::Command::new(&exe);
-        cmd.arg("robot-sim")
-            .arg("--server")
-            .arg(target.to_string())
-            .arg("--address")
-            .arg(a.to_string())
-            .arg("--encoding")
-            .arg(encoding.to_string())
-            .arg("--seed")
-            .arg(a.to_string())
-            .args(extra)
-            .arg(format!(
-                "--clock-offset-ms={}",
-                offsets_ms.get(usize::from(a) - 1).copied().unwrap_or(0.0)
-            ))
-            .kill_on_drop(true)
-            .stdin(std::process::Stdio::null());
-        if encoding == Encoding::Binary {
-            cmd.arg("--key")
-                .arg(dir.path().join(format!("robot{a}.key")));
-        }
-        children.push(cmd.spawn().map_err(Failure::other)?);
-    }
-    let addrs: Vec<Address> = (1..=n).collect();
-    cell.wait_for_robots(&addrs, Duration::from_secs(20))
-        .await
-        .map_err(Failure::other)?;
-    Ok((cell, children, dir))
-}
-
 /// Measures round trips, broadcast completion and start skew on a running cell.
 pub async fn measure(cell: &Cell, robots: &[Address], count: usize) -> Result<PingResult, Failure> {
     let ping: Vec<Section> = robots
@@ -564,7 +472,7 @@ pub fn ping(args: PingArgs) -> Result<(), Failure> {
                     args.clock_offsets_ms.len()
                 )));
             }
-            let (cell, children, _dir) = sim_cell(
+            let sim = crate::sim_robots::start(
                 n,
                 args.encoding.into(),
                 &["--speed", "instant"],
@@ -573,9 +481,8 @@ pub fn ping(args: PingArgs) -> Result<(), Failure> {
             )
             .await?;
             let robots: Vec<Address> = (1..=n).collect();
-            let r = measure(&cell, &robots, args.count).await;
-            drop(children);
-            r
+            sim.supervise(measure(sim.cell(), &robots, args.count))
+                .await
         } else {
             let listen = args
                 .listen
@@ -694,36 +601,4 @@ fn listen_config(args: &PingArgs) -> Result<ServerConfig, Failure> {
         ));
     }
     Ok(config)
-}
-
-/// A temporary folder removed on drop.
-pub mod tempdir {
-    use std::path::{Path, PathBuf};
-
-    use crate::Failure;
-
-    /// The folder.
-    pub struct Dir(PathBuf);
-
-    impl Dir {
-        /// A fresh folder under the system's temporary directory.
-        pub fn new() -> Result<Dir, Failure> {
-            let n = proto::auth::nonce().map_err(Failure::other)?;
-            let name: String = n.iter().take(6).map(|b| format!("{b:02x}")).collect();
-            let p = std::env::temp_dir().join(format!("tandem-{}-{name}", std::process::id()));
-            std::fs::create_dir_all(&p).map_err(Failure::other)?;
-            Ok(Dir(p))
-        }
-
-        /// Its path.
-        pub fn path(&self) -> &Path {
-            &self.0
-        }
-    }
-
-    impl Drop for Dir {
-        fn drop(&mut self) {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
 }

@@ -275,7 +275,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
     }
     let outcome = rt.block_on(async {
         let _servers = crate::operator::start(&args.operator, &hub, &out, None).await?;
-        let (cell, children, _dir) = crate::comm_cmd::sim_cell(
+        let sim = crate::sim_robots::start(
             2,
             comm::link::Encoding::Binary,
             &["--speed", &speed],
@@ -283,22 +283,15 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             Duration::from_millis(100),
         )
         .await?;
-        crate::operator::watch_robots(&cell, &hub);
-        // Losing robot 2: its robot-sim process dies (as a controller crash would).
-        let mut children = children;
+        let cell = sim.cell();
+        crate::operator::watch_robots(cell, &hub);
         let twin_errors = twin.error_sources();
-        let world = TwinWorld::new(
-            twin,
-            injections,
-            Box::new(move || {
-                if let Some(c) = children.get_mut(1) {
-                    let _ = c.start_kill();
-                }
-            }),
-        );
+        // Losing robot 2: its robot-sim process dies (as a controller crash
+        // would); any other exit of a robot process stops the run.
+        let world = TwinWorld::new(twin, injections, sim.killer(2));
         let accuracy = world.accuracy();
         let run = Runner::new(
-            &cell,
+            cell,
             devices,
             world,
             hub.clone(),
@@ -324,15 +317,19 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
                 .unwrap_or(0),
         );
         crate::operator::interrupt_aborts(&hub);
-        let outcome = run
-            .run_program(&mut journal, &plan, &program, |id, r| {
-                if let Some(s) = r.and_then(|r| r.score) {
-                    bar.set_message(format!(
-                        "{id} at {:.3} mm, tools {:.3} mm apart",
-                        s.master.position_mm, s.coaxiality_mm
-                    ));
-                }
-                bar.inc(1);
+        let outcome = sim
+            .supervise(async {
+                run.run_program(&mut journal, &plan, &program, |id, r| {
+                    if let Some(s) = r.and_then(|r| r.score) {
+                        bar.set_message(format!(
+                            "{id} at {:.3} mm, tools {:.3} mm apart",
+                            s.master.position_mm, s.coaxiality_mm
+                        ));
+                    }
+                    bar.inc(1);
+                })
+                .await
+                .map_err(Failure::from)
             })
             .await?;
         bar.finish_and_clear();

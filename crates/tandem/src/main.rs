@@ -28,6 +28,7 @@ mod operator;
 mod plots;
 mod run_cmd;
 mod sim_cmd;
+mod sim_robots;
 mod user_cmd;
 
 use std::process::ExitCode;

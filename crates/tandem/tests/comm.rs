@@ -18,6 +18,10 @@ use serde_json::Value;
 
 const BIN: &str = env!("CARGO_BIN_EXE_tandem");
 
+#[cfg(target_os = "linux")]
+#[path = "support/robots.rs"]
+mod robots;
+
 fn ping(args: &[&str]) -> Value {
     let o = Command::new(BIN)
         .arg("ping")
@@ -402,4 +406,66 @@ fn robot_sim_honours_and_refuses_arm_configurations() {
             assert!((reached - want).norm() < 1e-6, "{encoding}");
         });
     }
+}
+
+/// `ping --sim` keeps its robots' keys where only its user can read them,
+/// removes the key folders killed runs left behind (and only those), and
+/// stops with an error naming the robot when one of its robot processes
+/// exits.
+#[cfg(target_os = "linux")]
+#[test]
+fn ping_keys_are_private_and_a_robot_process_that_exits_stops_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    // The folders of runs that are gone, of this version and an earlier
+    // one, and what must stay: a running process's, and other names.
+    let mut gone = Command::new("true").spawn().unwrap();
+    let gone_pid = gone.id();
+    gone.wait().unwrap();
+    let stale = [
+        tmp.path()
+            .join(format!("tandem-keys-{gone_pid}-0a0b0c0d0e0f")),
+        tmp.path().join(format!("tandem-{gone_pid}-0a0b0c0d0e0f")),
+    ];
+    let kept = [
+        tmp.path()
+            .join(format!("tandem-keys-{}-0a0b0c0d0e0f", std::process::id())),
+        tmp.path().join(format!("mine-{gone_pid}-0a0b0c0d0e0f")),
+    ];
+    for d in stale.iter().chain(&kept) {
+        std::fs::create_dir(d).unwrap();
+        std::fs::write(d.join("robot1.key"), "00").unwrap();
+    }
+    let child = Command::new(BIN)
+        .args(["ping", "--sim", "2", "--count", "1000000"])
+        .env("TMPDIR", tmp.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let found = robots::wait_for_robots(child.id(), 2);
+    for r in &found {
+        let key = r.key.as_ref().unwrap();
+        let folder = key.parent().unwrap();
+        assert_eq!(folder.parent(), Some(tmp.path()), "{}", key.display());
+        assert_eq!(robots::mode(folder), 0o700, "{}", folder.display());
+        assert_eq!(robots::mode(key), 0o600, "{}", key.display());
+    }
+    for d in &stale {
+        assert!(!d.exists(), "{} is stale", d.display());
+    }
+    for d in &kept {
+        assert!(d.join("robot1.key").exists(), "{} is kept", d.display());
+    }
+    let folder = found[0].key.as_ref().unwrap().parent().unwrap().to_owned();
+    // Into the rounds (the robots join within milliseconds).
+    std::thread::sleep(Duration::from_millis(500));
+    robots::kill(found[1].pid);
+    let (code, err) = robots::finish(child);
+    assert_eq!(code, Some(1), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.contains("robot 2: its robot-sim process exited (signal: 9 (SIGKILL))"),
+        "{err}"
+    );
+    assert!(!folder.exists(), "the key folder is removed at the end");
 }

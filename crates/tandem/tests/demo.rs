@@ -11,6 +11,10 @@ use serde_json::Value;
 
 const BIN: &str = env!("CARGO_BIN_EXE_tandem");
 
+#[cfg(target_os = "linux")]
+#[path = "support/robots.rs"]
+mod robots;
+
 fn journal(dir: &std::path::Path) -> Vec<Value> {
     let o = Command::new(BIN)
         .args(["journal", "--json", "--db"])
@@ -303,19 +307,35 @@ fn a_bad_fault_spec_is_a_usage_error() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("meteor"));
 }
 
+/// Resumes the demo in `out`, which must succeed; its journal then.
+fn resume(out: &std::path::Path) -> Vec<Value> {
+    let o = Command::new(BIN)
+        .args(["demo", "--resume"])
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    journal(out)
+}
+
+/// A demo of 40 holes at 5 times real time into `out` (long enough to be
+/// interrupted), its standard error piped.
+fn slow_demo(out: &std::path::Path) -> Command {
+    let mut cmd = Command::new(BIN);
+    cmd.args([
+        "demo", "--holes", "40", "--speed", "5", "--seed", "9", "--out",
+    ])
+    .arg(out)
+    .stdout(Stdio::null())
+    .stderr(Stdio::piped());
+    cmd
+}
+
 #[test]
 fn an_operator_interrupt_holds_the_cell_between_holes_and_resume_finishes() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let child = Command::new(BIN)
-        .args([
-            "demo", "--holes", "40", "--speed", "5", "--seed", "9", "--out",
-        ])
-        .arg(&out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = slow_demo(&out).spawn().unwrap();
     // Wait for the first hole to be done, then interrupt (SIGINT, as Ctrl-C).
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
     loop {
@@ -361,11 +381,70 @@ fn an_operator_interrupt_holds_the_cell_between_holes_and_resume_finishes() {
         0,
         "a hold between holes leaves nothing half done"
     );
-    let o = Command::new(BIN)
-        .args(["demo", "--resume"])
-        .arg(&out)
-        .output()
+    assert_eq!(count(&resume(&out), "done"), 40);
+}
+
+/// A robot process of the demo's own that exits while the run goes on (as
+/// it does when its address was taken by another connection) stops the
+/// demo with an error naming it; its keys were for its user only; a resume
+/// finishes the job.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_robot_process_that_exits_stops_the_demo_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let child = slow_demo(&out).env("TMPDIR", tmp.path()).spawn().unwrap();
+    let found = robots::wait_for_robots(child.id(), 2);
+    for r in &found {
+        let key = r.key.as_ref().unwrap();
+        assert_eq!(robots::mode(key.parent().unwrap()), 0o700);
+        assert_eq!(robots::mode(key), 0o600);
+    }
+    // Into the holes (moves at 5 times real time take seconds each).
+    std::thread::sleep(Duration::from_millis(1500));
+    robots::kill(found[0].pid);
+    let (code, err) = robots::finish(child);
+    assert_eq!(code, Some(1), "{err}");
+    let last = err.trim().lines().last().unwrap_or_default();
+    assert!(
+        last.contains("robot 1: its robot-sim process exited (signal: 9 (SIGKILL))"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_dir(tmp.path()).unwrap().count(),
+        0,
+        "the key folder is removed"
+    );
+    let holes = resume(&out);
+    assert_eq!(holes.len(), 40);
+    for h in &holes {
+        assert!(h["drill_count"].as_u64().unwrap() <= 1, "{h}");
+    }
+}
+
+/// Ctrl-C at the terminal interrupts the whole process group: the demo
+/// holds the cell as for an operator's interrupt, and its robot processes,
+/// in a group of their own, are not hit by it (no robot-exit error).
+#[cfg(target_os = "linux")]
+#[test]
+fn an_interrupt_of_the_process_group_holds_the_demo_not_its_robots() {
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let child = slow_demo(&out).process_group(0).spawn().unwrap();
+    robots::wait_for_robots(child.id(), 2);
+    std::thread::sleep(Duration::from_millis(1500));
+    let st = Command::new("kill")
+        .args(["-INT", "--", &format!("-{}", child.id())])
+        .status()
         .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(count(&journal(&out), "done"), 40);
+    assert!(st.success());
+    let (code, err) = robots::finish(child);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("held by the operator") && err.contains("--resume"),
+        "{err}"
+    );
+    assert!(!err.contains("robot-sim process exited"), "{err}");
 }
