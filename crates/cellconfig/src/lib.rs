@@ -23,7 +23,7 @@
 //!   [`ServerConfig`], so that nothing starts half-configured.
 //!
 //! Every error is a [`ConfigError`] naming the file, the line and the key,
-//! e.g. `cell.toml:14: key server.heartbeat_ms: must be more than 0`, or for
+//! e.g. `cell.toml:14: key server.heartbeat_ms: 1 ms is outside 5..=10000 ms`, or for
 //! a named file `cell.toml:22: key robot[0].key_file: /cell/keys/robot1.key:
 //! key file holds no key (only blanks and comments)`.
 //!
@@ -121,8 +121,10 @@ use index::{KeyIndex, join, key_near, line_of};
 /// The robots' address codes a cell has: robot 1 and robot 2.
 pub const ROBOTS: [Address; 2] = [1, 2];
 
-/// Largest key file read (bytes); a key file is a few lines of hex.
-pub const MAX_KEY_FILE_BYTES: u64 = 64 * 1024;
+/// The most bytes a cell config may have: a config is a few kilobytes
+/// (the twin's, with comments, under 4 KiB; a per-signal Modbus map adds
+/// about 80 bytes a signal).
+pub const MAX_FILE_BYTES: u64 = 1024 * 1024;
 
 /// The `[cell]` table, paths resolved.
 #[derive(Debug, Clone, PartialEq)]
@@ -595,16 +597,51 @@ fn check_cell(src: &Source<'_>, dir: &Path, raw: RawCell) -> Result<CellSettings
     })
 }
 
+/// `value` within `range`, else an error naming `key` and the range.
+fn within<T: PartialOrd + std::fmt::Display>(
+    src: &Source<'_>,
+    key: &str,
+    value: T,
+    range: &std::ops::RangeInclusive<T>,
+    unit: &str,
+) -> Result<T, ConfigError> {
+    if range.contains(&value) {
+        Ok(value)
+    } else {
+        Err(src.invalid(
+            key,
+            format!(
+                "{value}{unit} is outside {}..={}{unit}",
+                range.start(),
+                range.end()
+            ),
+        ))
+    }
+}
+
 fn check_server(src: &Source<'_>, raw: &RawServer) -> Result<ServerSettings, ConfigError> {
-    if raw.heartbeat_ms == 0 {
-        return Err(src.invalid("server.heartbeat_ms", "must be more than 0"));
-    }
-    if raw.lost_after_beats == 0 {
-        return Err(src.invalid("server.lost_after_beats", "must be at least 1"));
-    }
-    if raw.handshake_timeout_ms == 0 {
-        return Err(src.invalid("server.handshake_timeout_ms", "must be more than 0"));
-    }
+    use comm::server::{HANDSHAKE_TIMEOUT_MS, HEARTBEAT_MS, LOST_AFTER_BEATS};
+    within(
+        src,
+        "server.heartbeat_ms",
+        raw.heartbeat_ms,
+        &HEARTBEAT_MS,
+        " ms",
+    )?;
+    within(
+        src,
+        "server.lost_after_beats",
+        raw.lost_after_beats,
+        &LOST_AFTER_BEATS,
+        "",
+    )?;
+    within(
+        src,
+        "server.handshake_timeout_ms",
+        raw.handshake_timeout_ms,
+        &HANDSHAKE_TIMEOUT_MS,
+        " ms",
+    )?;
     Ok(ServerSettings {
         listen: raw.listen,
         eki_listen: raw.eki_listen,
@@ -764,14 +801,11 @@ fn check_robots(
 
 fn check_devices(src: &Source<'_>, raw: RawDevices) -> Result<DeviceBackend, ConfigError> {
     if let Some(m) = &raw.modbus {
-        for (k, d) in [
-            ("timeout", m.timeout),
-            ("stale_after", m.stale_after),
-            ("reconnect_every", m.reconnect_every),
-        ] {
-            if d.is_zero() {
-                return Err(src.invalid(&format!("devices.modbus.{k}"), "must be more than 0 ms"));
-            }
+        if let Err(devices_modbus::ModbusError::DurationOutOfRange { what, value, range }) =
+            m.check_durations()
+        {
+            let ms = u64::try_from(value.as_millis()).unwrap_or(u64::MAX);
+            within(src, &format!("devices.modbus.{what}"), ms, &range, " ms")?;
         }
         // The register map must hold the cell's process image.
         let layout = devices::cell_layout()
@@ -1099,11 +1133,21 @@ impl CellConfig {
     /// [`ConfigError::Read`] if the file cannot be read, and those of
     /// [`CellConfig::parse`] and [`CellConfig::load_files`].
     pub fn load(path: &Path) -> Result<LoadedConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
+        let text = CellConfig::read_text(path)?;
         CellConfig::parse(&text, path)?.load_files()
+    }
+
+    /// The text of the config file at `path`, at most [`MAX_FILE_BYTES`]
+    /// of UTF-8 ([`fileio::read_text`]).
+    ///
+    /// # Errors
+    /// [`ConfigError::Read`] if it cannot be read, is too large or is not
+    /// UTF-8.
+    pub fn read_text(path: &Path) -> Result<String, ConfigError> {
+        Ok(fileio::read_text(
+            path,
+            fileio::Limit::new("cell config", MAX_FILE_BYTES),
+        )?)
     }
 
     /// The 1-based line of a key of the file (`server.listen`,
@@ -1150,18 +1194,7 @@ impl CellConfig {
     }
 
     fn read_key(&self, key: &str, file: &Path) -> Result<Psk, ConfigError> {
-        let meta = std::fs::metadata(file)
-            .map_err(|e| self.referenced(key, file, format!("cannot read: {e}")))?;
-        if meta.len() > MAX_KEY_FILE_BYTES {
-            return Err(self.referenced(
-                key,
-                file,
-                format!("{} bytes is too large for a key file", meta.len()),
-            ));
-        }
-        let text = std::fs::read_to_string(file)
-            .map_err(|e| self.referenced(key, file, format!("cannot read: {e}")))?;
-        Psk::parse_key_file(&text).map_err(|e| self.referenced(key, file, e.to_string()))
+        comm::keyfile::read_key_file(file).map_err(|e| self.referenced(key, file, e.problem()))
     }
 
     /// Each robot's identified kinematic model, robot 1 first, read from the
@@ -1177,8 +1210,9 @@ impl CellConfig {
                 continue;
             };
             let key = format!("{}.identified_model", r.table);
-            let text = std::fs::read_to_string(file)
-                .map_err(|e| self.referenced(&key, file, format!("cannot read: {e}")))?;
+            let limit = fileio::Limit::new("robot model", kin::model::MAX_FILE_BYTES);
+            let text = fileio::read_text(file, limit)
+                .map_err(|e| self.referenced(&key, file, e.problem.to_string()))?;
             let model = ChainModel::parse(&file.display().to_string(), &text).map_err(|e| {
                 // The model's own message names the file first; keep the rest.
                 let msg = e.to_string();
@@ -1244,7 +1278,8 @@ impl CellConfig {
         let users_file = &self.cell.users;
         let users = Users::load(users_file).map_err(|e| {
             let what = match e {
-                UsersError::Io { source, .. } => format!("cannot read: {source}"),
+                UsersError::Read(e) => e.problem.to_string(),
+                UsersError::Write(e) => e.to_string(),
                 UsersError::Invalid { line, what, .. } if line > 0 => {
                     format!("line {line}: {what}")
                 }

@@ -365,14 +365,71 @@ const CASES: &[Case] = &[
         new: "heartbeat_ms = 0",
         key: "server.heartbeat_ms",
         line_needle: "heartbeat_ms",
-        says: "more than 0",
+        says: "0 ms is outside 5..=10000 ms",
+    },
+    Case {
+        // Shorter than the robot's own clamp: it could never keep up.
+        old: "heartbeat_ms = 100",
+        new: "heartbeat_ms = 1",
+        key: "server.heartbeat_ms",
+        line_needle: "heartbeat_ms",
+        says: "1 ms is outside 5..=10000 ms",
+    },
+    Case {
+        old: "heartbeat_ms = 100",
+        new: "heartbeat_ms = 9223372036854775807",
+        key: "server.heartbeat_ms",
+        line_needle: "heartbeat_ms",
+        says: "9223372036854775807 ms is outside 5..=10000 ms",
     },
     Case {
         old: "lost_after_beats = 3",
         new: "lost_after_beats = 0",
         key: "server.lost_after_beats",
         line_needle: "lost_after_beats",
-        says: "at least 1",
+        says: "0 is outside 1..=100",
+    },
+    Case {
+        old: "lost_after_beats = 3",
+        new: "lost_after_beats = 4294967295",
+        key: "server.lost_after_beats",
+        line_needle: "lost_after_beats",
+        says: "4294967295 is outside 1..=100",
+    },
+    Case {
+        old: "lost_after_beats = 3",
+        new: "lost_after_beats = 3\nhandshake_timeout_ms = 18446744073709551615",
+        key: "server.handshake_timeout_ms",
+        line_needle: "handshake_timeout_ms",
+        says: "18446744073709551615 ms is outside 100..=60000 ms",
+    },
+    Case {
+        old: "lost_after_beats = 3",
+        new: "lost_after_beats = 3\nhandshake_timeout_ms = 10",
+        key: "server.handshake_timeout_ms",
+        line_needle: "handshake_timeout_ms",
+        says: "10 ms is outside 100..=60000 ms",
+    },
+    Case {
+        old: "timeout = 100",
+        new: "timeout = 18446744073709551615",
+        key: "devices.modbus.timeout",
+        line_needle: "timeout = 1844",
+        says: "18446744073709551615 ms is outside 10..=10000 ms",
+    },
+    Case {
+        old: "stale_after = 500",
+        new: "stale_after = 1",
+        key: "devices.modbus.stale_after",
+        line_needle: "stale_after",
+        says: "1 ms is outside 10..=10000 ms",
+    },
+    Case {
+        old: "reconnect_every = 250",
+        new: "reconnect_every = 0",
+        key: "devices.modbus.reconnect_every",
+        line_needle: "reconnect_every",
+        says: "0 ms is outside 10..=60000 ms",
     },
     Case {
         old: "lost_after_beats = 3",
@@ -589,7 +646,7 @@ const CASES: &[Case] = &[
         new: "timeout = 0",
         key: "devices.modbus.timeout",
         line_needle: "timeout = 0",
-        says: "more than 0",
+        says: "0 ms is outside 10..=10000 ms",
     },
     Case {
         old: "address = \"127.0.0.1:1502\"",
@@ -775,6 +832,71 @@ fn a_missing_key_file_is_named() {
         "key_file = \"keys/robot2.key\"",
         "keys/robot2.key",
         "cannot read",
+    );
+}
+
+/// Every file the config names, pointed at a device that never ends: each
+/// is refused at its limit, naming the key and the file, in bounded time.
+#[cfg(unix)]
+#[test]
+fn named_files_without_end_are_refused_at_their_limits() {
+    let cases = [
+        (
+            "key_file = \"keys/robot2.key\"",
+            "robot[1].key_file",
+            4096,
+            "key file",
+        ),
+        (
+            "users = \"users.toml\"",
+            "cell.users",
+            1024 * 1024,
+            "users file",
+        ),
+        (
+            "calibration = \"calibration.json\"",
+            "cell.calibration",
+            calib::calfile::MAX_FILE_BYTES,
+            "calibration file",
+        ),
+    ];
+    for (needle, key, limit, kind) in cases {
+        let dir = cell_dir();
+        let (name, _) = needle.split_once(" = ").unwrap();
+        let text = example().replace(needle, &format!("{name} = \"/dev/zero\""));
+        std::fs::write(dir.path().join("cell.toml"), &text).unwrap();
+        let started = std::time::Instant::now();
+        let err = load_err(dir.path());
+        assert!(started.elapsed() < Duration::from_secs(20), "{key}");
+        assert_eq!(err.key(), Some(key));
+        assert!(
+            err.to_string().ends_with(&format!(
+                "/dev/zero: larger than {limit} bytes, the most a {kind} may have"
+            )),
+            "{err}"
+        );
+    }
+    // The robot model, which the example does not name.
+    let dir = cell_dir();
+    let text = example().replace(
+        "key_file = \"keys/robot1.key\"",
+        "key_file = \"keys/robot1.key\"\nidentified_model = \"/dev/zero\"",
+    );
+    std::fs::write(dir.path().join("cell.toml"), &text).unwrap();
+    let err = load_err(dir.path());
+    assert_eq!(err.key(), Some("robot[0].identified_model"));
+    assert!(
+        err.to_string().contains("the most a robot model may have"),
+        "{err}"
+    );
+    // And the config itself.
+    let err = CellConfig::load(Path::new("/dev/zero")).unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        format!(
+            "/dev/zero: larger than {} bytes, the most a cell config may have",
+            cellconfig::MAX_FILE_BYTES
+        )
     );
 }
 
