@@ -460,7 +460,11 @@ fn a_bad_config_is_refused_with_file_line_and_key_before_anything_starts() {
     assert!(!dir.path().join("journal.sqlite").exists());
     // Tracker guidance needs a tracker interface, which a real cell's run
     // does not have: refused before anything starts, naming the key.
-    std::fs::write(&config, format!("{text}\n[process]\ntracker_guided = true\n")).unwrap();
+    std::fs::write(
+        &config,
+        format!("{text}\n[process]\ntracker_guided = true\n"),
+    )
+    .unwrap();
     let o = Command::new(BIN)
         .args(["run", "--start", "--config"])
         .arg(&config)
