@@ -1061,8 +1061,19 @@ fn bench_accuracy_scores_both_tools_for_each_placement() {
         .collect();
     assert_eq!(
         placements,
-        ["calibration", "calibration", "referenced", "referenced"]
+        [
+            "calibration",
+            "calibration",
+            "referenced",
+            "referenced",
+            "referenced"
+        ]
     );
+    let guided: Vec<bool> = methods
+        .iter()
+        .map(|m| m["tracker_guided"].as_bool().unwrap())
+        .collect();
+    assert_eq!(guided, [false, false, false, false, true]);
     for m in methods {
         assert_eq!(m["holes"], 3, "{m}");
         for k in [
@@ -1078,6 +1089,32 @@ fn bench_accuracy_scores_both_tools_for_each_placement() {
         }
     }
     input_error(&["bench", "accuracy", "--seeds", "0"], &["--seeds"]);
+    // One method, on a twin without its mounting errors; unknown names are
+    // refused before anything runs, naming what is known.
+    let out = ok(&[
+        "bench",
+        "accuracy",
+        "--seeds",
+        "1",
+        "--holes",
+        "2",
+        "--method",
+        "referenced",
+        "--without",
+        "mounting",
+        "--json",
+    ]);
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["methods"].as_array().unwrap().len(), 1);
+    assert_eq!(v["without"][0], "mounting");
+    input_error(
+        &["bench", "accuracy", "--method", "best"],
+        &["--method", "kin+referenced"],
+    );
+    input_error(
+        &["bench", "accuracy", "--without", "gravity"],
+        &["--without", "skin-shape"],
+    );
 }
 
 #[test]
