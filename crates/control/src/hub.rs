@@ -145,6 +145,18 @@ struct Audit {
     unjournaled: Vec<AuditEntry>,
 }
 
+impl Audit {
+    /// Adds an entry: kept among the recent ones and queued for the journal.
+    fn push(&mut self, entry: AuditEntry) {
+        self.recent.push(entry.clone());
+        let n = self.recent.len();
+        if n > AUDIT_WINDOW {
+            self.recent.drain(..n - AUDIT_WINDOW);
+        }
+        self.unjournaled.push(entry);
+    }
+}
+
 /// The hub: cheap to clone, shared by the runner, the HMI and the OPC UA server.
 #[derive(Debug, Clone)]
 pub struct Hub {
@@ -255,13 +267,14 @@ impl Hub {
                 Err(r) => r.to_string(),
             },
         };
-        audit.recent.push(entry.clone());
-        let n = audit.recent.len();
-        if n > AUDIT_WINDOW {
-            audit.recent.drain(..n - AUDIT_WINDOW);
-        }
-        audit.unjournaled.push(entry);
+        audit.push(entry);
         result
+    }
+
+    /// Records an event that is not a command (a refused login, a lockout)
+    /// in the audit trail, journaled with the commands.
+    pub fn record(&self, entry: AuditEntry) {
+        self.audit().push(entry);
     }
 
     /// The last [`AUDIT_WINDOW`] commands, oldest first.

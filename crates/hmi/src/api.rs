@@ -13,7 +13,7 @@ use std::time::Instant;
 use axum::Router;
 use axum::extract::rejection::JsonRejection;
 use axum::extract::ws::WebSocketUpgrade;
-use axum::extract::{DefaultBodyLimit, FromRequest, Request, State};
+use axum::extract::{ConnectInfo, DefaultBodyLimit, FromRequest, Request, State};
 use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, Uri, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
@@ -25,7 +25,7 @@ use tokio::sync::Semaphore;
 
 use crate::HmiConfig;
 use crate::assets;
-use crate::session::{LOCKOUT, LoginLimiter, SessionUser, Sessions};
+use crate::session::{Lockout, LoginLimiter, SessionUser, Sessions};
 use crate::ws;
 
 /// The session cookie's name.
@@ -35,6 +35,9 @@ const BODY_LIMIT: usize = 16 * 1024;
 /// Password checks run at once (Argon2 is slow on purpose: more would let a
 /// burst of logins take every core).
 const VERIFY_SLOTS: usize = 2;
+/// Logins waiting for or in a password check at once, from all addresses;
+/// beyond, a login is refused at once (503) instead of queueing.
+const MAX_PENDING_LOGINS: usize = 16;
 /// Most WebSocket clients at once.
 pub(crate) const WS_CLIENTS: usize = 256;
 /// Longest user name or password looked at (longer ones cannot be right).
@@ -51,7 +54,22 @@ pub(crate) struct App {
     sessions: Mutex<Sessions>,
     limiter: Mutex<LoginLimiter>,
     verify_slots: Semaphore,
+    /// The addresses with a login waiting for or in a password check: one
+    /// each, so that one address's burst cannot queue ahead of the others.
+    pending: Mutex<std::collections::HashSet<std::net::IpAddr>>,
     pub(crate) ws_slots: Arc<Semaphore>,
+}
+
+/// An address's place among the pending logins, given back on drop.
+struct Pending<'a> {
+    app: &'a App,
+    source: std::net::IpAddr,
+}
+
+impl Drop for Pending<'_> {
+    fn drop(&mut self) {
+        lock(&self.app.pending).remove(&self.source);
+    }
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -61,7 +79,9 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 }
 
 /// The HMI as an axum [`Router`], for embedding in a larger server; most
-/// callers use [`serve`](crate::serve).
+/// callers use [`serve`](crate::serve). Serve it with
+/// `into_make_service_with_connect_info::<SocketAddr>()`: logins are
+/// limited per peer address (a login without it is refused with a 500).
 pub fn router(config: HmiConfig) -> Router {
     let app = Arc::new(App {
         hub: config.hub,
@@ -70,6 +90,7 @@ pub fn router(config: HmiConfig) -> Router {
         sessions: Mutex::new(Sessions::default()),
         limiter: Mutex::new(LoginLimiter::default()),
         verify_slots: Semaphore::new(VERIFY_SLOTS),
+        pending: Mutex::new(std::collections::HashSet::new()),
         ws_slots: Arc::new(Semaphore::new(WS_CLIENTS)),
     });
     Router::new()
@@ -285,11 +306,27 @@ struct LoginBody {
     password: String,
 }
 
+/// Records a refused login in the hub's audit trail (journaled with the
+/// commands).
+fn audit_login(app: &App, user: &str, source: std::net::IpAddr, outcome: String) {
+    app.hub.record(control::AuditEntry {
+        at_us: control::hub::now_us(),
+        channel: format!("hmi {source}"),
+        user: user.chars().take(64).collect(),
+        role: Role::Viewer,
+        command: "login".into(),
+        accepted: false,
+        outcome,
+    });
+}
+
 async fn login(
     State(app): State<Arc<App>>,
+    ConnectInfo(peer): ConnectInfo<std::net::SocketAddr>,
     headers: HeaderMap,
     JsonBody(body): JsonBody<LoginBody>,
 ) -> Result<Response, ApiError> {
+    let source = peer.ip();
     let wrong = || ApiError::new(StatusCode::UNAUTHORIZED, "wrong user name or password");
     if body.user.is_empty() {
         return Err(ApiError::new(
@@ -302,12 +339,12 @@ async fn login(
     }
     let locked = |app: &App| {
         lock(&app.limiter)
-            .locked(&body.user, Instant::now())
+            .locked(source, &body.user, Instant::now())
             .map(|left| {
                 ApiError::new(
                     StatusCode::TOO_MANY_REQUESTS,
                     format!(
-                        "too many failed logins for \"{}\": try again in {} s",
+                        "too many failed logins for \"{}\" from {source}: try again in {} s",
                         body.user,
                         left.as_secs().max(1)
                     ),
@@ -317,6 +354,25 @@ async fn login(
     if let Some(e) = locked(&app) {
         return Err(e);
     }
+    // One pending login per address, and a bound on all of them: a burst
+    // from one address waits for nobody and delays nobody.
+    let _pending = {
+        let mut pending = lock(&app.pending);
+        if pending.contains(&source) {
+            return Err(ApiError::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                format!("a login from {source} is already being checked: try again when it ends"),
+            ));
+        }
+        if pending.len() >= MAX_PENDING_LOGINS {
+            return Err(ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "too many logins are being checked: try again in a moment",
+            ));
+        }
+        pending.insert(source);
+        Pending { app: &app, source }
+    };
     let _slot = app
         .verify_slots
         .acquire()
@@ -337,20 +393,31 @@ async fn login(
             )
         })?;
     let Some(role) = role else {
-        let now_locked = lock(&app.limiter).failed(&body.user, Instant::now());
-        if now_locked {
-            return Err(ApiError::new(
-                StatusCode::UNAUTHORIZED,
-                format!(
-                    "wrong user name or password; \"{}\" is now locked for {} s",
-                    body.user,
-                    LOCKOUT.as_secs()
-                ),
-            ));
-        }
-        return Err(wrong());
+        let lockout = lock(&app.limiter).failed(source, &body.user, Instant::now());
+        let message = match lockout {
+            Lockout::None => {
+                audit_login(
+                    &app,
+                    &body.user,
+                    source,
+                    "wrong user name or password".into(),
+                );
+                return Err(wrong());
+            }
+            Lockout::Name(d) => format!(
+                "wrong user name or password; \"{}\" is now locked for {} s from {source}",
+                body.user,
+                d.as_secs()
+            ),
+            Lockout::Source(d) => format!(
+                "wrong user name or password; {source} is now locked for {} s for every user",
+                d.as_secs()
+            ),
+        };
+        audit_login(&app, &body.user, source, message.clone());
+        return Err(ApiError::new(StatusCode::UNAUTHORIZED, message));
     };
-    lock(&app.limiter).succeeded(&body.user);
+    lock(&app.limiter).succeeded(source, &body.user);
     let token = {
         let mut sessions = lock(&app.sessions);
         if let Some(old) = token(&headers) {

@@ -72,7 +72,12 @@ pub async fn serve(listener: tokio::net::TcpListener, config: HmiConfig) -> Resu
         // Failing to set it only costs latency.
         let _ = tcp.set_nodelay(true);
     });
-    axum::serve(listener, router(config))
-        .await
-        .map_err(HmiError::Serve)
+    // Logins are limited per source address: the router needs each
+    // connection's peer.
+    axum::serve(
+        listener,
+        router(config).into_make_service_with_connect_info::<std::net::SocketAddr>(),
+    )
+    .await
+    .map_err(HmiError::Serve)
 }

@@ -200,6 +200,93 @@ async fn five_failed_logins_lock_the_name_even_for_the_right_password() {
 }
 
 #[tokio::test]
+async fn guessing_from_another_address_does_not_lock_the_operator_out_and_is_audited() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        // The guesser connects from 127.0.0.2, the operator from 127.0.0.1.
+        let guesser = reqwest::Client::builder()
+            .no_proxy()
+            .local_address(std::net::IpAddr::from([127, 0, 0, 2]))
+            .timeout(std::time::Duration::from_secs(30))
+            .build()
+            .unwrap();
+        for i in 1..=6 {
+            let res = guesser
+                .post(format!("http://{addr}/api/login"))
+                .header(CONTENT_TYPE, "application/json")
+                .body(json!({"user": "ana", "password": format!("guess {i}")}).to_string())
+                .send()
+                .await
+                .unwrap();
+            let (status, msg) = error_of(res).await;
+            if i < 6 {
+                assert_eq!(status, StatusCode::UNAUTHORIZED, "failure {i}: {msg}");
+            } else {
+                assert_eq!(status, StatusCode::TOO_MANY_REQUESTS, "{msg}");
+                assert!(msg.contains("127.0.0.2"), "{msg}");
+            }
+        }
+        // The real operator, elsewhere, still gets in.
+        login(addr, OPERATOR).await;
+        // The failures and the lockout are in the audit trail.
+        let refused: Vec<_> = hub
+            .audit_log()
+            .into_iter()
+            .filter(|e| e.command == "login" && !e.accepted)
+            .collect();
+        assert_eq!(refused.len(), 5, "{refused:?}");
+        assert!(refused.iter().all(|e| e.channel == "hmi 127.0.0.2"));
+        assert!(refused[4].outcome.contains("locked"), "{:?}", refused[4]);
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn a_burst_of_logins_from_one_address_queues_behind_nobody() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let guesser = reqwest::Client::builder()
+            .no_proxy()
+            .local_address(std::net::IpAddr::from([127, 0, 0, 3]))
+            .timeout(std::time::Duration::from_secs(30))
+            .build()
+            .unwrap();
+        let burst: Vec<_> = (0..20)
+            .map(|i| {
+                let guesser = guesser.clone();
+                tokio::spawn(async move {
+                    let res = guesser
+                        .post(format!("http://{addr}/api/login"))
+                        .header(CONTENT_TYPE, "application/json")
+                        .body(json!({"user": format!("x{i}"), "password": "guess"}).to_string())
+                        .send()
+                        .await
+                        .unwrap();
+                    error_of(res).await
+                })
+            })
+            .collect();
+        login(addr, OPERATOR).await;
+        let mut busy = 0;
+        for b in burst {
+            let (status, msg) = b.await.unwrap();
+            if status == StatusCode::TOO_MANY_REQUESTS {
+                assert!(msg.contains("already being checked"), "{msg}");
+                busy += 1;
+            } else {
+                assert_eq!(status, StatusCode::UNAUTHORIZED, "{msg}");
+            }
+        }
+        // One check at a time from that address: the rest were turned away
+        // at once instead of queueing ahead of the operator.
+        assert!(busy > 0, "no login of the burst was turned away");
+    })
+    .await;
+}
+
+#[tokio::test]
 async fn a_command_without_a_session_is_401_and_audited() {
     bounded(async {
         let hub = Hub::new(snapshot());
