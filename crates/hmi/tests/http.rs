@@ -24,6 +24,16 @@ fn client() -> reqwest::Client {
         .unwrap()
 }
 
+/// A client whose connections come from `ip` (another loopback address).
+fn client_from(ip: [u8; 4]) -> reqwest::Client {
+    reqwest::Client::builder()
+        .no_proxy()
+        .local_address(std::net::IpAddr::from(ip))
+        .timeout(std::time::Duration::from_secs(30))
+        .build()
+        .unwrap()
+}
+
 async fn post(
     addr: SocketAddr,
     path: &str,
@@ -205,12 +215,7 @@ async fn guessing_from_another_address_does_not_lock_the_operator_out_and_is_aud
         let hub = Hub::new(snapshot());
         let addr = serve(&hub, None).await;
         // The guesser connects from 127.0.0.2, the operator from 127.0.0.1.
-        let guesser = reqwest::Client::builder()
-            .no_proxy()
-            .local_address(std::net::IpAddr::from([127, 0, 0, 2]))
-            .timeout(std::time::Duration::from_secs(30))
-            .build()
-            .unwrap();
+        let guesser = client_from([127, 0, 0, 2]);
         for i in 1..=6 {
             let res = guesser
                 .post(format!("http://{addr}/api/login"))
@@ -247,12 +252,7 @@ async fn a_burst_of_logins_from_one_address_queues_behind_nobody() {
     bounded(async {
         let hub = Hub::new(snapshot());
         let addr = serve(&hub, None).await;
-        let guesser = reqwest::Client::builder()
-            .no_proxy()
-            .local_address(std::net::IpAddr::from([127, 0, 0, 3]))
-            .timeout(std::time::Duration::from_secs(30))
-            .build()
-            .unwrap();
+        let guesser = client_from([127, 0, 0, 3]);
         let burst: Vec<_> = (0..20)
             .map(|i| {
                 let guesser = guesser.clone();
