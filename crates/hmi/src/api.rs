@@ -40,6 +40,11 @@ const VERIFY_SLOTS: usize = 2;
 const MAX_PENDING_LOGINS: usize = 16;
 /// Most WebSocket clients at once.
 pub(crate) const WS_CLIENTS: usize = 256;
+/// Of those, kept for clients with a session: the rest is all that
+/// clients without a login may take.
+const WS_KEPT_FOR_SESSIONS: usize = 32;
+/// Most WebSocket clients without a login from one address.
+const WS_PER_ADDRESS: usize = 8;
 /// Longest user name or password looked at (longer ones cannot be right).
 const MAX_CREDENTIAL: usize = 1024;
 
@@ -58,6 +63,28 @@ pub(crate) struct App {
     /// each, so that one address's burst cannot queue ahead of the others.
     pending: Mutex<std::collections::HashSet<std::net::IpAddr>>,
     pub(crate) ws_slots: Arc<Semaphore>,
+    /// The slots clients without a login may take.
+    ws_anonymous: Arc<Semaphore>,
+    /// Live clients without a login, per address.
+    ws_by_address: Arc<Mutex<std::collections::HashMap<std::net::IpAddr, usize>>>,
+}
+
+/// A live client's count against its address, given back on drop.
+struct AddressSlot {
+    counts: Arc<Mutex<std::collections::HashMap<std::net::IpAddr, usize>>>,
+    address: std::net::IpAddr,
+}
+
+impl Drop for AddressSlot {
+    fn drop(&mut self) {
+        let mut counts = lock(&self.counts);
+        if let Some(n) = counts.get_mut(&self.address) {
+            *n = n.saturating_sub(1);
+            if *n == 0 {
+                counts.remove(&self.address);
+            }
+        }
+    }
 }
 
 /// An address's place among the pending logins, given back on drop.
@@ -92,6 +119,8 @@ pub fn router(config: HmiConfig) -> Router {
         verify_slots: Semaphore::new(VERIFY_SLOTS),
         pending: Mutex::new(std::collections::HashSet::new()),
         ws_slots: Arc::new(Semaphore::new(WS_CLIENTS)),
+        ws_anonymous: Arc::new(Semaphore::new(WS_CLIENTS - WS_KEPT_FOR_SESSIONS)),
+        ws_by_address: Arc::new(Mutex::new(std::collections::HashMap::new())),
     });
     Router::new()
         .route("/", get(assets::index))
@@ -550,6 +579,7 @@ async fn journal_csv(State(app): State<Arc<App>>) -> Result<Response, ApiError> 
 
 async fn websocket(
     State(app): State<Arc<App>>,
+    ConnectInfo(peer): ConnectInfo<std::net::SocketAddr>,
     headers: HeaderMap,
     upgrade: WebSocketUpgrade,
 ) -> Result<Response, ApiError> {
@@ -561,6 +591,42 @@ async fn websocket(
             "cross-origin WebSocket refused: the Origin header is not this server",
         ));
     }
+    // Clients without a login: at most a few per address, and never the
+    // slots kept for logged-in ones.
+    let anonymous = if app.session(&headers).is_some() {
+        None
+    } else {
+        let address = peer.ip();
+        let per_address = {
+            let mut counts = lock(&app.ws_by_address);
+            let n = counts.entry(address).or_insert(0);
+            if *n >= WS_PER_ADDRESS {
+                return Err(ApiError::new(
+                    StatusCode::TOO_MANY_REQUESTS,
+                    format!(
+                        "too many live clients without a login from {address} (at most \
+                         {WS_PER_ADDRESS})"
+                    ),
+                ));
+            }
+            *n += 1;
+            AddressSlot {
+                counts: app.ws_by_address.clone(),
+                address,
+            }
+        };
+        let Ok(slot) = app.ws_anonymous.clone().try_acquire_owned() else {
+            return Err(ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                format!(
+                    "too many live clients without a login (at most {}): log in for one of \
+                     the {WS_KEPT_FOR_SESSIONS} kept for sessions",
+                    WS_CLIENTS - WS_KEPT_FOR_SESSIONS
+                ),
+            ));
+        };
+        Some((per_address, slot))
+    };
     let Ok(slot) = app.ws_slots.clone().try_acquire_owned() else {
         return Err(ApiError::new(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -573,6 +639,7 @@ async fn websocket(
         .on_upgrade(move |socket| async move {
             ws::feed(socket, hub).await;
             drop(slot);
+            drop(anonymous);
         }))
 }
 

@@ -825,3 +825,53 @@ async fn a_websocket_from_another_site_is_refused() {
     })
     .await;
 }
+
+/// A WebSocket to the feed from the loopback address `ip`: the socket, or
+/// the HTTP status of the refusal.
+async fn feed_from(addr: SocketAddr, ip: [u8; 4]) -> Result<Ws, u16> {
+    let socket = tokio::net::TcpSocket::new_v4().unwrap();
+    socket
+        .bind(SocketAddr::from((std::net::Ipv4Addr::from(ip), 0)))
+        .unwrap();
+    let tcp = socket.connect(addr).await.unwrap();
+    match tokio_tungstenite::client_async(
+        format!("ws://{addr}/ws"),
+        tokio_tungstenite::MaybeTlsStream::Plain(tcp),
+    )
+    .await
+    {
+        Ok((ws, _)) => Ok(ws),
+        Err(tungstenite::Error::Http(res)) => Err(res.status().as_u16()),
+        Err(e) => panic!("{e}"),
+    }
+}
+
+#[tokio::test]
+async fn one_address_without_a_login_takes_a_few_feed_slots_not_all() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let mut held = Vec::new();
+        for _ in 0..8 {
+            held.push(feed_from(addr, [127, 0, 0, 5]).await.unwrap());
+        }
+        assert_eq!(feed_from(addr, [127, 0, 0, 5]).await.err(), Some(429));
+        // Another address still gets the feed.
+        let mut other = feed_from(addr, [127, 0, 0, 1]).await.unwrap();
+        assert_eq!(next_json(&mut other).await["type"], "snapshot");
+        // A closed client gives its slot back.
+        let mut first = held.remove(0);
+        first.send(Message::Close(None)).await.unwrap();
+        drop(first);
+        let mut again = None;
+        for _ in 0..50 {
+            if let Ok(ws) = feed_from(addr, [127, 0, 0, 5]).await {
+                again = Some(ws);
+                break;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        }
+        assert!(again.is_some(), "the slot was not given back");
+    })
+    .await;
+}
