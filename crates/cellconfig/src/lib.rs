@@ -139,6 +139,10 @@ pub struct CellSettings {
     pub users: PathBuf,
     /// Where the web HMI listens; `None`: no HMI.
     pub hmi: Option<SocketAddr>,
+    /// The host names the HMI is reached by besides IP addresses and
+    /// `localhost` (`hmi_hosts`, for example a reverse proxy's public name):
+    /// requests for any other `Host` are refused (DNS rebinding).
+    pub hmi_hosts: Vec<String>,
     /// Where the OPC UA server listens; `None`: no OPC UA.
     pub opcua: Option<SocketAddr>,
     /// The OPC UA certificate folder.
@@ -388,6 +392,8 @@ struct RawCell {
     #[serde(default)]
     hmi: Option<SocketAddr>,
     #[serde(default)]
+    hmi_hosts: Vec<String>,
+    #[serde(default)]
     opcua: Option<SocketAddr>,
     #[serde(default = "default_pki")]
     pki: PathBuf,
@@ -591,10 +597,34 @@ fn check_cell(src: &Source<'_>, dir: &Path, raw: RawCell) -> Result<CellSettings
         journal: resolve(src, dir, "cell.journal", &raw.journal)?,
         calibration: resolve(src, dir, "cell.calibration", &raw.calibration)?,
         users: resolve(src, dir, "cell.users", &raw.users)?,
+        hmi_hosts: check_hosts(src, raw.hmi_hosts)?,
         hmi: raw.hmi,
         opcua: raw.opcua,
         pki: resolve(src, dir, "cell.pki", &raw.pki)?,
     })
+}
+
+/// `[cell] hmi_hosts`: each a host name (letters, digits, `-` and `.`),
+/// optionally with `:port`.
+fn check_hosts(src: &Source, hosts: Vec<String>) -> Result<Vec<String>, ConfigError> {
+    for h in &hosts {
+        let (name, port) = h
+            .rsplit_once(':')
+            .map_or((h.as_str(), None), |(n, p)| (n, Some(p)));
+        let name_ok = !name.is_empty()
+            && name.len() <= 253
+            && name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '.');
+        let port_ok = port.is_none_or(|p| p.parse::<u16>().is_ok());
+        if !name_ok || !port_ok {
+            return Err(src.invalid(
+                "cell.hmi_hosts",
+                format!("{h:?} is not a host name with an optional :port"),
+            ));
+        }
+    }
+    Ok(hosts)
 }
 
 /// `value` within `range`, else an error naming `key` and the range.

@@ -1287,3 +1287,28 @@ fn tracker_guidance_is_read_and_off_by_default() {
         .to_string();
     assert!(err.contains("tracker_guided"), "{err}");
 }
+
+#[test]
+fn hmi_host_names_are_read_and_bad_ones_named() {
+    let c = CellConfig::parse(&example(), Path::new("/c/cell.toml")).unwrap();
+    assert!(c.cell.hmi_hosts.is_empty());
+    let text = edit(
+        &example(),
+        "pki = \"pki\"",
+        "pki = \"pki\"\nhmi_hosts = [\"cell7.plant.example\", \"cell7:8443\"]",
+    );
+    let c = CellConfig::parse(&text, Path::new("/c/cell.toml")).unwrap();
+    assert_eq!(c.cell.hmi_hosts, ["cell7.plant.example", "cell7:8443"]);
+    let text = edit(
+        &example(),
+        "pki = \"pki\"",
+        "pki = \"pki\"\nhmi_hosts = [\"evil.example/x\"]",
+    );
+    let err = CellConfig::parse(&text, Path::new("/c/cell.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("hmi_hosts") && err.contains("evil.example/x"),
+        "{err}"
+    );
+}

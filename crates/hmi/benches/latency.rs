@@ -76,6 +76,7 @@ async fn run(clients: usize) -> Figures {
             hub: hub.clone(),
             users: Arc::new(Users::default()),
             journal: None,
+            hosts: Vec::new(),
         },
     ));
     let first_seq = hub.snapshot().seq;

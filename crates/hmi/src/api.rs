@@ -56,6 +56,7 @@ pub(crate) struct App {
     pub(crate) hub: Hub,
     users: Arc<Users>,
     journal: Option<PathBuf>,
+    hosts: Vec<String>,
     sessions: Mutex<Sessions>,
     limiter: Mutex<LoginLimiter>,
     verify_slots: Semaphore,
@@ -114,6 +115,7 @@ pub fn router(config: HmiConfig) -> Router {
         hub: config.hub,
         users: config.users,
         journal: config.journal,
+        hosts: config.hosts,
         sessions: Mutex::new(Sessions::default()),
         limiter: Mutex::new(LoginLimiter::default()),
         verify_slots: Semaphore::new(VERIFY_SLOTS),
@@ -140,6 +142,7 @@ pub fn router(config: HmiConfig) -> Router {
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn(check_post))
+        .layer(middleware::from_fn_with_state(app.clone(), check_host))
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
         .layer(middleware::from_fn(security_headers))
         .with_state(app)
@@ -226,6 +229,49 @@ pub(crate) fn same_origin(headers: &HeaderMap) -> bool {
         .strip_prefix("http://")
         .or_else(|| origin.strip_prefix("https://"))
         .is_some_and(|o| o.eq_ignore_ascii_case(host))
+}
+
+/// Whether `host` (a `Host` header: `name`, `name:port`, `[v6]:port`) is
+/// one this HMI answers to: an IP address (a rebinding page reaches the
+/// server only under a DNS name), `localhost`, or one of `names` (with or
+/// without the port).
+pub(crate) fn known_host(host: &str, names: &[String]) -> bool {
+    let bare = if let Some(rest) = host.strip_prefix('[') {
+        match rest.split_once(']') {
+            Some((v6, port)) if port.is_empty() || port.starts_with(':') => {
+                return v6.parse::<std::net::Ipv6Addr>().is_ok();
+            }
+            _ => return false,
+        }
+    } else {
+        host.rsplit_once(':').map_or(host, |(name, _)| name)
+    };
+    bare.parse::<std::net::Ipv4Addr>().is_ok()
+        || bare.eq_ignore_ascii_case("localhost")
+        || names
+            .iter()
+            .any(|n| n.eq_ignore_ascii_case(host) || n.eq_ignore_ascii_case(bare))
+}
+
+/// Every request must name a known `Host` ([`known_host`]).
+async fn check_host(State(app): State<Arc<App>>, req: Request, next: Next) -> Response {
+    let host = req
+        .headers()
+        .get(header::HOST)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    if !known_host(host, &app.hosts) {
+        let shown: String = host.chars().take(80).collect();
+        return ApiError::new(
+            StatusCode::MISDIRECTED_REQUEST,
+            format!(
+                "Host {shown:?} is not one of this HMI's names (an IP address, localhost, or \
+                 [cell] hmi_hosts)"
+            ),
+        )
+        .into_response();
+    }
+    next.run(req).await
 }
 
 /// Every request but GET and HEAD must be JSON (a cross-site form cannot
@@ -646,6 +692,33 @@ async fn websocket(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ip_addresses_localhost_and_configured_names_are_known_hosts() {
+        let names = vec!["cell7.plant.example".to_string()];
+        for ok in [
+            "127.0.0.1:8080",
+            "10.1.2.3",
+            "[::1]:8080",
+            "[fe80::1]",
+            "localhost:8080",
+            "LOCALHOST",
+            "cell7.plant.example",
+            "cell7.plant.example:443",
+        ] {
+            assert!(known_host(ok, &names), "{ok}");
+        }
+        for bad in [
+            "",
+            "evil.example",
+            "evil.example:8080",
+            "[::1",
+            "[nope]:1",
+            "cell7",
+        ] {
+            assert!(!known_host(bad, &names), "{bad}");
+        }
+    }
 
     fn headers(pairs: &[(&'static str, &str)]) -> HeaderMap {
         let mut h = HeaderMap::new();

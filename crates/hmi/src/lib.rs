@@ -23,7 +23,7 @@
 //! users.set("ana", Role::Operator, "correct horse")?;
 //! let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
 //! eprintln!("HMI: http://{}/", listener.local_addr()?);
-//! let config = hmi::HmiConfig { hub, users: Arc::new(users), journal: None };
+//! let config = hmi::HmiConfig { hub, users: Arc::new(users), journal: None, hosts: vec![] };
 //! hmi::serve(listener, config).await?;
 //! # Ok(())
 //! # }
@@ -49,6 +49,11 @@ pub struct HmiConfig {
     /// The hole journal file, read (never written) for the journal view;
     /// `None` when the cell keeps none.
     pub journal: Option<PathBuf>,
+    /// Host names the HMI answers to besides IP addresses and `localhost`
+    /// (`name` or `name:port`, as a reverse proxy forwards them); a request
+    /// for any other `Host` is refused (421), so a DNS-rebinding page
+    /// cannot reach it.
+    pub hosts: Vec<String>,
 }
 
 /// Errors of the HMI server.

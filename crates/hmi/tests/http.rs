@@ -875,3 +875,46 @@ async fn one_address_without_a_login_takes_a_few_feed_slots_not_all() {
     })
     .await;
 }
+
+#[tokio::test]
+async fn a_request_for_another_host_name_is_refused_against_dns_rebinding() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, None).await;
+        let with_host = |host: &str, path: &str| {
+            client()
+                .get(format!("http://{addr}{path}"))
+                .header(reqwest::header::HOST, host)
+                .send()
+        };
+        // A rebinding page: its own name on this server's address, Origin
+        // and Host agreeing.
+        let res = client()
+            .post(format!("http://{addr}/api/command"))
+            .header(reqwest::header::HOST, "evil.example")
+            .header("origin", "http://evil.example")
+            .header(CONTENT_TYPE, "application/json")
+            .body(json!({"command": "start"}).to_string())
+            .send()
+            .await
+            .unwrap();
+        let (status, msg) = error_of(res).await;
+        assert_eq!(status, StatusCode::MISDIRECTED_REQUEST, "{msg}");
+        assert!(msg.contains("evil.example"), "{msg}");
+        let res = with_host("evil.example:8080", "/api/state").await.unwrap();
+        assert_eq!(res.status(), StatusCode::MISDIRECTED_REQUEST);
+        // Its IP address, localhost and the configured name are served.
+        let port = addr.port();
+        for host in [
+            format!("127.0.0.1:{port}"),
+            format!("localhost:{port}"),
+            format!("cell.example:{port}"),
+            "CELL.example".to_string(),
+        ] {
+            let res = with_host(&host, "/api/state").await.unwrap();
+            assert_eq!(res.status(), StatusCode::OK, "{host}");
+        }
+        assert_eq!(hub.snapshot().state, CellState::Idle);
+    })
+    .await;
+}

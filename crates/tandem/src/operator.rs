@@ -22,6 +22,11 @@ pub struct OperatorArgs {
     /// picks a free port). The address is printed on stderr as `HMI: URL`.
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8080")]
     pub hmi: Option<SocketAddr>,
+    /// A host name the HMI is reached by besides IP addresses and
+    /// `localhost` (repeatable; a reverse proxy's public name): requests for
+    /// other names are refused, against DNS rebinding.
+    #[arg(long = "hmi-host", value_name = "NAME")]
+    pub hmi_hosts: Vec<String>,
     /// Serve OPC UA at ADDR (`--opcua` alone: 127.0.0.1:4840; port 0 picks a
     /// free port). The endpoint is printed on stderr as `OPC UA: URL`.
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:4840")]
@@ -180,6 +185,7 @@ pub async fn start(
             hub: hub.clone(),
             users: users.clone(),
             journal: Some(out.join("journal.sqlite")),
+            hosts: args.hmi_hosts.clone(),
         };
         servers.tasks.push(tokio::spawn(async move {
             if let Err(e) = hmi::serve(listener, config).await {

@@ -201,6 +201,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         .unwrap_or_else(|| PathBuf::from("."));
     let operator = crate::operator::OperatorArgs {
         hmi: loaded.config.cell.hmi,
+        hmi_hosts: loaded.config.cell.hmi_hosts.clone(),
         opcua: loaded.config.cell.opcua,
         users: None,
         pki: Some(loaded.config.cell.pki.clone()),

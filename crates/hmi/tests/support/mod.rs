@@ -248,6 +248,7 @@ pub async fn serve(hub: &Hub, journal: Option<PathBuf>) -> SocketAddr {
         hub: hub.clone(),
         users: USERS.clone(),
         journal,
+        hosts: vec!["cell.example".into()],
     };
     tokio::spawn(async move {
         if let Err(e) = hmi::serve(listener, config).await {
