@@ -136,7 +136,7 @@ pub async fn run(config: &ClientConfig, robot: &mut dyn Robot) -> Result<(), Com
                 }
                 _ => return Err(CommError::Handshake("expected welcome".into())),
             };
-            let expected = auth::server_mac(psk, config.address, &client_nonce, &server_nonce);
+            let expected = auth::server_mac(psk, config.address, &server_nonce, &client_nonce);
             if !auth::verify(&expected, &mac) {
                 return Err(CommError::Handshake(
                     "the server could not prove it holds the key".into(),

@@ -764,7 +764,7 @@ async fn handshake(
             if reply.sender != address || !auth::verify(&expected, &mac) {
                 return Err(format!("authentication failed for address {address}"));
             }
-            let proof = auth::server_mac(psk, address, &client_nonce, &server_nonce);
+            let proof = auth::server_mac(psk, address, &server_nonce, &client_nonce);
             conn.send(&Message::Welcome {
                 mac: proof,
                 heartbeat_ms: heartbeat_ms(&shared.config),

@@ -266,6 +266,33 @@ async fn a_silent_robot_is_lost_within_three_heartbeats_and_may_rejoin() {
     )
     .unwrap();
     s.write_all(&out).await.unwrap();
+    // The server's proof, checked as `proto::auth`'s documentation gives it:
+    // HMAC-SHA256(psk, "tandem-auth-server" | address BE | client_nonce |
+    // server_nonce), computed here from that text alone.
+    let welcome = loop {
+        use tokio::io::AsyncReadExt;
+        if let Some(f) = link.next_frame().unwrap() {
+            break f;
+        }
+        let n = s.read(&mut buf).await.unwrap();
+        link.push(&buf[..n]);
+    };
+    let proto::Message::Welcome { mac: proof, .. } = welcome.message else {
+        panic!("expected a welcome, got {:?}", welcome.message);
+    };
+    let documented = {
+        use hmac::Mac;
+        let mut m = hmac::Hmac::<sha2::Sha256>::new_from_slice(&[3u8; 32]).unwrap();
+        m.update(b"tandem-auth-server");
+        m.update(&3u16.to_be_bytes());
+        m.update(&nonce);
+        m.update(&server_nonce);
+        <[u8; 32]>::from(m.finalize().into_bytes())
+    };
+    assert_eq!(
+        proof, documented,
+        "the server's proof is not the documented one"
+    );
     // It sends no status report, so the server takes it in only after the
     // handshake timeout (2 s) has passed without one.
     cell.wait_for_robots(&[3], Duration::from_secs(10))

@@ -456,3 +456,28 @@ proptest::proptest! {
         }
     }
 }
+
+/// HMAC-SHA256 over the parts, written from the module's documentation
+/// with the `hmac` crate alone.
+fn documented(key: &[u8], parts: &[&[u8]]) -> [u8; 32] {
+    use hmac::Mac;
+    let mut m = hmac::Hmac::<sha2::Sha256>::new_from_slice(key).unwrap();
+    for p in parts {
+        m.update(p);
+    }
+    m.finalize().into_bytes().into()
+}
+
+#[test]
+fn both_proofs_are_the_documented_byte_strings() {
+    let p = psk(9);
+    let addr = ROBOT.to_be_bytes();
+    assert_eq!(
+        client_mac(&p, ROBOT, &SN, &CN),
+        documented(&[9; 32], &[b"tandem-auth-client", &addr, &SN, &CN])
+    );
+    assert_eq!(
+        server_mac(&p, ROBOT, &SN, &CN),
+        documented(&[9; 32], &[b"tandem-auth-server", &addr, &CN, &SN])
+    );
+}
