@@ -211,7 +211,9 @@ pub async fn start(
     Ok(servers)
 }
 
-/// Keeps the robots' connection state in the hub from the cell's events.
+/// Keeps the robots' connection state in the hub from the cell's events,
+/// and reports every refused robot connection on standard error and in the
+/// hub's audit trail (journaled with the operator commands while a job runs).
 pub fn watch_robots(cell: &Cell, hub: &Hub) {
     let mut events = cell.events();
     let connected = cell.robots();
@@ -235,6 +237,22 @@ pub fn watch_robots(cell: &Cell, hub: &Hub) {
                 }
                 CellEvent::RobotError { address, text, .. } => {
                     (*address, None, format!("error: {text}"))
+                }
+                CellEvent::Refused { peer, reason } => {
+                    // A refused connection is someone at the robot port who
+                    // is not a configured robot with its key: on standard
+                    // error and in the journal's events.
+                    eprintln!("tandem: robot link: refused a connection from {peer}: {reason}");
+                    hub.record(control::AuditEntry {
+                        at_us: control::hub::now_us(),
+                        channel: format!("robot link {peer}"),
+                        user: String::new(),
+                        role: control::Role::Viewer,
+                        command: "connect".into(),
+                        accepted: false,
+                        outcome: reason.clone(),
+                    });
+                    continue;
                 }
                 _ => continue,
             };
