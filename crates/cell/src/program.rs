@@ -259,6 +259,10 @@ pub fn detect(path: &Path, text: &str) -> Format {
     }
 }
 
+/// The largest coordinate a hole may have (mm): a kilometre-scale value is
+/// a unit or export error, not a panel.
+pub const MAX_COORDINATE_MM: f64 = 100_000.0;
+
 /// Reads and parses a program file, detecting its format ([`detect`]).
 /// `source` of the program is the path as displayed.
 pub fn read(path: &Path) -> Result<Program, ProgramError> {
@@ -291,6 +295,14 @@ pub fn parse(file: &str, text: &str, format: Format) -> Result<Program, ProgramE
         });
     }
     let text = strip_bom(text);
+    // Classic Mac line endings (CR alone): read as lines, not as one.
+    let cr_only;
+    let text = if text.contains('\r') && !text.contains('\n') {
+        cr_only = text.replace('\r', "\n");
+        cr_only.as_str()
+    } else {
+        text
+    };
     let mut b = Builder {
         c: Collector::new(file),
         seen: HashMap::new(),
@@ -518,6 +530,17 @@ fn check(raw: &Raw, c: &mut Collector) -> Option<Hole> {
     for (name, v) in numbers {
         if !v.is_finite() {
             c.push(line, format!("{name} is not finite ({v})"));
+            ok = false;
+        }
+    }
+    for (name, v) in numbers.iter().take(3) {
+        if v.is_finite() && v.abs() > MAX_COORDINATE_MM {
+            c.push(
+                line,
+                format!(
+                    "{name} = {v:e} mm is outside +-{MAX_COORDINATE_MM} mm (no panel is that large)"
+                ),
+            );
             ok = false;
         }
     }

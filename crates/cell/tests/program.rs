@@ -243,6 +243,14 @@ fn csv_row_problems_name_the_line() {
             "t.csv:3: stack is not finite (NaN)",
         ),
         (
+            "H1,1e308,0,0,1,0,0,4.1,NAS1097AD5,4,1,false",
+            "t.csv:3: x = 1e308 mm is outside +-100000 mm (no panel is that large)",
+        ),
+        (
+            "H1,0,-1e300,0,1,0,0,4.1,NAS1097AD5,4,1,false",
+            "t.csv:3: y = -1e300 mm is outside +-100000 mm (no panel is that large)",
+        ),
+        (
             "H1,0,0,0,0,0,0,4.1,NAS1097AD5,4,1,false",
             "t.csv:3: zero normal",
         ),
@@ -745,10 +753,13 @@ fn json_problems_name_the_line() {
 // ---------------------------------------------------------------------------
 // Properties
 
+/// Coordinates a valid program may have: any bit pattern's digits, within
+/// the largest coordinate (`MAX_COORDINATE_MM`).
 fn finite() -> impl Strategy<Value = f64> {
     prop_oneof![
         -5000.0..5000.0f64,
-        prop::num::f64::NORMAL | prop::num::f64::SUBNORMAL | prop::num::f64::ZERO,
+        (prop::num::f64::NORMAL | prop::num::f64::SUBNORMAL | prop::num::f64::ZERO)
+            .prop_map(|v| v % cell::program::MAX_COORDINATE_MM),
     ]
 }
 
@@ -836,4 +847,17 @@ proptest! {
         let back = parse("gen.csv", &json, Format::Json).map_err(|e| TestCaseError::fail(e.to_string()))?;
         prop_assert_eq!(&back, &p);
     }
+}
+
+#[test]
+fn a_file_with_classic_mac_line_endings_reads_as_lines() {
+    let text = csv(&[ROW, "H2,0,0,0,1,0,0,4.1,NAS1097AD5,4,1,false"]).replace('\n', "\r");
+    let p = parse("t.csv", &text, Format::Csv).unwrap();
+    assert_eq!(p.holes.len(), 2);
+    // Its problems name the right lines.
+    let bad = text.replace("H2,0,", "H2,abc,");
+    assert_eq!(
+        problems("t.csv", &bad, Format::Csv),
+        vec!["t.csv:3: x: \"abc\" is not a number".to_string()]
+    );
 }
