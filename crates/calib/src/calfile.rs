@@ -205,7 +205,12 @@ impl RobotRecord {
     }
 }
 
-/// A transform from 4x4 rows, checked to be rigid.
+/// The largest translation component a calibration file's frames may have (mm): a
+/// kilometre is beyond any cell and any tracker's range.
+pub const MAX_TRANSLATION_MM: f64 = 1_000_000.0;
+
+/// The rigid transform of a 4x4 row-major matrix (rotation orthonormal
+/// within the file's tolerance).
 pub fn from_rows(m: &Matrix4Rows) -> Result<Isometry3<f64>, geom::GeomError> {
     let mut flat = [0.0; 16];
     for (i, v) in flat.iter_mut().enumerate() {
@@ -249,7 +254,19 @@ impl CalibrationFile {
         }
         let cal: CalibrationFile =
             serde_json::from_slice(bytes).map_err(|e| bad(format!("{e}")))?;
-        from_rows(&cal.base1_from_base2).map_err(|e| bad(format!("base1_from_base2: {e}")))?;
+        let within = |what: &str, m: &Matrix4Rows| -> Result<(), CalibError> {
+            let t = from_rows(m).map_err(|e| bad(format!("{what}: {e}")))?;
+            // The largest component (a norm of huge ones overflows).
+            let d = t.translation.vector.amax();
+            if d > MAX_TRANSLATION_MM {
+                return Err(bad(format!(
+                    "{what}: a translation of {d:.3e} mm is beyond {MAX_TRANSLATION_MM} mm (no \
+                     cell is that large)"
+                )));
+            }
+            Ok(())
+        };
+        within("base1_from_base2", &cal.base1_from_base2)?;
         let mut ids = Vec::new();
         for r in &cal.robots {
             if ids.contains(&r.id) {
@@ -257,7 +274,7 @@ impl CalibrationFile {
             }
             ids.push(r.id);
             if let Some(m) = &r.tracker_from_base {
-                from_rows(m).map_err(|e| bad(format!("robot {}: tracker_from_base: {e}", r.id)))?;
+                within(&format!("robot {}: tracker_from_base", r.id), m)?;
             }
             if let Some(c) = r.base.as_ref().and_then(|b| b.covariance.as_ref()) {
                 check_covariance(c)

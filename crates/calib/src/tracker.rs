@@ -175,7 +175,18 @@ pub enum LineProblem {
         /// The field as written (trimmed).
         text: String,
     },
+    /// A coordinate is beyond [`MAX_COORDINATE_MM`].
+    OutOfRange {
+        /// The coordinate: `"x"`, `"y"` or `"z"`.
+        column: &'static str,
+        /// The field as written (trimmed).
+        text: String,
+    },
 }
+
+/// The largest coordinate a tracker point may have (mm): a kilometre, beyond
+/// any tracker's range.
+pub const MAX_COORDINATE_MM: f64 = 1_000_000.0;
 
 impl fmt::Display for LineProblem {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -189,6 +200,11 @@ impl fmt::Display for LineProblem {
             Self::EmptyName => f.write_str("point name is empty"),
             Self::BadNumber { column, text } => write!(f, "{column} is not a number: {text:?}"),
             Self::NotFinite { column, text } => write!(f, "{column} is not finite: {text:?}"),
+            Self::OutOfRange { column, text } => write!(
+                f,
+                "{column} = {text:?} mm is beyond +-{MAX_COORDINATE_MM} mm (no tracker reaches \
+                 that far)"
+            ),
         }
     }
 }
@@ -341,6 +357,12 @@ fn parse_fields(fields: &[&str], line: usize) -> Result<TrackerPoint, LineProble
 /// Parses one coordinate field, which must be a finite number.
 fn parse_coordinate(column: &'static str, text: &str) -> Result<f64, LineProblem> {
     match text.parse::<f64>() {
+        Ok(value) if value.is_finite() && value.abs() > MAX_COORDINATE_MM => {
+            Err(LineProblem::OutOfRange {
+                column,
+                text: text.to_owned(),
+            })
+        }
         Ok(value) if value.is_finite() => Ok(value),
         Ok(_) => Err(LineProblem::NotFinite {
             column,

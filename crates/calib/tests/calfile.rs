@@ -749,3 +749,14 @@ fn rejects_a_base_covariance_that_is_not_one() {
     assert!(cal.robots[0].base_covariance().is_none());
     assert!(valid().robots[0].base_covariance().is_some());
 }
+
+#[test]
+fn a_translation_beyond_any_cell_is_refused_naming_the_frame() {
+    let bytes = edited(|v| v["base1_from_base2"][0][3] = json!(1e308));
+    assert_rejected(
+        &bytes,
+        "base1_from_base2: a translation of 1.000e308 mm is beyond",
+    );
+    let bytes = edited(|v| v["robots"][1]["tracker_from_base"][2][3] = json!(-2e6));
+    assert_rejected(&bytes, "robot 2: tracker_from_base: a translation of 2.");
+}

@@ -261,15 +261,14 @@ fn names_are_trimmed() {
 
 #[test]
 fn number_syntax() {
-    let points =
-        parse_ok("P1,+1e3,-2.5E-2,.5\nP2,1.,-0,+0.0\nP3,1e308,-1e-320,123456789.123456789\n");
+    let points = parse_ok("P1,+1e3,-2.5E-2,.5\nP2,1.,-0,+0.0\nP3,1e5,-1e-320,123456.123456789\n");
     let p = &points[0].position;
     assert_eq!([p.x, p.y, p.z], [1000.0, -0.025, 0.5]);
     let p = &points[1].position;
     assert_eq!([p.x, p.y, p.z], [1.0, 0.0, 0.0]);
     assert!(p.y.is_sign_negative());
     let p = &points[2].position;
-    assert_eq!([p.x, p.y, p.z], [1e308, -1e-320, 123_456_789.123_456_79]);
+    assert_eq!([p.x, p.y, p.z], [1e5, -1e-320, 123_456.123_456_789]);
 }
 
 #[test]
@@ -433,6 +432,17 @@ fn nan_and_infinity_are_errors() {
     }
     let err = parse_tracker("a.csv", b"P1,1,2,3\nP2,1,NaN,3\n").unwrap_err();
     assert_eq!(err.to_string(), r#"a.csv:2: y is not finite: "NaN""#);
+}
+
+#[test]
+fn coordinates_beyond_any_trackers_reach_are_errors() {
+    let err = parse_tracker("a.csv", b"P1,1,2,3\nP2,1e308,2,3\n").unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        r#"a.csv:2: x = "1e308" mm is beyond +-1000000 mm (no tracker reaches that far)"#
+    );
+    // A point 100 m out is still read.
+    assert!(parse_tracker("a.csv", b"P1,100000,2,3\n").is_ok());
 }
 
 #[test]
@@ -678,7 +688,8 @@ fn coordinate() -> impl Strategy<Value = f64> {
     prop_oneof![
         -5000.0..5000.0f64,
         (-100_000i64..100_000).prop_map(|i| i as f64 / 1000.0),
-        (pf::NORMAL | pf::SUBNORMAL | pf::ZERO).prop_filter("finite", |v| v.is_finite()),
+        // Any bit pattern's digits, within the largest coordinate.
+        (pf::NORMAL | pf::SUBNORMAL | pf::ZERO).prop_map(|v| v % calib::tracker::MAX_COORDINATE_MM),
         Just(-0.0),
     ]
 }
