@@ -8,7 +8,9 @@
 //! an allowlisted controller IP, and only for the address code bound to that
 //! IP. An address code is held by one connection at a time; an unknown code,
 //! a failed proof or a duplicate is refused and reported with the peer's
-//! address as a [`CellEvent::Refused`].
+//! address as a [`CellEvent::Refused`]. A peer that has not authenticated
+//! is told only [`REFUSED_BEFORE_AUTHENTICATION`]: which codes exist, which
+//! are held and which controller each belongs to stay in the cell's events.
 //!
 //! [`Cell::broadcast`] sends one broadcast frame to every connected robot
 //! (the paper's topology: all robots receive it, each acts on its own
@@ -588,10 +590,19 @@ impl Drop for Held {
     }
 }
 
-async fn refuse(conn: &mut Conn, shared: &Shared, peer: SocketAddr, reason: String) {
+/// What a peer that has not authenticated is told when it is refused: no
+/// more than that (which address codes exist, which are held and which
+/// controller each belongs to is the cell's business); the reason itself
+/// goes to the cell's events.
+pub const REFUSED_BEFORE_AUTHENTICATION: &str =
+    "refused by the cell server (the reason is in the cell's log)";
+
+/// Refuses `peer`: `told` is what it is sent, `reason` what the cell's
+/// events get.
+async fn refuse(conn: &mut Conn, shared: &Shared, peer: SocketAddr, reason: String, told: &str) {
     let _ = conn
         .send(&Message::Refused {
-            reason: reason.clone(),
+            reason: told.to_string(),
         })
         .await;
     let _ = conn.wr.shutdown().await;
@@ -622,11 +633,26 @@ async fn connection(
     let address = match hs {
         Ok(Ok(a)) => a,
         Ok(Err(reason)) => {
-            refuse(&mut conn, &shared, peer, reason).await;
+            refuse(
+                &mut conn,
+                &shared,
+                peer,
+                reason,
+                REFUSED_BEFORE_AUTHENTICATION,
+            )
+            .await;
             return;
         }
         Err(_) => {
-            refuse(&mut conn, &shared, peer, "handshake timed out".into()).await;
+            let reason = "handshake timed out".to_string();
+            refuse(
+                &mut conn,
+                &shared,
+                peer,
+                reason,
+                REFUSED_BEFORE_AUTHENTICATION,
+            )
+            .await;
             return;
         }
     };
@@ -660,13 +686,9 @@ async fn connection(
         }
     };
     if !registered {
-        refuse(
-            &mut conn,
-            &shared,
-            peer,
-            format!("address {address} is already held by another connection"),
-        )
-        .await;
+        // The robot has authenticated: it may know why.
+        let reason = format!("address {address} is already held by another connection");
+        refuse(&mut conn, &shared, peer, reason.clone(), &reason).await;
         return;
     }
     let mut held = Held {

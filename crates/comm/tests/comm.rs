@@ -395,3 +395,71 @@ async fn a_binary_robot_from_another_ip_than_its_controller_is_refused_even_with
     assert_eq!(cell.robots(), vec![2]);
     good.abort();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_prober_is_not_told_which_address_codes_exist() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let cell = cell(&[1]).await;
+    let mut ev = cell.events();
+    // An unknown code (5) and a known one without its key (1): the prober
+    // gets the same short refusal; the cell's events keep the reason.
+    for code in [5u16, 1] {
+        let mut s = tokio::net::TcpStream::connect(cell.local_addr())
+            .await
+            .unwrap();
+        let mut link = comm::link::Link::new(Encoding::Binary, comm::link::Side::Robot, code, 0);
+        let mut out = Vec::new();
+        let nonce = proto::auth::nonce().unwrap();
+        link.encode(
+            comm::clock::now_us(),
+            &proto::Message::Hello { nonce },
+            &mut out,
+        )
+        .unwrap();
+        s.write_all(&out).await.unwrap();
+        let mut buf = vec![0u8; 4096];
+        let told = loop {
+            if let Some(f) = link.next_frame().unwrap() {
+                match f.message {
+                    proto::Message::Refused { reason } => break reason,
+                    proto::Message::Challenge { .. } => {
+                        // Answer the challenge with a wrong proof.
+                        out.clear();
+                        link.encode(
+                            comm::clock::now_us(),
+                            &proto::Message::Auth { mac: [7; 32] },
+                            &mut out,
+                        )
+                        .unwrap();
+                        s.write_all(&out).await.unwrap();
+                        continue;
+                    }
+                    other => panic!("unexpected {other:?}"),
+                }
+            }
+            let n = s.read(&mut buf).await.unwrap();
+            assert!(n > 0, "closed without a refusal");
+            link.push(&buf[..n]);
+        };
+        assert_eq!(
+            told,
+            comm::server::REFUSED_BEFORE_AUTHENTICATION,
+            "code {code}"
+        );
+        let reason = tokio::time::timeout(Duration::from_secs(2), async {
+            loop {
+                if let Ok(CellEvent::Refused { reason, .. }) = ev.recv().await {
+                    return reason;
+                }
+            }
+        })
+        .await
+        .unwrap();
+        let want = if code == 5 {
+            "unknown address code 5"
+        } else {
+            "authentication failed"
+        };
+        assert!(reason.contains(want), "{reason}");
+    }
+}
