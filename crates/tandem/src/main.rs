@@ -23,6 +23,7 @@ mod config_cmd;
 mod demo;
 mod device_sim_cmd;
 mod experiment_cmd;
+mod journal_cmd;
 mod kin_cmd;
 mod operator;
 mod plots;
@@ -68,7 +69,7 @@ enum Command {
     /// Plan a hole program: rail positions, roles, sequence, cycle time.
     Plan(cell_cmd::PlanArgs),
     /// Print the hole journal.
-    Journal(cell_cmd::JournalArgs),
+    Journal(journal_cmd::JournalArgs),
     /// A simulated robot from the digital twin, as a client of the cell server.
     RobotSim(comm_cmd::RobotSimArgs),
     /// Response times of the robot link, as the paper's Fig. 4 measures them.
@@ -161,7 +162,7 @@ fn main() -> ExitCode {
         Command::DeviceSim(a) => device_sim_cmd::device_sim(a),
         Command::ModbusMap(a) => device_sim_cmd::modbus_map(a),
         Command::Plan(a) => cell_cmd::plan_cmd(a),
-        Command::Journal(a) => cell_cmd::journal_cmd(a),
+        Command::Journal(a) => journal_cmd::journal_cmd(a),
         Command::RobotSim(a) => comm_cmd::robot_sim(a),
         Command::Ping(a) => comm_cmd::ping(a),
         Command::User(c) => user_cmd::run(c),

@@ -1324,26 +1324,32 @@ fn plan_refuses_bad_programs_by_line() {
     );
 }
 
+/// A new journal at `db` with holes H1 and H2 planned.
+fn journal_of_two_holes(db: &Path) -> journal::Journal {
+    let mut j = journal::Journal::open(db).unwrap();
+    let rows: Vec<journal::PlannedRow> = ["H1", "H2"]
+        .iter()
+        .enumerate()
+        .map(|(i, id)| journal::PlannedRow {
+            id: id.to_string(),
+            seq: i as i64,
+            master: journal::RobotId::One,
+            e1_mm: [1000.123456, 2000.0],
+            fastener: "NAS1097AD5".into(),
+            stack_mm: 4.0,
+        })
+        .collect();
+    j.plan_holes(&rows).unwrap();
+    j
+}
+
 #[test]
 fn journal_prints_json_and_csv() {
-    use journal::{Journal, Measurements, PlannedRow, Step};
+    use journal::{Measurements, Step};
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("journal.sqlite");
     {
-        let mut j = Journal::open(&db).unwrap();
-        let rows: Vec<PlannedRow> = ["H1", "H2"]
-            .iter()
-            .enumerate()
-            .map(|(i, id)| PlannedRow {
-                id: id.to_string(),
-                seq: i as i64,
-                master: journal::RobotId::One,
-                e1_mm: [1000.0, 2000.0],
-                fastener: "NAS1097AD5".into(),
-                stack_mm: 4.0,
-            })
-            .collect();
-        j.plan_holes(&rows).unwrap();
+        let mut j = journal_of_two_holes(&db);
         j.begin_step("H1", Step::Drill, &Value::Null).unwrap();
         j.finish_step("H1", Step::Drill, &Measurements::default())
             .unwrap();
@@ -1365,6 +1371,124 @@ fn journal_prints_json_and_csv() {
             &path_str(&dir.path().join("none.sqlite")),
         ],
         &["none.sqlite"],
+    );
+}
+
+/// A journal with a measured step, a failed one and an operator command.
+fn journal_with_a_failure(dir: &Path) -> String {
+    use journal::{Measurements, Step};
+    let db = dir.join("journal.sqlite");
+    let mut j = journal_of_two_holes(&db);
+    j.begin_step("H1", Step::Clamp, &serde_json::json!({"force_n": 1000.0}))
+        .unwrap();
+    j.finish_step(
+        "H1",
+        Step::Clamp,
+        &Measurements {
+            clamp_force_robot1_n: Some(1001.23456),
+            normal_deviation_deg: Some(0.0123456),
+            ..Measurements::default()
+        },
+    )
+    .unwrap();
+    j.begin_step("H1", Step::Drill, &Value::Null).unwrap();
+    j.fail_step("H1", Step::Drill, "spindle 1 jammed at 3.2 mm")
+        .unwrap();
+    j.log_event(
+        "command",
+        r#"{"at_us":1,"channel":"hmi","user":"ana","role":"viewer","command":"hold","accepted":false,"outcome":"a viewer may not command the cell"}"#,
+    )
+    .unwrap();
+    path_str(&db)
+}
+
+#[test]
+fn journal_steps_keep_a_failures_cause_and_the_measurements() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = journal_with_a_failure(dir.path());
+    let text = ok(&["journal", "--db", &db, "--steps"]);
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(
+        lines[0].split('\t').collect::<Vec<_>>(),
+        ["hole", "step", "start", "end", "result", "measurements"],
+        "{text}"
+    );
+    let clamp = lines.iter().find(|l| l.contains("\tclamp\t")).unwrap();
+    assert!(
+        clamp.contains("\tdone\t")
+            && clamp.contains("clamp_force_robot1_n=1001.2")
+            && clamp.contains("normal_deviation_deg=0.012")
+            && clamp.contains("force_n=1000"),
+        "{text}"
+    );
+    let drill = lines.iter().find(|l| l.contains("\tdrill\t")).unwrap();
+    assert!(
+        drill.contains("failed: spindle 1 jammed at 3.2 mm"),
+        "{text}"
+    );
+    assert_eq!(
+        drill.split('\t').filter(|c| c.starts_with("20")).count(),
+        2,
+        "{drill}"
+    );
+    assert!(text.ends_with("2 steps, 1 failed\n"), "{text}");
+    let v = ok_json(&["journal", "--db", &db, "--steps", "--json"]);
+    let steps = v.as_array().unwrap();
+    assert_eq!(steps.len(), 2);
+    assert_eq!(key(&steps[1], "result"), "failed");
+    assert_eq!(key(&steps[1], "error"), "spindle 1 jammed at 3.2 mm");
+    let csv = ok(&["journal", "--db", &db, "--steps", "--csv"]);
+    assert!(
+        csv.starts_with("hole,step,start,end,result,measurements\r\n"),
+        "{csv}"
+    );
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+}
+
+#[test]
+fn journal_text_shows_the_documented_columns_and_csv_rounds_to_the_units() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = journal_with_a_failure(dir.path());
+    let text = ok(&["journal", "--db", &db]);
+    let header: Vec<&str> = text.lines().next().unwrap().split('\t').collect();
+    // The README names these columns for the text table.
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
+    let documented = readme
+        .split("The text table's columns: ")
+        .nth(1)
+        .and_then(|s| s.split('.').next())
+        .unwrap()
+        .replace(['`', '\n'], " ");
+    let documented: Vec<&str> = documented
+        .split([',', ' '])
+        .filter(|w| !w.is_empty() && *w != "and")
+        .collect();
+    assert_eq!(header, documented);
+    let h1 = text.lines().nth(1).unwrap();
+    assert!(
+        h1.contains("\t1000.123\t") && h1.contains("\t1001.2\t"),
+        "{h1}"
+    );
+    let csv = ok(&["journal", "--db", &db, "--csv"]);
+    let line = csv.lines().nth(1).unwrap();
+    assert!(
+        line.contains(",1000.123,") && line.contains(",1001.2,"),
+        "{line}"
+    );
+    assert!(
+        line.contains(",0.012,") && !line.contains("1000.123456"),
+        "{line}"
+    );
+    let events = ok(&["journal", "--db", &db, "--events"]);
+    assert_eq!(events.lines().count(), 1, "{events}");
+    let e = events.lines().next().unwrap();
+    assert!(
+        e.contains("ana (viewer, hmi)")
+            && e.contains("hold")
+            && e.contains("refused: a viewer may not command the cell")
+            && !e.contains('{'),
+        "{e}"
     );
 }
 
