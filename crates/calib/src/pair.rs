@@ -26,6 +26,21 @@ use crate::tracker::TrackerPoint;
 
 /// The share of the part accuracy budget usually given to automation (mm).
 pub const ACCURACY_BUDGET_MM: f64 = 0.25;
+
+/// `mm` as text for a comparison with the budget: three decimals, or as many
+/// more (up to six) as it takes for the printed figure to fall on the same
+/// side of [`ACCURACY_BUDGET_MM`] as the value (0.2504 mm prints as
+/// `0.2504`, not as a `0.250` that would read as within it).
+pub fn mm_against_budget(mm: f64) -> String {
+    let over = mm > ACCURACY_BUDGET_MM;
+    (3..=6)
+        .map(|d| format!("{mm:.d$}"))
+        .find(|t| {
+            t.parse::<f64>()
+                .is_ok_and(|p| (p > ACCURACY_BUDGET_MM) == over)
+        })
+        .unwrap_or_else(|| format!("{mm}"))
+}
 /// Rail travel of the twin cell's robots, KR 500 on a 30 m seventh axis (mm).
 pub const CELL_RAIL_TRAVEL_MM: (f64, f64) = (0.0, 30_000.0);
 /// Rail position of the twin cell's calibration station: mid-rail (mm).
@@ -312,10 +327,13 @@ pub fn calibrate_pair(
         };
         warnings.push(format!(
             "predicted error at the far corner of the workspace ({:.0}, {:.0}, {:.0}) is \
-             {predicted_workspace_worst_mm:.3} mm, over the {ACCURACY_BUDGET_MM} mm accuracy \
+             {} mm, over the {ACCURACY_BUDGET_MM} mm accuracy \
              budget{bases}: add common points that span the rail (both ends) and the working \
              height",
-            c.x, c.y, c.z
+            c.x,
+            c.y,
+            c.z,
+            mm_against_budget(predicted_workspace_worst_mm)
         ));
     }
     let (translation_sigma_mm, rotation_sigma_deg) = uncertainty.transform_sigmas();

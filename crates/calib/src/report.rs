@@ -13,9 +13,10 @@ use serde_json::{Value, json};
 use crate::base::BaseReport;
 use crate::calfile::rows;
 use crate::noise::NoiseTest;
-use crate::pair::PairReport;
+use crate::pair::{ACCURACY_BUDGET_MM, PairReport};
 use crate::rail::RailReport;
 use crate::robot::{RobotIdReport, Validation};
+use crate::session::Verdict;
 use crate::validate::ValidateReport;
 
 fn kuka_json(iso: &Isometry3<f64>) -> Value {
@@ -376,6 +377,7 @@ pub fn validate_json(r: &ValidateReport) -> Value {
             "name": i.name, "cycles": i.cycles, "ap_mm": i.ap_mm,
             "rp_base1_mm": i.rp_base1_mm, "rp_base2_mm": i.rp_base2_mm,
         })).collect::<Vec<_>>(),
+        "warnings": r.warnings,
     })
 }
 
@@ -423,7 +425,26 @@ pub fn validate_text(r: &ValidateReport) -> String {
             );
         }
     }
+    warnings_text(&mut o, &r.warnings);
     o
+}
+
+/// `calib session --json`'s `verdict`.
+pub fn verdict_json(v: &Verdict) -> Value {
+    json!({"within_budget": v.within_budget(), "budget_mm": ACCURACY_BUDGET_MM, "outside": v.outside})
+}
+
+/// The session's last line: `Verdict: within the 0.25 mm budget`, or
+/// `Verdict: OUTSIDE the 0.25 mm budget: ...` with every figure over it.
+pub fn verdict_text(v: &Verdict) -> String {
+    if v.within_budget() {
+        format!("Verdict: within the {ACCURACY_BUDGET_MM} mm budget\n")
+    } else {
+        format!(
+            "Verdict: OUTSIDE the {ACCURACY_BUDGET_MM} mm budget: {}\n",
+            v.outside.join("; ")
+        )
+    }
 }
 
 /// The check-file comparison of a robot identification: the identified and

@@ -29,7 +29,7 @@ use crate::calfile::{
     BaseRecord, CalibrationFile, FORMAT, InstrumentRecord, PairRecord, PredictedError, RailRecord,
     RobotRecord, VERSION, covariance_mm_deg, rows,
 };
-use crate::pair::{PairOptions, PairReport, calibrate_pair};
+use crate::pair::{ACCURACY_BUDGET_MM, PairOptions, PairReport, calibrate_pair, mm_against_budget};
 use crate::rail::{RailReport, calibrate_rail};
 use crate::tracker::{TrackerPoint, read_tracker_file};
 use crate::validate::{ValidateReport, validate};
@@ -47,6 +47,46 @@ pub struct SessionReport {
     pub validation: Option<ValidateReport>,
     /// The calibration file to write.
     pub calibration: CalibrationFile,
+}
+
+/// Whether a session's figures are within the accuracy budget
+/// ([`ACCURACY_BUDGET_MM`]), each compared unrounded.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Verdict {
+    /// Every figure over the budget, in words with its value; empty when
+    /// the session is within it.
+    pub outside: Vec<String>,
+}
+
+impl Verdict {
+    /// No figure over the budget.
+    pub fn within_budget(&self) -> bool {
+        self.outside.is_empty()
+    }
+}
+
+impl SessionReport {
+    /// The verdict on the budget: the pair's predicted error at the
+    /// workspace's worst corner and the coincidence test's largest distance.
+    pub fn verdict(&self) -> Verdict {
+        let mut outside = Vec::new();
+        let predicted = self.pair.predicted_workspace_worst_mm;
+        if predicted > ACCURACY_BUDGET_MM {
+            outside.push(format!(
+                "predicted error {} mm at the worst workspace corner",
+                mm_against_budget(predicted)
+            ));
+        }
+        if let Some(v) = &self.validation
+            && v.max_distance_mm > ACCURACY_BUDGET_MM
+        {
+            outside.push(format!(
+                "validation (coincidence test) {} mm at its largest",
+                mm_against_budget(v.max_distance_mm)
+            ));
+        }
+        Verdict { outside }
+    }
 }
 
 fn read(path: &Path) -> Result<(String, Vec<TrackerPoint>), CalibError> {

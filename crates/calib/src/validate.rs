@@ -16,6 +16,7 @@ use nalgebra::Isometry3;
 
 use crate::CalibError;
 use crate::matching::match_by_name;
+use crate::pair::{ACCURACY_BUDGET_MM, mm_against_budget};
 use crate::tracker::TrackerPoint;
 
 /// One coincidence measurement.
@@ -63,6 +64,9 @@ pub struct ValidateReport {
     pub mean_distance_mm: f64,
     /// Per repeated point, ISO 9283 figures.
     pub iso9283: Vec<Iso9283>,
+    /// What exceeds the accuracy budget ([`ACCURACY_BUDGET_MM`]): the
+    /// largest distance, compared as it is, unrounded.
+    pub warnings: Vec<String>,
 }
 
 /// Runs the coincidence test with a calibration's `base1_from_base2`.
@@ -112,6 +116,22 @@ pub fn validate(
         });
     }
     let n = points.len() as f64;
+    let worst = points
+        .iter()
+        .max_by(|a, b| a.distance_mm.total_cmp(&b.distance_mm))
+        .filter(|p| p.distance_mm > ACCURACY_BUDGET_MM);
+    let warnings = worst
+        .map(|p| {
+            format!(
+                "the largest coincidence distance, {} mm at {} (cycle {}), exceeds the \
+                 {ACCURACY_BUDGET_MM} mm accuracy budget",
+                mm_against_budget(p.distance_mm),
+                p.name,
+                p.cycle
+            )
+        })
+        .into_iter()
+        .collect();
     Ok(ValidateReport {
         max_sum_abs_mm: points.iter().map(|p| p.sum_abs_mm).fold(0.0, f64::max),
         mean_sum_abs_mm: points.iter().map(|p| p.sum_abs_mm).sum::<f64>() / n,
@@ -119,6 +139,7 @@ pub fn validate(
         mean_distance_mm: points.iter().map(|p| p.distance_mm).sum::<f64>() / n,
         points,
         iso9283,
+        warnings,
     })
 }
 

@@ -1626,3 +1626,13 @@ fn montecarlo_timing_rows() {
         assert!(row.min_ms > 0.0 && row.median_ms >= row.min_ms, "{row:?}");
     }
 }
+
+#[test]
+fn a_figure_over_the_budget_never_prints_as_within_it() {
+    use calib::pair::mm_against_budget;
+    assert_eq!(mm_against_budget(0.2504), "0.2504");
+    assert_eq!(mm_against_budget(0.250_000_4), "0.2500004");
+    assert_eq!(mm_against_budget(0.25), "0.250");
+    assert_eq!(mm_against_budget(0.2496), "0.250");
+    assert_eq!(mm_against_budget(1.12), "1.120");
+}

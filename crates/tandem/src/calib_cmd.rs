@@ -560,6 +560,7 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
                     "bases": s.bases.iter().map(|b| b.as_ref().map(report::base_json)).collect::<Vec<_>>(),
                     "rails": s.rails.iter().map(|r| r.as_ref().map(report::rail_json)).collect::<Vec<_>>(),
                     "validation": s.validation.as_ref().map(report::validate_json),
+                    "verdict": report::verdict_json(&s.verdict()),
                 });
                 v["calibration"] = serde_json::to_value(&s.calibration).unwrap_or_default();
                 print_json(&v);
@@ -587,6 +588,7 @@ pub fn run(cmd: CalibCommand) -> Result<(), Failure> {
                 if let Some(path) = &out_file {
                     outln!("\nCalibration file written: {}", path.display());
                 }
+                out!("\n{}", report::verdict_text(&s.verdict()));
             }
         }
     }

@@ -691,6 +691,59 @@ fn session_writes_the_calibration_file() {
 }
 
 #[test]
+fn session_ends_with_a_verdict_and_a_validation_just_over_the_budget_is_outside() {
+    let text = ok(&["calib", "session", SAMPLE]);
+    let last = text.lines().last().unwrap();
+    assert!(
+        last.starts_with("Verdict: OUTSIDE the 0.25 mm budget: ")
+            && last.contains("validation (coincidence test) 0.735 mm"),
+        "{last}"
+    );
+    // The same points on both sides (an identity pair); robot 2 misses one
+    // validation point by 0.2504 mm, which prints as 0.250 at three decimals.
+    let dir = tempfile::tempdir().unwrap();
+    let folder = path_str(dir.path());
+    let common = std::fs::read(sample("common1.csv")).unwrap();
+    write(dir.path(), "base1.csv", &common);
+    write(dir.path(), "base2.csv", &common);
+    let validation_files = |robot2_v1_x: &str| {
+        write(
+            dir.path(),
+            "validate_base1.csv",
+            b"V1,1000,0,0\nV2,0,1000,0\nV3,0,0,1000\n",
+        );
+        let robot2 = format!("V1,{robot2_v1_x},0,0\nV2,0,1000,0\nV3,0,0,1000\n");
+        write(dir.path(), "validate_base2.csv", robot2.as_bytes());
+    };
+    let session = ["calib", "session", &folder, "--workspace", "0,0,0,1,1,1"];
+    validation_files("1000.2504");
+    let text = ok(&session);
+    let validation = text.split("=== Validation ===").nth(1).unwrap();
+    assert!(!validation.contains("Warnings: none"), "{validation}");
+    assert!(
+        validation.contains("the largest coincidence distance, 0.2504 mm at V1"),
+        "{validation}"
+    );
+    let last = text.lines().last().unwrap();
+    assert_eq!(
+        last,
+        "Verdict: OUTSIDE the 0.25 mm budget: validation (coincidence test) 0.2504 mm at its largest",
+        "{text}"
+    );
+    let v = ok_json(&[&session[..], &["--json"]].concat());
+    assert_eq!(v["verdict"]["within_budget"], false);
+    assert_eq!(arr(&v["validation"], "warnings").len(), 1);
+    // Within: robot 2 meets every point within the budget.
+    validation_files("1000.2");
+    let text = ok(&session);
+    assert_eq!(
+        text.lines().last().unwrap(),
+        "Verdict: within the 0.25 mm budget",
+        "{text}"
+    );
+}
+
+#[test]
 fn session_plot_dir() {
     let dir = tempfile::tempdir().unwrap();
     let plots = dir.path().join("plots");
