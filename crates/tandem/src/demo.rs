@@ -129,6 +129,8 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             PathBuf::from("demo-runs").join(stamp)
         }
     };
+    // The operator interfaces' ports first: a busy one writes nothing.
+    let reserved = args.operator.reserve(&out.display().to_string())?;
     std::fs::create_dir_all(&out).map_err(|e| Failure::other(format!("{}: {e}", out.display())))?;
     let db = out.join("journal.sqlite");
     let resuming = args.resume.is_some();
@@ -274,7 +276,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             .map_err(Failure::other)?;
     }
     let outcome = rt.block_on(async {
-        let _servers = crate::operator::start(&args.operator, &hub, &out, None).await?;
+        let _servers = crate::operator::start(&args.operator, reserved, &hub, &out, None).await?;
         let sim = crate::sim_robots::start(
             2,
             comm::link::Encoding::Binary,

@@ -48,6 +48,38 @@ impl OperatorArgs {
     pub fn any(&self) -> bool {
         self.hmi.is_some() || self.opcua.is_some()
     }
+
+    /// Binds the HMI's port and checks that the OPC UA port is free, before
+    /// the command writes anything: a busy port is bad input, refused with
+    /// nothing written (`what` says what was left untouched).
+    pub fn reserve(&self, what: &str) -> Result<Reserved, Failure> {
+        let busy = |flag: &str, addr: SocketAddr, e: std::io::Error| {
+            Failure::input(format!(
+                "{flag} {addr}: cannot listen there ({e}); nothing was written to {what}"
+            ))
+        };
+        let hmi = match self.hmi {
+            Some(addr) => {
+                let l = std::net::TcpListener::bind(addr).map_err(|e| busy("--hmi", addr, e))?;
+                l.set_nonblocking(true).map_err(Failure::other)?;
+                Some(l)
+            }
+            None => None,
+        };
+        if let Some(addr) = self.opcua {
+            // The OPC UA server binds the address itself: it is tried here
+            // and let go, so that a busy one is refused before anything else.
+            drop(std::net::TcpListener::bind(addr).map_err(|e| busy("--opcua", addr, e))?);
+        }
+        Ok(Reserved { hmi })
+    }
+}
+
+/// The operator interfaces' ports, taken before anything is written
+/// ([`OperatorArgs::reserve`]).
+#[derive(Debug, Default)]
+pub struct Reserved {
+    hmi: Option<std::net::TcpListener>,
 }
 
 /// The snapshot a cell starts from: the program's holes, the rails, the
@@ -159,6 +191,7 @@ impl Drop for Servers {
 /// of [`users`].
 pub async fn start(
     args: &OperatorArgs,
+    reserved: Reserved,
     hub: &Hub,
     out: &Path,
     known: Option<Users>,
@@ -172,9 +205,11 @@ pub async fn start(
         None => users(args, out)?,
     });
     if let Some(addr) = args.hmi {
-        let listener = tokio::net::TcpListener::bind(addr)
-            .await
-            .map_err(|e| Failure::input(format!("--hmi {addr}: {e}")))?;
+        let listener = match reserved.hmi {
+            Some(l) => tokio::net::TcpListener::from_std(l),
+            None => tokio::net::TcpListener::bind(addr).await,
+        }
+        .map_err(|e| Failure::input(format!("--hmi {addr}: {e}")))?;
         let local = listener.local_addr().map_err(Failure::other)?;
         let config = hmi::HmiConfig {
             hub: hub.clone(),

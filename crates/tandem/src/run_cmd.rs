@@ -151,6 +151,17 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     let times = PlanOptions::default();
     let plan = plan(&program, &layout, &times).map_err(Failure::input)?;
     let db = &loaded.config.cell.journal;
+    let operator = crate::operator::OperatorArgs {
+        hmi: loaded.config.cell.hmi,
+        opcua: loaded.config.cell.opcua,
+        users: None,
+        pki: Some(loaded.config.cell.pki.clone()),
+        opcua_trust_clients: false,
+        keep_serving: false,
+    };
+    // The operator interfaces' ports before the journal: a busy one writes
+    // nothing.
+    let reserved = operator.reserve(&db.display().to_string())?;
     let mut journal = Journal::open(db).map_err(Failure::input)?;
     let rows = runner::planned_rows(&plan, &program);
     journal
@@ -199,19 +210,17 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         .parent()
         .map(Path::to_path_buf)
         .unwrap_or_else(|| PathBuf::from("."));
-    let operator = crate::operator::OperatorArgs {
-        hmi: loaded.config.cell.hmi,
-        opcua: loaded.config.cell.opcua,
-        users: None,
-        pki: Some(loaded.config.cell.pki.clone()),
-        opcua_trust_clients: false,
-        keep_serving: false,
-    };
     let outcome = rt.block_on(async {
         let cell = server(&loaded).await?;
         eprintln!("tandem: robot server on {}", cell.local_addr());
-        let _servers =
-            crate::operator::start(&operator, &hub, &out_dir, Some(loaded.users.clone())).await?;
+        let _servers = crate::operator::start(
+            &operator,
+            reserved,
+            &hub,
+            &out_dir,
+            Some(loaded.users.clone()),
+        )
+        .await?;
         crate::operator::watch_robots(&cell, &hub);
         cell.wait_for_robots(&[1, 2], connect_timeout(&args))
             .await

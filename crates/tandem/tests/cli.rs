@@ -1545,6 +1545,34 @@ fn journal_text_shows_the_documented_columns_and_csv_rounds_to_the_units() {
     );
 }
 
+/// A busy HMI or OPC UA port is bad input, found before anything is
+/// written: no passwords printed, no users file, no journal, the `--out`
+/// folder never made (so it can be used again).
+#[test]
+fn a_busy_operator_port_refuses_the_demo_with_nothing_written() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    for flag in ["--hmi", "--opcua"] {
+        let o = run(&[
+            "demo",
+            flag,
+            &addr,
+            "--out",
+            &path_str(&out),
+            "--holes",
+            "2",
+        ]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{flag}: {err}");
+        assert!(err.contains(&addr) && err.contains(flag), "{err}");
+        assert!(!err.contains("password"), "{err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(!out.exists(), "{flag}: {:?}", dir_entries(&out));
+    }
+}
+
 /// Every kind of input file pointed at a device that never ends: each
 /// command is refused as bad input with one line naming the file and its
 /// limit, at once, instead of growing without bound.
