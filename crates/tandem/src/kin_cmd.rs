@@ -186,6 +186,17 @@ pub fn run(cmd: KinCommand) -> Result<(), Failure> {
                 Some(e) => m.inverse_on_rail(&target, e),
                 None => m.inverse(&target),
             };
+            let mut none = sols.is_empty().then(|| {
+                let frame = e1.map_or_else(
+                    || "in the base".to_string(),
+                    |e| format!("in the rail frame at E1 = {e} mm"),
+                );
+                let p = pose.map(|v| v.to_string()).join(",");
+                Failure::other(format!("no solution: the pose {p} {frame} is out of reach"))
+            });
+            if !json && let Some(f) = none.take() {
+                return Err(f);
+            }
             if json {
                 let list: Vec<_> = sols
                     .iter()
@@ -203,8 +214,9 @@ pub fn run(cmd: KinCommand) -> Result<(), Failure> {
                     "{}",
                     serde_json::to_string_pretty(&json!({"solutions": list})).unwrap_or_default()
                 );
-            } else if sols.is_empty() {
-                outln!("no solution: the pose is out of reach");
+                if let Some(f) = none {
+                    return Err(f);
+                }
             } else {
                 outln!("{} solutions (A1..A6 deg):", sols.len());
                 for s in &sols {

@@ -1244,9 +1244,30 @@ fn kin_ik_contains_the_joints_that_made_the_pose() {
     );
     assert_eq!(of_q, (2, 0b00_1010), "S 2 (A3 > 0), T: A2 and A4 < 0");
     assert!(configs.contains(&of_q));
-    // Out of reach: no solutions, not an error.
-    let v = ok_json(&["kin", "ik", "--pose", "9000,0,1000,0,0,0", "--json"]);
-    assert!(arr(&v, "solutions").is_empty());
+}
+
+#[test]
+fn kin_ik_without_a_solution_exits_1_with_one_line() {
+    for json in [false, true] {
+        let mut args = vec!["kin", "ik", "--pose", "99999,0,0,0,0,0"];
+        if json {
+            args.push("--json");
+        }
+        let o = run(&args);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert_eq!(
+            err,
+            "error: no solution: the pose 99999,0,0,0,0,0 in the base is out of reach\n"
+        );
+        if json {
+            // The (empty) document is still printed, for scripts.
+            let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+            assert!(arr(&v, "solutions").is_empty());
+        } else {
+            assert!(o.stdout.is_empty(), "{}", stdout(&o));
+        }
+    }
 }
 
 #[test]
