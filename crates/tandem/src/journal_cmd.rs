@@ -30,8 +30,9 @@ pub struct JournalArgs {
     #[arg(long, conflicts_with = "events")]
     steps: bool,
     /// Print the event log (operator commands, accepted and refused) instead
-    /// of the holes, one line per event: time, who, what, outcome.
-    #[arg(long, conflicts_with_all = ["json", "csv"])]
+    /// of the holes, one line per event: time, who, what, outcome (with
+    /// --json an array of {at, kind, detail}).
+    #[arg(long, conflicts_with = "csv")]
     events: bool,
 }
 
@@ -46,8 +47,24 @@ pub fn journal_cmd(args: JournalArgs) -> Result<(), Failure> {
     let j = Journal::open(&args.db).map_err(Failure::input)?;
     let input = |e: journal::JournalError| Failure::input(format!("{}: {e}", args.db.display()));
     if args.events {
-        for (at, kind, detail) in j.events().map_err(input)? {
-            outln!("{}", event_line(&at, &kind, &detail));
+        let events = j.events().map_err(input)?;
+        if args.json {
+            let list: Vec<Value> = events
+                .iter()
+                .map(|(at, kind, detail)| {
+                    let detail = serde_json::from_str(detail)
+                        .unwrap_or_else(|_| Value::String(detail.clone()));
+                    serde_json::json!({"at": at, "kind": kind, "detail": detail})
+                })
+                .collect();
+            outln!(
+                "{}",
+                serde_json::to_string_pretty(&list).unwrap_or_default()
+            );
+        } else {
+            for (at, kind, detail) in &events {
+                outln!("{}", event_line(at, kind, detail));
+            }
         }
         return Ok(());
     }

@@ -8,13 +8,14 @@
 
 #![allow(clippy::unwrap_used)] // a failed unwrap in a test is a failed test
 
+#[path = "support/lines.rs"]
+mod lines;
 #[path = "support/python.rs"]
 mod python;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use control::{Role, Users};
@@ -86,30 +87,19 @@ struct Demo {
 impl Demo {
     fn start(dir: &Path, users: &Path) -> Demo {
         let out = dir.join("run");
-        let mut child = Command::new(BIN)
-            .args(["demo", "--opcua", "127.0.0.1:0", "--opcua-trust-clients"])
-            .args(["--speed", "2", "--holes", "24", "--users"])
-            .arg(users)
-            .arg("--out")
-            .arg(&out)
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let stderr = child.stderr.take().unwrap();
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines() {
-                let Ok(line) = line else { break };
-                if let Some(url) = line.strip_prefix("OPC UA: ") {
-                    let _ = tx.send(url.trim().to_string());
-                }
-                eprintln!("demo: {line}");
-            }
-        });
-        let url = rx
-            .recv_timeout(LIMIT)
-            .expect("the demo never printed its OPC UA endpoint");
+        let (child, rx) = lines::spawn_reading_stderr(
+            Command::new(BIN)
+                .args(["demo", "--opcua", "127.0.0.1:0", "--opcua-trust-clients"])
+                .args(["--speed", "2", "--holes", "24", "--users"])
+                .arg(users)
+                .arg("--out")
+                .arg(&out),
+            "demo: ",
+        );
+        let url = lines::first(&rx, LIMIT, |line| {
+            line.strip_prefix("OPC UA: ").map(|u| u.trim().to_string())
+        })
+        .expect("the demo never printed its OPC UA endpoint");
         assert!(url.starts_with("opc.tcp://127.0.0.1:"), "{url}");
         Demo { child, url }
     }
@@ -237,14 +227,17 @@ fn a_plant_client_watches_holds_and_aborts_a_demo_run() {
 
     // The journal's event log holds every command with its identity.
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_tandem"))
-        .args(["journal", "--events", "--db"])
+        .args(["journal", "--events", "--json", "--db"])
         .arg(dir.path().join("run").join("journal.sqlite"))
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let events: Vec<Value> = String::from_utf8_lossy(&o.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l.splitn(3, '\t').nth(2).unwrap()).unwrap())
+    let events: Vec<Value> = serde_json::from_slice::<Value>(&o.stdout)
+        .unwrap()
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["detail"].clone())
         .collect();
     let refused: Vec<&Value> = events
         .iter()
