@@ -30,13 +30,18 @@ pub fn plan_cmd(args: PlanArgs) -> Result<(), Failure> {
     let program = program::read(&args.program).map_err(Failure::input)?;
     let layout = config.layout;
     let p = plan(&program, &layout, &PlanOptions::default()).map_err(Failure::input)?;
+    // The datum holes are measured at referencing, never drilled: the
+    // sequence leaves them out, and says how many.
+    let datum = program.reference_holes().count();
     if args.json {
-        outln!(
-            "{}",
-            serde_json::to_string_pretty(&plan_json(&p)).unwrap_or_default()
-        );
+        let mut v = plan_json(&p);
+        v["datum_holes_left_out"] = datum.into();
+        outln!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         out!("{}", plan_text(&p));
+        outln!(
+            "datum holes: {datum} left out of the sequence (measured at referencing, not drilled)"
+        );
     }
     Ok(())
 }

@@ -131,7 +131,6 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
     };
     // The operator interfaces' ports first: a busy one writes nothing.
     let reserved = args.operator.reserve(&out.display().to_string())?;
-    std::fs::create_dir_all(&out).map_err(|e| Failure::other(format!("{}: {e}", out.display())))?;
     let db = out.join("journal.sqlite");
     let resuming = args.resume.is_some();
     if resuming && !db.is_file() {
@@ -139,6 +138,15 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             "{}: no journal to resume",
             db.display()
         )));
+    }
+    if resuming {
+        let holes = Journal::open_for_reading(&db)
+            .and_then(|j| j.holes())
+            .map_err(|e| Failure::input(format!("{}: {e}", db.display())))?;
+        if let Some(line) = finished(&db, &holes) {
+            outln!("{line}");
+            return Ok(());
+        }
     }
     if !resuming && db.exists() {
         return Err(Failure::input(format!(
@@ -153,6 +161,24 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
     } else {
         Some(crate::config_cmd::cell_description(args.config.as_deref())?)
     };
+    // A fresh run builds its twin now: a panel with fewer holes than asked
+    // for is bad input, refused before anything is written.
+    let fresh_twin = match &fresh_description {
+        Some((config, _)) => {
+            let twin =
+                Twin::new(&config.layout, &TwinSpec::new(args.seed)).map_err(Failure::input)?;
+            let available = twin.panel.production_holes().count();
+            if args.holes > available {
+                return Err(Failure::input(format!(
+                    "--holes {}: the panel has {available} production holes; ask for at most {available}",
+                    args.holes
+                )));
+            }
+            Some(twin)
+        }
+        None => None,
+    };
+    std::fs::create_dir_all(&out).map_err(|e| Failure::other(format!("{}: {e}", out.display())))?;
     if let Some((_, text)) = &fresh_description {
         // The demo's settings go into a new journal under a temporary name,
         // which is renamed into place only once they are durable: a journal
@@ -231,7 +257,10 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         .map(|s| parse_injection(s))
         .collect::<Result<_, _>>()?;
     let wall = Instant::now();
-    let mut twin = Twin::new(&config.layout, &TwinSpec::new(seed)).map_err(Failure::input)?;
+    let mut twin = match fresh_twin {
+        Some(t) => t,
+        None => Twin::new(&config.layout, &TwinSpec::new(seed)).map_err(Failure::input)?,
+    };
     let (geometry, pair_report, _) = calibrate_twin(&mut twin, &config, &out)?;
     let program = twin.program(holes);
     cell::program::require_references(&program, 3).map_err(Failure::input)?;
@@ -287,6 +316,9 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         .await?;
         let cell = sim.cell();
         crate::operator::watch_robots(cell, &hub);
+        if args.wait_start {
+            eprintln!("tandem: waiting for an operator's Start (HMI or OPC UA)");
+        }
         let twin_errors = twin.error_sources();
         // Losing robot 2: its robot-sim process dies (as a controller crash
         // would); any other exit of a robot process stops the run.
@@ -539,6 +571,21 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         }
     );
     Ok(())
+}
+
+/// The line saying there is nothing to do when every hole of the journal
+/// at `db` is finished (done, skipped or needing inspection); `None` when a
+/// hole is left to drill (or the journal has no plan yet).
+pub(crate) fn finished(db: &Path, holes: &[journal::HoleRecord]) -> Option<String> {
+    use journal::HoleState::{Done, NeedsInspection, Skipped};
+    let count = |s: journal::HoleState| holes.iter().filter(|h| h.state == s).count();
+    let (done, skipped, inspect) = (count(Done), count(Skipped), count(NeedsInspection));
+    (!holes.is_empty() && done + skipped + inspect == holes.len()).then(|| {
+        format!(
+            "{}: every hole is finished ({done} done, {inspect} needing inspection, {skipped} skipped); nothing to do",
+            db.display()
+        )
+    })
 }
 
 fn twin_calibration(out: &Path) -> Result<serde_json::Value, Failure> {

@@ -168,6 +168,11 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         .plan_holes(&rows)
         .map_err(|e| Failure::input(format!("{}: {e}", db.display())))?;
     let recovery = journal.recover().map_err(Failure::other)?;
+    let holes = journal.holes().map_err(Failure::other)?;
+    if let Some(line) = crate::demo::finished(db, &holes) {
+        outln!("{line}");
+        return Ok(());
+    }
     if !recovery.needs_inspection.is_empty() {
         eprintln!(
             "tandem: holes needing inspection from an earlier run: {}",

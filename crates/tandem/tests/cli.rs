@@ -1379,6 +1379,19 @@ fn plan_the_sample_program() {
     }
     let text = ok(&["plan", "--program", &format!("{PROGRAMS}/sample.csv")]);
     assert!(text.contains("role switch"), "{text}");
+    // The sample's four datum holes R1-R4 are not in the sequence, and the
+    // plan says so.
+    assert!(
+        text.contains("datum holes: 4 left out of the sequence"),
+        "{text}"
+    );
+    let v = ok_json(&[
+        "plan",
+        "--program",
+        &format!("{PROGRAMS}/sample.csv"),
+        "--json",
+    ]);
+    assert_eq!(key(&v, "datum_holes_left_out"), 4);
 }
 
 #[test]
@@ -1564,6 +1577,11 @@ fn journal_text_shows_the_documented_columns_and_csv_rounds_to_the_units() {
             && !e.contains('{'),
         "{e}"
     );
+    let v = ok_json(&["journal", "--db", &db, "--events", "--json"]);
+    let events = v.as_array().unwrap();
+    assert_eq!(events.len(), 1);
+    assert_eq!(key(&events[0], "kind"), "command");
+    assert_eq!(events[0]["detail"]["user"], "ana");
 }
 
 /// A busy HMI or OPC UA port is bad input, found before anything is

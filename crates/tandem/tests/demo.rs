@@ -12,6 +12,8 @@ use serde_json::Value;
 const BIN: &str = env!("CARGO_BIN_EXE_tandem");
 
 #[cfg(target_os = "linux")]
+#[path = "support/lines.rs"]
+mod lines;
 #[path = "support/robots.rs"]
 mod robots;
 
@@ -83,6 +85,84 @@ fn demo_drills_every_hole_once_within_the_normal_limit() {
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--resume"));
+    // Resuming the finished job: nothing to do, said in one line, exit 0,
+    // the report left as it was.
+    let report_before = std::fs::read(out.join("report.json")).unwrap();
+    let o = Command::new(BIN)
+        .args(["demo", "--resume"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(text.lines().count(), 1, "{text}");
+    assert!(
+        text.contains("every hole is finished (12 done") && text.contains("nothing to do"),
+        "{text}"
+    );
+    assert_eq!(
+        std::fs::read(out.join("report.json")).unwrap(),
+        report_before
+    );
+}
+
+/// More holes than the panel has: refused naming how many it has, before
+/// anything is written.
+#[test]
+fn more_holes_than_the_panel_has_is_refused_naming_its_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(BIN)
+        .args(["demo", "--holes", "100000", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.starts_with("error: --holes 100000: the panel has ")
+            && err.contains("production holes"),
+        "{err}"
+    );
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(!out.exists());
+}
+
+/// `--wait-start` says, on standard error, that the cell waits for an
+/// operator's Start; an interrupt then ends the demo.
+#[test]
+fn wait_start_says_that_it_waits_for_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let (mut child, rx) = lines::spawn_reading_stderr(
+        Command::new(BIN)
+            .args(["demo", "--holes", "2", "--hmi", "127.0.0.1:0"])
+            .args(["--wait-start", "--out"])
+            .arg(&out),
+        "demo: ",
+    );
+    let mut seen = Vec::new();
+    let waiting = lines::first(&rx, Duration::from_secs(120), |line| {
+        seen.push(line.to_string());
+        line.contains("waiting for an operator's Start")
+            .then_some(())
+    });
+    let st = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let _ = child.wait();
+    assert!(waiting.is_ok(), "no waiting line; stderr: {seen:?}");
+    assert!(
+        seen.iter().any(|l| l.starts_with("HMI: http://")),
+        "{seen:?}"
+    );
 }
 
 #[test]

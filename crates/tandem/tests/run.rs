@@ -304,6 +304,27 @@ fn a_short_program_runs_to_the_end_over_modbus_and_is_journaled() {
     let holes = run_to_the_end(dir.path(), &config, port, &program);
     assert!(holes.len() >= 2, "{holes:?}");
     assert_done_through_the_peer(&holes);
+    // The same command again on the finished journal: nothing to do, said
+    // in one line, exit 0, without waiting for robots.
+    let o = Command::new(BIN)
+        .args(["run", "--start", "--connect-timeout", "1", "--config"])
+        .arg(&config)
+        .arg("--program")
+        .arg(&program)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(text.lines().count(), 1, "{text}");
+    assert!(
+        text.contains("every hole is finished") && text.contains("nothing to do"),
+        "{text}"
+    );
 }
 
 #[test]
