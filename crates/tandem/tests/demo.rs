@@ -71,6 +71,20 @@ fn demo_drills_every_hole_once_within_the_normal_limit() {
         assert!(0.3 < mean && mean <= max && max < 5.0, "{r}: {a}");
     }
     assert!(report["cycle_s_mean"].as_f64().unwrap() > 10.0);
+    // The README lists every key of the report.
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
+    let listed = readme
+        .split("`DIR/report.json` (")
+        .nth(1)
+        .and_then(|s| s.split("`DIR/program.csv`").next())
+        .unwrap();
+    for k in report.as_object().unwrap().keys() {
+        assert!(
+            listed.contains(&format!("`{k}`")),
+            "README does not list report key {k}"
+        );
+    }
     for h in journal(&out) {
         assert_eq!(h["state"], "done", "{h}");
         assert_eq!(h["drill_count"], 1, "{h}");
