@@ -151,12 +151,29 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     let times = PlanOptions::default();
     let plan = plan(&program, &layout, &times).map_err(Failure::input)?;
     let db = &loaded.config.cell.journal;
+    let operator = crate::operator::OperatorArgs {
+        hmi: loaded.config.cell.hmi,
+        hmi_hosts: loaded.config.cell.hmi_hosts.clone(),
+        opcua: loaded.config.cell.opcua,
+        users: None,
+        pki: Some(loaded.config.cell.pki.clone()),
+        opcua_trust_clients: false,
+        keep_serving: false,
+    };
+    // The operator interfaces' ports before the journal: a busy one writes
+    // nothing.
+    let reserved = operator.reserve(&db.display().to_string())?;
     let mut journal = Journal::open(db).map_err(Failure::input)?;
     let rows = runner::planned_rows(&plan, &program);
     journal
         .plan_holes(&rows)
         .map_err(|e| Failure::input(format!("{}: {e}", db.display())))?;
     let recovery = journal.recover().map_err(Failure::other)?;
+    let holes = journal.holes().map_err(Failure::other)?;
+    if let Some(line) = crate::demo::finished(db, &holes) {
+        outln!("{line}");
+        return Ok(());
+    }
     if !recovery.needs_inspection.is_empty() {
         eprintln!(
             "tandem: holes needing inspection from an earlier run: {}",
@@ -199,20 +216,17 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         .parent()
         .map(Path::to_path_buf)
         .unwrap_or_else(|| PathBuf::from("."));
-    let operator = crate::operator::OperatorArgs {
-        hmi: loaded.config.cell.hmi,
-        hmi_hosts: loaded.config.cell.hmi_hosts.clone(),
-        opcua: loaded.config.cell.opcua,
-        users: None,
-        pki: Some(loaded.config.cell.pki.clone()),
-        opcua_trust_clients: false,
-        keep_serving: false,
-    };
     let outcome = rt.block_on(async {
         let cell = server(&loaded).await?;
         eprintln!("tandem: robot server on {}", cell.local_addr());
-        let _servers =
-            crate::operator::start(&operator, &hub, &out_dir, Some(loaded.users.clone())).await?;
+        let _servers = crate::operator::start(
+            &operator,
+            reserved,
+            &hub,
+            &out_dir,
+            Some(loaded.users.clone()),
+        )
+        .await?;
         crate::operator::watch_robots(&cell, &hub);
         cell.wait_for_robots(&[1, 2], connect_timeout(&args))
             .await

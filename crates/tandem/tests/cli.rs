@@ -691,6 +691,59 @@ fn session_writes_the_calibration_file() {
 }
 
 #[test]
+fn session_ends_with_a_verdict_and_a_validation_just_over_the_budget_is_outside() {
+    let text = ok(&["calib", "session", SAMPLE]);
+    let last = text.lines().last().unwrap();
+    assert!(
+        last.starts_with("Verdict: OUTSIDE the 0.25 mm budget: ")
+            && last.contains("validation (coincidence test) 0.735 mm"),
+        "{last}"
+    );
+    // The same points on both sides (an identity pair); robot 2 misses one
+    // validation point by 0.2504 mm, which prints as 0.250 at three decimals.
+    let dir = tempfile::tempdir().unwrap();
+    let folder = path_str(dir.path());
+    let common = std::fs::read(sample("common1.csv")).unwrap();
+    write(dir.path(), "base1.csv", &common);
+    write(dir.path(), "base2.csv", &common);
+    let validation_files = |robot2_v1_x: &str| {
+        write(
+            dir.path(),
+            "validate_base1.csv",
+            b"V1,1000,0,0\nV2,0,1000,0\nV3,0,0,1000\n",
+        );
+        let robot2 = format!("V1,{robot2_v1_x},0,0\nV2,0,1000,0\nV3,0,0,1000\n");
+        write(dir.path(), "validate_base2.csv", robot2.as_bytes());
+    };
+    let session = ["calib", "session", &folder, "--workspace", "0,0,0,1,1,1"];
+    validation_files("1000.2504");
+    let text = ok(&session);
+    let validation = text.split("=== Validation ===").nth(1).unwrap();
+    assert!(!validation.contains("Warnings: none"), "{validation}");
+    assert!(
+        validation.contains("the largest coincidence distance, 0.2504 mm at V1"),
+        "{validation}"
+    );
+    let last = text.lines().last().unwrap();
+    assert_eq!(
+        last,
+        "Verdict: OUTSIDE the 0.25 mm budget: validation (coincidence test) 0.2504 mm at its largest",
+        "{text}"
+    );
+    let v = ok_json(&[&session[..], &["--json"]].concat());
+    assert_eq!(v["verdict"]["within_budget"], false);
+    assert_eq!(arr(&v["validation"], "warnings").len(), 1);
+    // Within: robot 2 meets every point within the budget.
+    validation_files("1000.2");
+    let text = ok(&session);
+    assert_eq!(
+        text.lines().last().unwrap(),
+        "Verdict: within the 0.25 mm budget",
+        "{text}"
+    );
+}
+
+#[test]
 fn session_plot_dir() {
     let dir = tempfile::tempdir().unwrap();
     let plots = dir.path().join("plots");
@@ -1191,9 +1244,30 @@ fn kin_ik_contains_the_joints_that_made_the_pose() {
     );
     assert_eq!(of_q, (2, 0b00_1010), "S 2 (A3 > 0), T: A2 and A4 < 0");
     assert!(configs.contains(&of_q));
-    // Out of reach: no solutions, not an error.
-    let v = ok_json(&["kin", "ik", "--pose", "9000,0,1000,0,0,0", "--json"]);
-    assert!(arr(&v, "solutions").is_empty());
+}
+
+#[test]
+fn kin_ik_without_a_solution_exits_1_with_one_line() {
+    for json in [false, true] {
+        let mut args = vec!["kin", "ik", "--pose", "99999,0,0,0,0,0"];
+        if json {
+            args.push("--json");
+        }
+        let o = run(&args);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert_eq!(
+            err,
+            "error: no solution: the pose 99999,0,0,0,0,0 in the base is out of reach\n"
+        );
+        if json {
+            // The (empty) document is still printed, for scripts.
+            let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+            assert!(arr(&v, "solutions").is_empty());
+        } else {
+            assert!(o.stdout.is_empty(), "{}", stdout(&o));
+        }
+    }
 }
 
 #[test]
@@ -1305,6 +1379,19 @@ fn plan_the_sample_program() {
     }
     let text = ok(&["plan", "--program", &format!("{PROGRAMS}/sample.csv")]);
     assert!(text.contains("role switch"), "{text}");
+    // The sample's four datum holes R1-R4 are not in the sequence, and the
+    // plan says so.
+    assert!(
+        text.contains("datum holes: 4 left out of the sequence"),
+        "{text}"
+    );
+    let v = ok_json(&[
+        "plan",
+        "--program",
+        &format!("{PROGRAMS}/sample.csv"),
+        "--json",
+    ]);
+    assert_eq!(key(&v, "datum_holes_left_out"), 4);
 }
 
 #[test]
@@ -1324,26 +1411,32 @@ fn plan_refuses_bad_programs_by_line() {
     );
 }
 
+/// A new journal at `db` with holes H1 and H2 planned.
+fn journal_of_two_holes(db: &Path) -> journal::Journal {
+    let mut j = journal::Journal::open(db).unwrap();
+    let rows: Vec<journal::PlannedRow> = ["H1", "H2"]
+        .iter()
+        .enumerate()
+        .map(|(i, id)| journal::PlannedRow {
+            id: id.to_string(),
+            seq: i as i64,
+            master: journal::RobotId::One,
+            e1_mm: [1000.123456, 2000.0],
+            fastener: "NAS1097AD5".into(),
+            stack_mm: 4.0,
+        })
+        .collect();
+    j.plan_holes(&rows).unwrap();
+    j
+}
+
 #[test]
 fn journal_prints_json_and_csv() {
-    use journal::{Journal, Measurements, PlannedRow, Step};
+    use journal::{Measurements, Step};
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("journal.sqlite");
     {
-        let mut j = Journal::open(&db).unwrap();
-        let rows: Vec<PlannedRow> = ["H1", "H2"]
-            .iter()
-            .enumerate()
-            .map(|(i, id)| PlannedRow {
-                id: id.to_string(),
-                seq: i as i64,
-                master: journal::RobotId::One,
-                e1_mm: [1000.0, 2000.0],
-                fastener: "NAS1097AD5".into(),
-                stack_mm: 4.0,
-            })
-            .collect();
-        j.plan_holes(&rows).unwrap();
+        let mut j = journal_of_two_holes(&db);
         j.begin_step("H1", Step::Drill, &Value::Null).unwrap();
         j.finish_step("H1", Step::Drill, &Measurements::default())
             .unwrap();
@@ -1366,6 +1459,157 @@ fn journal_prints_json_and_csv() {
         ],
         &["none.sqlite"],
     );
+}
+
+/// A journal with a measured step, a failed one and an operator command.
+fn journal_with_a_failure(dir: &Path) -> String {
+    use journal::{Measurements, Step};
+    let db = dir.join("journal.sqlite");
+    let mut j = journal_of_two_holes(&db);
+    j.begin_step("H1", Step::Clamp, &serde_json::json!({"force_n": 1000.0}))
+        .unwrap();
+    j.finish_step(
+        "H1",
+        Step::Clamp,
+        &Measurements {
+            clamp_force_robot1_n: Some(1001.23456),
+            normal_deviation_deg: Some(0.0123456),
+            ..Measurements::default()
+        },
+    )
+    .unwrap();
+    j.begin_step("H1", Step::Drill, &Value::Null).unwrap();
+    j.fail_step("H1", Step::Drill, "spindle 1 jammed at 3.2 mm")
+        .unwrap();
+    j.log_event(
+        "command",
+        r#"{"at_us":1,"channel":"hmi","user":"ana","role":"viewer","command":"hold","accepted":false,"outcome":"a viewer may not command the cell"}"#,
+    )
+    .unwrap();
+    path_str(&db)
+}
+
+#[test]
+fn journal_steps_keep_a_failures_cause_and_the_measurements() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = journal_with_a_failure(dir.path());
+    let text = ok(&["journal", "--db", &db, "--steps"]);
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(
+        lines[0].split('\t').collect::<Vec<_>>(),
+        ["hole", "step", "start", "end", "result", "measurements"],
+        "{text}"
+    );
+    let clamp = lines.iter().find(|l| l.contains("\tclamp\t")).unwrap();
+    assert!(
+        clamp.contains("\tdone\t")
+            && clamp.contains("clamp_force_robot1_n=1001.2")
+            && clamp.contains("normal_deviation_deg=0.012")
+            && clamp.contains("force_n=1000"),
+        "{text}"
+    );
+    let drill = lines.iter().find(|l| l.contains("\tdrill\t")).unwrap();
+    assert!(
+        drill.contains("failed: spindle 1 jammed at 3.2 mm"),
+        "{text}"
+    );
+    assert_eq!(
+        drill.split('\t').filter(|c| c.starts_with("20")).count(),
+        2,
+        "{drill}"
+    );
+    assert!(text.ends_with("2 steps, 1 failed\n"), "{text}");
+    let v = ok_json(&["journal", "--db", &db, "--steps", "--json"]);
+    let steps = v.as_array().unwrap();
+    assert_eq!(steps.len(), 2);
+    assert_eq!(key(&steps[1], "result"), "failed");
+    assert_eq!(key(&steps[1], "error"), "spindle 1 jammed at 3.2 mm");
+    let csv = ok(&["journal", "--db", &db, "--steps", "--csv"]);
+    assert!(
+        csv.starts_with("hole,step,start,end,result,measurements\r\n"),
+        "{csv}"
+    );
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+}
+
+#[test]
+fn journal_text_shows_the_documented_columns_and_csv_rounds_to_the_units() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = journal_with_a_failure(dir.path());
+    let text = ok(&["journal", "--db", &db]);
+    let header: Vec<&str> = text.lines().next().unwrap().split('\t').collect();
+    // The README names these columns for the text table.
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
+    let documented = readme
+        .split("The text table's columns: ")
+        .nth(1)
+        .and_then(|s| s.split('.').next())
+        .unwrap()
+        .replace(['`', '\n'], " ");
+    let documented: Vec<&str> = documented
+        .split([',', ' '])
+        .filter(|w| !w.is_empty() && *w != "and")
+        .collect();
+    assert_eq!(header, documented);
+    let h1 = text.lines().nth(1).unwrap();
+    assert!(
+        h1.contains("\t1000.123\t") && h1.contains("\t1001.2\t"),
+        "{h1}"
+    );
+    let csv = ok(&["journal", "--db", &db, "--csv"]);
+    let line = csv.lines().nth(1).unwrap();
+    assert!(
+        line.contains(",1000.123,") && line.contains(",1001.2,"),
+        "{line}"
+    );
+    assert!(
+        line.contains(",0.012,") && !line.contains("1000.123456"),
+        "{line}"
+    );
+    let events = ok(&["journal", "--db", &db, "--events"]);
+    assert_eq!(events.lines().count(), 1, "{events}");
+    let e = events.lines().next().unwrap();
+    assert!(
+        e.contains("ana (viewer, hmi)")
+            && e.contains("hold")
+            && e.contains("refused: a viewer may not command the cell")
+            && !e.contains('{'),
+        "{e}"
+    );
+    let v = ok_json(&["journal", "--db", &db, "--events", "--json"]);
+    let events = v.as_array().unwrap();
+    assert_eq!(events.len(), 1);
+    assert_eq!(key(&events[0], "kind"), "command");
+    assert_eq!(events[0]["detail"]["user"], "ana");
+}
+
+/// A busy HMI or OPC UA port is bad input, found before anything is
+/// written: no passwords printed, no users file, no journal, the `--out`
+/// folder never made (so it can be used again).
+#[test]
+fn a_busy_operator_port_refuses_the_demo_with_nothing_written() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    for flag in ["--hmi", "--opcua"] {
+        let o = run(&[
+            "demo",
+            flag,
+            &addr,
+            "--out",
+            &path_str(&out),
+            "--holes",
+            "2",
+        ]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{flag}: {err}");
+        assert!(err.contains(&addr) && err.contains(flag), "{err}");
+        assert!(!err.contains("password"), "{err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(!out.exists(), "{flag}: {:?}", dir_entries(&out));
+    }
 }
 
 /// Every kind of input file pointed at a device that never ends: each
