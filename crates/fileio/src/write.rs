@@ -4,8 +4,10 @@
 //! so the rename stays on one file system) with `create_new`: an existing
 //! file or a symbolic link planted under the temporary name makes the write
 //! fail instead of being followed or reused. The bytes are written and
-//! synced, then the temporary file is renamed over the target; on any error
-//! it is removed and the target is left as it was.
+//! synced, then the temporary file is renamed over the target and the
+//! folder is synced (on Unix), so the new file survives a power cut once
+//! the call returns; on any error before the rename the temporary file is
+//! removed and the target is left as it was.
 //!
 //! [`write_private`] creates the temporary file with mode 0600 on Unix, so
 //! the secret is never readable by others, not even for an instant, and
@@ -88,6 +90,19 @@ fn replace(path: &Path, bytes: &[u8], mode: Option<u32>) -> Result<(), WriteErro
         let _ = std::fs::remove_file(&tmp);
         return Err(err(e));
     }
+    sync_dir(&dir).map_err(err)
+}
+
+/// Syncs the folder, so that the rename into it survives a power cut.
+#[cfg(unix)]
+fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    std::fs::File::open(dir)?.sync_all()
+}
+
+/// Folders cannot be opened as files on Windows; its renames are synced
+/// with the file system's journal.
+#[cfg(not(unix))]
+fn sync_dir(_dir: &Path) -> std::io::Result<()> {
     Ok(())
 }
 

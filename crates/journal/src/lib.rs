@@ -57,8 +57,15 @@ use rusqlite::{
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
+mod seal;
+pub use seal::seal_path;
+use seal::{RowKey, SealFile, SealState};
+
 /// The schema version this build writes and reads.
-pub const SCHEMA_VERSION: i64 = 3;
+pub const SCHEMA_VERSION: i64 = 4;
+
+/// The check of the file's structure at every opening of a sealed journal.
+const OPEN_CHECK: &str = "PRAGMA quick_check";
 
 /// The `meta` key under which the journal keeps the plan it was given.
 const PLAN_KEY: &str = "journal.plan";
@@ -262,6 +269,64 @@ pub enum JournalError {
     /// The database content does not make sense (edited by hand, damaged).
     #[error("the hole journal content is inconsistent: {0}")]
     Corrupt(String),
+    /// The journal holds fewer commits than its seal: history was lost (a
+    /// copy without its `-wal` file, a WAL cut short or damaged, the file
+    /// replaced by an older one).
+    #[error(
+        "the hole journal {path} is incomplete: its seal {seal} records {expected} commits, the database holds {found}; the rest of its history is lost (a copy without its -wal file, or a damaged one); refusing to open it"
+    )]
+    Incomplete {
+        /// The journal file.
+        path: PathBuf,
+        /// Its seal file.
+        seal: PathBuf,
+        /// Commits the seal records.
+        expected: u64,
+        /// Commits the database holds.
+        found: u64,
+    },
+    /// The journal's rows do not match the state it recorded, or that state
+    /// is not the one its seal holds (damaged or edited rows, a seal of
+    /// another journal).
+    #[error("the hole journal {path} does not match its seal {seal}: {why}; refusing to open it")]
+    Tampered {
+        /// The journal file.
+        path: PathBuf,
+        /// Its seal file.
+        seal: PathBuf,
+        /// What does not match.
+        why: String,
+    },
+    /// A sealed journal (version 4) without its seal file: its history
+    /// cannot be verified.
+    #[error(
+        "the hole journal {path} has no seal ({seal} is missing): its history cannot be verified; refusing to open it (copy a journal with its .seal file, and its -wal file if it has one)"
+    )]
+    Unsealed {
+        /// The journal file.
+        path: PathBuf,
+        /// The seal file that is missing.
+        seal: PathBuf,
+    },
+    /// SQLite finds the file damaged (`PRAGMA quick_check`, or a read of
+    /// every row failing: "database disk image is malformed").
+    #[error("the hole journal {path} is damaged: {why}; refusing to open it")]
+    Damaged {
+        /// The journal file.
+        path: PathBuf,
+        /// What SQLite said.
+        why: String,
+    },
+    /// The seal file could not be written (the commit it was for is then
+    /// refused, or, if it was already made, not reported as made).
+    #[error("cannot seal the hole journal {path}: {source}")]
+    Seal {
+        /// The journal file.
+        path: PathBuf,
+        /// The write that failed.
+        #[source]
+        source: fileio::WriteError,
+    },
     /// A `meta` key reserved for the journal itself.
     #[error("meta key {0:?} is reserved for the journal itself (prefix \"journal.\")")]
     ReservedKey(String),
@@ -900,6 +965,9 @@ impl Journal {
         let version = schema_version(&conn, path, 1)?;
         conn.pragma_update(None, "query_only", true)
             .map_err(open_err)?;
+        if version == SCHEMA_VERSION {
+            check_for_reading(&conn, path)?;
+        }
         Ok(Journal {
             conn,
             path: path.to_owned(),
@@ -909,6 +977,7 @@ impl Journal {
 
     fn init_schema(&mut self, version: i64) -> Result<(), JournalError> {
         let path = self.path.clone();
+        let seal_file = seal::seal_path(&path);
         let tx = self
             .conn
             .transaction_with_behavior(TransactionBehavior::Immediate)?;
@@ -921,6 +990,12 @@ impl Journal {
                 supported: SCHEMA_VERSION,
             });
         }
+        if version_now == SCHEMA_VERSION {
+            // A sealed journal: refused unless its history is whole.
+            let file = read_seal(&path)?;
+            return check_sealed(&tx, &path, file.as_ref());
+        }
+        let existing = read_seal(&path)?;
         if version_now == 0 {
             let objects: i64 =
                 tx.query_row("SELECT count(*) FROM sqlite_schema", [], |r| r.get(0))?;
@@ -930,24 +1005,37 @@ impl Journal {
                     why: format!("it has {objects} schema objects but no schema version"),
                 });
             }
+            // An empty file next to a seal of a journal with history is that
+            // journal with every page lost, not a new one.
+            if let Some(found) = existing.as_ref().filter(|f| f.sealed_commits() > 0) {
+                return Err(JournalError::Incomplete {
+                    path,
+                    seal: seal_file,
+                    expected: found.sealed_commits(),
+                    found: 0,
+                });
+            }
             tx.execute_batch(SCHEMA)?;
             tx.execute_batch(SCHEMA_V2)?;
             tx.execute_batch(SCHEMA_V3)?;
-            tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
-            tx.commit()?;
-            return Ok(());
+        } else if existing.is_some_and(|f| f.sealed.is_some()) {
+            return Err(JournalError::Tampered {
+                path,
+                seal: seal_file,
+                why: format!(
+                    "the database is an unsealed version {version_now} journal, yet a seal of a sealed one is next to it"
+                ),
+            });
         }
         // Upgrades in place, in the same transaction: all or nothing.
         if version_now == 1 {
             // Version 2 only adds the event log.
             tx.execute_batch(SCHEMA_V2)?;
         }
-        if version_now <= 2 {
+        if (1..=2).contains(&version_now) {
             tx.execute_batch(SCHEMA_V3)?;
         }
-        if version_now < SCHEMA_VERSION {
-            tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
-        }
+        tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
         for table in ["holes", "steps", "meta", "events"] {
             let found: i64 = tx.query_row(
                 "SELECT count(*) FROM sqlite_schema WHERE type = 'table' AND name = ?1",
@@ -961,8 +1049,48 @@ impl Journal {
                 });
             }
         }
-        tx.commit()?;
-        Ok(())
+        // Version 4 seals the journal: its history from here on (an older
+        // journal's rows are taken as they are, with nothing to check them
+        // against).
+        let first = SealState {
+            commits: 1,
+            content: seal::compute(&tx)?,
+        };
+        seal::record(&tx, &first)?;
+        seal_then_commit(tx, &path, None, &first)
+    }
+
+    /// Runs the mutation `f` in one `BEGIN IMMEDIATE` transaction, sealed
+    /// (the protocol of the [`seal`] module): `keys` names the rows of
+    /// `holes` and `meta` that `f` may change (the rows it appends to
+    /// `steps` and `events` are found by their ids).
+    fn write<T>(
+        &mut self,
+        keys: impl FnOnce(&Transaction<'_>) -> Result<Vec<RowKey>, JournalError>,
+        f: impl FnOnce(&Transaction<'_>) -> Result<T, JournalError>,
+    ) -> Result<T, JournalError> {
+        let path = self.path.clone();
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let before = seal::recorded(&tx)
+            .map_err(|why| JournalError::Tampered {
+                path: path.clone(),
+                seal: seal::seal_path(&path),
+                why,
+            })?
+            .ok_or_else(|| JournalError::Tampered {
+                path: path.clone(),
+                seal: seal::seal_path(&path),
+                why: "the database records no seal state".into(),
+            })?;
+        let keys = keys(&tx)?;
+        let update = seal::Update::start(&tx, before, keys)?;
+        let out = f(&tx)?;
+        let (before, after) = update.finish(&tx)?;
+        seal::record(&tx, &after)?;
+        seal_then_commit(tx, &path, Some(&before), &after)?;
+        Ok(out)
     }
 
     /// The journal file.
@@ -977,9 +1105,7 @@ impl Journal {
     /// first difference named.
     pub fn plan_holes(&mut self, holes: &[PlannedRow]) -> Result<(), JournalError> {
         validate_plan(holes)?;
-        let tx = self
-            .conn
-            .transaction_with_behavior(TransactionBehavior::Immediate)?;
+        self.write(|_| Ok(plan_keys(holes)), |tx| {
         let existing: i64 = tx.query_row("SELECT count(*) FROM holes", [], |r| r.get(0))?;
         if existing > 0 {
             let stored: Option<String> = tx
@@ -1023,8 +1149,8 @@ impl Journal {
             "INSERT OR REPLACE INTO meta (key, value) VALUES (?1, ?2)",
             params![PLAN_KEY, plan],
         )?;
-        tx.commit()?;
         Ok(())
+        })
     }
 
     /// Records that `step` of hole `id` begins, durably, before the caller
@@ -1037,29 +1163,30 @@ impl Journal {
     /// drill is done; rivet before the insert is done; an irreversible step
     /// twice or out of order; any step after the unclamp of a drilled hole.
     pub fn begin_step(&mut self, id: &str, step: Step, detail: &Value) -> Result<(), JournalError> {
-        let tx = self
-            .conn
-            .transaction_with_behavior(TransactionBehavior::Immediate)?;
-        let action = format!("begin {step}");
-        let (state, drill_count) = hole_state(&tx, id)?;
-        match state {
-            HoleState::Planned | HoleState::InProgress => {}
-            other => return Err(illegal(id, action, format!("the hole is {other}"))),
-        }
-        let log = step_log(&tx, id)?;
-        if let Err(why) = check_begin(step, drill_count, &log) {
-            return Err(illegal(id, action, why));
-        }
-        insert_step(&tx, id, step, Phase::Begun, &detail.to_string())?;
-        tx.execute(
-            &format!(
+        self.write(
+            |_| Ok(vec![RowKey::Hole(id.to_owned())]),
+            |tx| {
+                let action = format!("begin {step}");
+                let (state, drill_count) = hole_state(tx, id)?;
+                match state {
+                    HoleState::Planned | HoleState::InProgress => {}
+                    other => return Err(illegal(id, action, format!("the hole is {other}"))),
+                }
+                let log = step_log(tx, id)?;
+                if let Err(why) = check_begin(step, drill_count, &log) {
+                    return Err(illegal(id, action, why));
+                }
+                insert_step(tx, id, step, Phase::Begun, &detail.to_string())?;
+                tx.execute(
+                    &format!(
                 "UPDATE holes SET state = 'in_progress', started_at = COALESCE(started_at, {NOW}),
                  drill_count = drill_count + ?2 WHERE id = ?1"
             ),
-            params![id, i64::from(step == Step::Drill)],
-        )?;
-        tx.commit()?;
-        Ok(())
+                    params![id, i64::from(step == Step::Drill)],
+                )?;
+                Ok(())
+            },
+        )
     }
 
     /// Records that the open `step` of hole `id` finished, with what was
@@ -1071,130 +1198,134 @@ impl Journal {
         measurements: &Measurements,
     ) -> Result<(), JournalError> {
         measurements.validate()?;
-        let tx = self
-            .conn
-            .transaction_with_behavior(TransactionBehavior::Immediate)?;
-        let action = format!("finish {step}");
-        check_open(&tx, id, step, &action)?;
-        insert_step(
-            &tx,
-            id,
-            step,
-            Phase::Done,
-            &measurements.to_detail().to_string(),
-        )?;
-        let columns = measurements.columns();
-        if !columns.is_empty() {
-            let set: Vec<String> = columns
-                .iter()
-                .enumerate()
-                .map(|(i, (column, _))| format!("{column} = ?{}", i + 2))
-                .collect();
-            let values = std::iter::once(SqlValue::Text(id.to_owned()))
-                .chain(columns.into_iter().map(|(_, v)| v));
-            tx.execute(
-                &format!("UPDATE holes SET {} WHERE id = ?1", set.join(", ")),
-                rusqlite::params_from_iter(values),
-            )?;
-        }
-        tx.commit()?;
-        Ok(())
+        self.write(
+            |_| Ok(vec![RowKey::Hole(id.to_owned())]),
+            |tx| {
+                let action = format!("finish {step}");
+                check_open(tx, id, step, &action)?;
+                insert_step(
+                    tx,
+                    id,
+                    step,
+                    Phase::Done,
+                    &measurements.to_detail().to_string(),
+                )?;
+                let columns = measurements.columns();
+                if !columns.is_empty() {
+                    let set: Vec<String> = columns
+                        .iter()
+                        .enumerate()
+                        .map(|(i, (column, _))| format!("{column} = ?{}", i + 2))
+                        .collect();
+                    let values = std::iter::once(SqlValue::Text(id.to_owned()))
+                        .chain(columns.into_iter().map(|(_, v)| v));
+                    tx.execute(
+                        &format!("UPDATE holes SET {} WHERE id = ?1", set.join(", ")),
+                        rusqlite::params_from_iter(values),
+                    )?;
+                }
+                Ok(())
+            },
+        )
     }
 
     /// Records that the open `step` of hole `id` failed. A hole whose drill
     /// step had begun becomes `needs_inspection`; one not yet drilled returns
     /// to `planned` (the caller may retry it or [skip](Self::skip_hole) it).
     pub fn fail_step(&mut self, id: &str, step: Step, reason: &str) -> Result<(), JournalError> {
-        let tx = self
-            .conn
-            .transaction_with_behavior(TransactionBehavior::Immediate)?;
-        let action = format!("fail {step}");
-        let drill_count = check_open(&tx, id, step, &action)?;
-        insert_step(
-            &tx,
-            id,
-            step,
-            Phase::Failed,
-            &json!({ "reason": reason }).to_string(),
-        )?;
-        let state = if drill_count > 0 {
-            HoleState::NeedsInspection
-        } else {
-            HoleState::Planned
-        };
-        tx.execute(
-            "UPDATE holes SET state = ?2 WHERE id = ?1",
-            params![id, state.as_str()],
-        )?;
-        tx.commit()?;
-        Ok(())
+        self.write(
+            |_| Ok(vec![RowKey::Hole(id.to_owned())]),
+            |tx| {
+                let action = format!("fail {step}");
+                let drill_count = check_open(tx, id, step, &action)?;
+                insert_step(
+                    tx,
+                    id,
+                    step,
+                    Phase::Failed,
+                    &json!({ "reason": reason }).to_string(),
+                )?;
+                let state = if drill_count > 0 {
+                    HoleState::NeedsInspection
+                } else {
+                    HoleState::Planned
+                };
+                tx.execute(
+                    "UPDATE holes SET state = ?2 WHERE id = ?1",
+                    params![id, state.as_str()],
+                )?;
+                Ok(())
+            },
+        )
     }
 
     /// Marks hole `id` done with its `result`: only when it is in progress,
     /// its rivet step is done and no step is open.
     pub fn complete_hole(&mut self, id: &str, result: &str) -> Result<(), JournalError> {
-        let tx = self
-            .conn
-            .transaction_with_behavior(TransactionBehavior::Immediate)?;
-        let action = "complete the hole";
-        let (state, _) = hole_state(&tx, id)?;
-        if state != HoleState::InProgress {
-            return Err(illegal(
-                id,
-                action,
-                format!("the hole is {state}, not in_progress"),
-            ));
-        }
-        let log = step_log(&tx, id)?;
-        if let Some((open, Phase::Begun)) = log.last() {
-            return Err(illegal(id, action, format!("step {open} is still open")));
-        }
-        if !log
-            .iter()
-            .any(|&(s, p)| s == Step::Rivet && p == Phase::Done)
-        {
-            return Err(illegal(id, action, "the rivet step is not done"));
-        }
-        tx.execute(
+        self.write(
+            |_| Ok(vec![RowKey::Hole(id.to_owned())]),
+            |tx| {
+                let action = "complete the hole";
+                let (state, _) = hole_state(tx, id)?;
+                if state != HoleState::InProgress {
+                    return Err(illegal(
+                        id,
+                        action,
+                        format!("the hole is {state}, not in_progress"),
+                    ));
+                }
+                let log = step_log(tx, id)?;
+                if let Some((open, Phase::Begun)) = log.last() {
+                    return Err(illegal(id, action, format!("step {open} is still open")));
+                }
+                if !log
+                    .iter()
+                    .any(|&(s, p)| s == Step::Rivet && p == Phase::Done)
+                {
+                    return Err(illegal(id, action, "the rivet step is not done"));
+                }
+                tx.execute(
             &format!(
                 "UPDATE holes SET state = 'done', result = ?2, finished_at = {NOW} WHERE id = ?1"
             ),
             params![id, result],
         )?;
-        tx.commit()?;
-        Ok(())
+                Ok(())
+            },
+        )
     }
 
     /// Skips hole `id` (the reason goes in `result`): only before its drill
     /// step has begun and while no step is open.
     pub fn skip_hole(&mut self, id: &str, reason: &str) -> Result<(), JournalError> {
-        let tx = self
-            .conn
-            .transaction_with_behavior(TransactionBehavior::Immediate)?;
-        let action = "skip the hole";
-        let (state, drill_count) = hole_state(&tx, id)?;
-        match state {
-            HoleState::Planned | HoleState::InProgress => {}
-            other => return Err(illegal(id, action, format!("the hole is {other}"))),
-        }
-        if drill_count > 0 {
-            return Err(illegal(
-                id,
-                action,
-                "drilling has begun on it; it must be inspected",
-            ));
-        }
-        if let Some((open, Phase::Begun)) = step_log(&tx, id)?.last() {
-            return Err(illegal(id, action, format!("step {open} is still open")));
-        }
-        tx.execute(
+        self.write(
+            |_| Ok(vec![RowKey::Hole(id.to_owned())]),
+            |tx| {
+                let action = "skip the hole";
+                let (state, drill_count) = hole_state(tx, id)?;
+                match state {
+                    HoleState::Planned | HoleState::InProgress => {}
+                    other => return Err(illegal(id, action, format!("the hole is {other}"))),
+                }
+                if drill_count > 0 {
+                    return Err(illegal(
+                        id,
+                        action,
+                        "drilling has begun on it; it must be inspected",
+                    ));
+                }
+                if let Some((open, Phase::Begun)) = step_log(tx, id)?.last() {
+                    return Err(illegal(id, action, format!("step {open} is still open")));
+                }
+                tx.execute(
             &format!(
                 "UPDATE holes SET state = 'skipped', result = ?2, finished_at = {NOW} WHERE id = ?1"
             ),
             params![id, reason],
         )?;
-        tx.commit()?;
-        Ok(())
+                Ok(())
+            },
+        )
     }
 
     /// Resumes after a crash, in one transaction: every open step is recorded
@@ -1203,9 +1334,7 @@ impl Journal {
     /// completed, so a person decides); every other `in_progress` hole goes
     /// back to `planned`. Idempotent.
     pub fn recover(&mut self) -> Result<Recovery, JournalError> {
-        let tx = self
-            .conn
-            .transaction_with_behavior(TransactionBehavior::Immediate)?;
+        self.write(in_progress_keys, |tx| {
         let mut rec = Recovery::default();
         let in_progress: Vec<(String, u32)> = {
             let mut stmt = tx.prepare(
@@ -1215,9 +1344,9 @@ impl Journal {
                 .collect::<Result<_, _>>()?
         };
         for (id, drill_count) in in_progress {
-            if let Some(&(step, Phase::Begun)) = step_log(&tx, &id)?.last() {
+            if let Some(&(step, Phase::Begun)) = step_log(tx, &id)?.last() {
                 let detail = json!({ "reason": "interrupted: the controller stopped while this step was commanded (found by recovery)" });
-                insert_step(&tx, &id, step, Phase::Failed, &detail.to_string())?;
+                insert_step(tx, &id, step, Phase::Failed, &detail.to_string())?;
                 rec.interrupted.push((id.clone(), step));
             }
             let state = if drill_count > 0 {
@@ -1235,8 +1364,8 @@ impl Journal {
                 rec.replanned.push(id);
             }
         }
-        tx.commit()?;
         Ok(rec)
+        })
     }
 
     /// The `planned` hole with the lowest seq, if any.
@@ -1329,21 +1458,31 @@ impl Journal {
         if key.starts_with(RESERVED_PREFIX) {
             return Err(JournalError::ReservedKey(key.to_owned()));
         }
-        self.conn.execute(
-            "INSERT INTO meta (key, value) VALUES (?1, ?2) ON CONFLICT(key) DO UPDATE SET value = excluded.value",
-            params![key, value],
-        )?;
-        Ok(())
+        self.write(
+            |_| Ok(vec![RowKey::Meta(key.to_owned())]),
+            |tx| {
+                tx.execute(
+                    "INSERT INTO meta (key, value) VALUES (?1, ?2) ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+                    params![key, value],
+                )?;
+                Ok(())
+            },
+        )
     }
 
     /// Appends an event to the cell's log (`kind` e.g. "command"; `detail`
     /// must be JSON text).
     pub fn log_event(&mut self, kind: &str, detail: &str) -> Result<(), JournalError> {
-        self.conn.execute(
-            &format!("INSERT INTO events (at, kind, detail) VALUES ({NOW}, ?1, ?2)"),
-            params![kind, detail],
-        )?;
-        Ok(())
+        self.write(
+            |_| Ok(Vec::new()),
+            |tx| {
+                tx.execute(
+                    &format!("INSERT INTO events (at, kind, detail) VALUES ({NOW}, ?1, ?2)"),
+                    params![kind, detail],
+                )?;
+                Ok(())
+            },
+        )
     }
 
     /// The event log, oldest first: (time, kind, detail).
@@ -1370,6 +1509,153 @@ impl Journal {
         let rows = stmt.query_map([], |r| r.get(0))?;
         Ok(rows.collect::<Result<_, _>>()?)
     }
+}
+
+/// [`check_sealed`] for a reader, which holds no lock: the seal is read
+/// before the database's snapshot, and a writer may commit in between, so a
+/// mismatch is checked again while the seal file keeps changing.
+fn check_for_reading(conn: &Connection, path: &Path) -> Result<(), JournalError> {
+    let mut attempts = 0;
+    loop {
+        let file = read_seal(path)?;
+        let result = {
+            let tx = conn.unchecked_transaction()?;
+            check_sealed(&tx, path, file.as_ref())
+        };
+        attempts += 1;
+        match result {
+            Err(e) if attempts < 5 && read_seal(path)? != file => drop(e),
+            other => return other,
+        }
+    }
+}
+
+/// The seal file of the journal at `path`, read: `Ok(None)` when missing.
+fn read_seal(path: &Path) -> Result<Option<SealFile>, JournalError> {
+    let file = seal::seal_path(path);
+    seal::read(&file).map_err(|why| JournalError::Tampered {
+        path: path.to_owned(),
+        seal: file,
+        why,
+    })
+}
+
+/// The checks of a sealed journal at opening (the [`seal`] module): its
+/// structure, its rows against the state it recorded, and that state
+/// against its seal `file`.
+fn check_sealed(
+    conn: &Connection,
+    path: &Path,
+    file: Option<&SealFile>,
+) -> Result<(), JournalError> {
+    let seal_file = seal::seal_path(path);
+    let damaged = |why: String| JournalError::Damaged {
+        path: path.to_owned(),
+        why,
+    };
+    let tampered = |why: String| JournalError::Tampered {
+        path: path.to_owned(),
+        seal: seal_file.clone(),
+        why,
+    };
+    let problems: Vec<String> = conn
+        .prepare(OPEN_CHECK)
+        .and_then(|mut stmt| stmt.query_map([], |r| r.get(0))?.collect::<Result<_, _>>())
+        .map_err(|e| damaged(e.to_string()))?;
+    if problems != ["ok"] {
+        let shown: Vec<&str> = problems.iter().take(3).map(String::as_str).collect();
+        return Err(damaged(format!("SQLite finds: {}", shown.join("; "))));
+    }
+    let recorded = seal::recorded(conn)
+        .map_err(tampered)?
+        .ok_or_else(|| tampered("the database records no seal state".into()))?;
+    let found = seal::compute(conn).map_err(|e| damaged(e.to_string()))?;
+    if found != recorded.content {
+        return Err(tampered(content_difference(&recorded.content, &found)));
+    }
+    let Some(file) = file else {
+        return Err(JournalError::Unsealed {
+            path: path.to_owned(),
+            seal: seal_file,
+        });
+    };
+    if file.accepts(&recorded) {
+        return Ok(());
+    }
+    let sealed = file.sealed_commits();
+    if recorded.commits < sealed {
+        return Err(JournalError::Incomplete {
+            path: path.to_owned(),
+            seal: seal_file,
+            expected: sealed,
+            found: recorded.commits,
+        });
+    }
+    Err(tampered(format!(
+        "the database is at commit {}, its seal at commit {sealed}{}",
+        recorded.commits,
+        if recorded.commits == sealed {
+            " with other rows"
+        } else {
+            " (a seal older than the journal: not its own)"
+        }
+    )))
+}
+
+/// What differs between the content a journal recorded and its rows.
+fn content_difference(recorded: &seal::Content, found: &seal::Content) -> String {
+    let counts = [
+        ("holes", recorded.holes, found.holes),
+        ("steps", recorded.steps, found.steps),
+        ("events", recorded.events, found.events),
+        ("meta", recorded.meta, found.meta),
+    ];
+    let differ: Vec<String> = counts
+        .iter()
+        .filter(|(_, r, f)| r != f)
+        .map(|(t, r, f)| format!("{f} rows of {t} where it recorded {r}"))
+        .collect();
+    if differ.is_empty() {
+        "its rows differ from what it recorded (altered rows)".into()
+    } else {
+        format!("it holds {}", differ.join(", "))
+    }
+}
+
+/// Seals a commit (the protocol of the [`seal`] module): the seal accepts
+/// `after` (and `before`), the transaction commits, the seal is `after`.
+fn seal_then_commit(
+    tx: Transaction<'_>,
+    path: &Path,
+    before: Option<&SealState>,
+    after: &SealState,
+) -> Result<(), JournalError> {
+    let file = seal::seal_path(path);
+    let failed = |source| JournalError::Seal {
+        path: path.to_owned(),
+        source,
+    };
+    seal::write(&file, before, Some(after)).map_err(failed)?;
+    tx.commit()?;
+    seal::write(&file, Some(after), None).map_err(failed)
+}
+
+/// The rows [`Journal::plan_holes`] may change.
+fn plan_keys(holes: &[PlannedRow]) -> Vec<RowKey> {
+    holes
+        .iter()
+        .map(|h| RowKey::Hole(h.id.clone()))
+        .chain(std::iter::once(RowKey::Meta(PLAN_KEY.to_owned())))
+        .collect()
+}
+
+/// The rows [`Journal::recover`] may change: the holes in progress.
+fn in_progress_keys(tx: &Transaction<'_>) -> Result<Vec<RowKey>, JournalError> {
+    let mut stmt = tx.prepare("SELECT id FROM holes WHERE state = 'in_progress'")?;
+    let ids = stmt.query_map([], |r| r.get(0))?;
+    Ok(ids
+        .map(|id| id.map(RowKey::Hole))
+        .collect::<Result<_, _>>()?)
 }
 
 fn validate_plan(holes: &[PlannedRow]) -> Result<(), JournalError> {
@@ -1924,7 +2210,10 @@ mod tests {
             .unwrap();
         assert_eq!(v, 2, "a reader upgraded the journal");
 
+        assert!(!seal_path(&path).exists());
         let mut j = Journal::open(&path).unwrap();
+        // The upgrade seals it, and it opens sealed from then on.
+        assert!(seal_path(&path).exists());
         let steps = j.steps("H1").unwrap();
         assert_eq!(steps.len(), 1);
         assert_eq!(steps[0].step, Step::Approach);

@@ -777,3 +777,240 @@ fn check_invariants(j: &Journal, rep: &Reported, round: usize) {
         }
     }
 }
+
+/// A journal in `dir` whose recent history is in its WAL only, as a killed
+/// writer leaves it: `checkpointed` holes done and closed (the WAL copied
+/// into the main file), then `in_wal` more done by a writer that is never
+/// closed (forgotten, so nothing is checkpointed); the journal, its WAL and
+/// its seal are copied into `dir/copy` while that writer is still open.
+/// Returns the copy's journal path and the holes it holds done.
+fn journal_with_history_in_the_wal(
+    dir: &tempfile::TempDir,
+    checkpointed: i64,
+    in_wal: i64,
+) -> (std::path::PathBuf, usize) {
+    let path = dir.path().join("journal.sqlite");
+    let mut j = new_journal(dir, checkpointed + in_wal + 2);
+    let hole = |j: &mut Journal| {
+        let id = j.next_hole().unwrap().unwrap();
+        run_steps(j, &id, &Step::ALL);
+        j.complete_hole(&id, "ok").unwrap();
+    };
+    for _ in 0..checkpointed {
+        hole(&mut j);
+    }
+    drop(j);
+    let mut j = Journal::open(&path).unwrap();
+    for _ in 0..in_wal {
+        hole(&mut j);
+    }
+    let copy = dir.path().join("copy");
+    std::fs::create_dir(&copy).unwrap();
+    for f in [
+        "journal.sqlite",
+        "journal.sqlite-wal",
+        "journal.sqlite.seal",
+    ] {
+        std::fs::copy(dir.path().join(f), copy.join(f)).unwrap();
+    }
+    std::mem::forget(j);
+    let wal = std::fs::metadata(copy.join("journal.sqlite-wal"))
+        .unwrap()
+        .len();
+    assert!(wal > 0, "the WAL holds no history");
+    (
+        copy.join("journal.sqlite"),
+        (checkpointed + in_wal) as usize,
+    )
+}
+
+fn done(j: &Journal) -> usize {
+    j.holes()
+        .unwrap()
+        .iter()
+        .filter(|h| h.state == HoleState::Done)
+        .count()
+}
+
+/// Opening the journal at `path` (to write, and to read) is refused as
+/// incomplete, naming the file, and the refusal writes nothing.
+fn expect_incomplete(path: &Path) {
+    let seal = journal::seal_path(path);
+    let before = std::fs::read(&seal).unwrap();
+    for r in [Journal::open(path), Journal::open_for_reading(path)] {
+        match r {
+            Err(
+                e @ JournalError::Incomplete {
+                    expected, found, ..
+                },
+            ) => {
+                assert!(found < expected, "{e}");
+                let msg = e.to_string();
+                assert!(msg.contains(&path.display().to_string()), "{msg}");
+                assert!(msg.contains("incomplete"), "{msg}");
+            }
+            other => panic!("expected Incomplete, got {other:?}"),
+        }
+    }
+    assert_eq!(
+        std::fs::read(&seal).unwrap(),
+        before,
+        "a refusal wrote the seal"
+    );
+}
+
+#[test]
+fn a_whole_copy_with_its_wal_opens_with_all_its_holes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, holes) = journal_with_history_in_the_wal(&dir, 2, 3);
+    assert_eq!(done(&Journal::open_for_reading(&path).unwrap()), holes);
+    let mut j = Journal::open(&path).unwrap();
+    assert_eq!(done(&j), holes);
+    // And goes on.
+    let id = j.next_hole().unwrap().unwrap();
+    run_steps(&mut j, &id, &Step::ALL);
+    j.complete_hole(&id, "ok").unwrap();
+    drop(j);
+    assert_eq!(done(&Journal::open(&path).unwrap()), holes + 1);
+}
+
+#[test]
+fn a_journal_copied_without_its_wal_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, _) = journal_with_history_in_the_wal(&dir, 2, 3);
+    std::fs::remove_file(path.with_file_name("journal.sqlite-wal")).unwrap();
+    expect_incomplete(&path);
+}
+
+#[test]
+fn a_journal_whose_wal_is_cut_in_half_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, _) = journal_with_history_in_the_wal(&dir, 2, 3);
+    let wal = path.with_file_name("journal.sqlite-wal");
+    let len = std::fs::metadata(&wal).unwrap().len();
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(&wal)
+        .unwrap()
+        .set_len(len / 2)
+        .unwrap();
+    expect_incomplete(&path);
+}
+
+#[test]
+fn a_journal_with_eight_bytes_of_its_wal_flipped_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, _) = journal_with_history_in_the_wal(&dir, 2, 3);
+    let wal = path.with_file_name("journal.sqlite-wal");
+    let mut bytes = std::fs::read(&wal).unwrap();
+    let mid = bytes.len() / 2;
+    for b in &mut bytes[mid..mid + 8] {
+        *b = !*b;
+    }
+    std::fs::write(&wal, &bytes).unwrap();
+    expect_incomplete(&path);
+}
+
+/// Opening the journal at `path` is refused as damaged or not matching
+/// its seal, naming the file.
+fn expect_damaged(path: &Path) {
+    for r in [Journal::open(path), Journal::open_for_reading(path)] {
+        match r {
+            Err(e @ (JournalError::Damaged { .. } | JournalError::Tampered { .. })) => {
+                assert!(e.to_string().contains(&path.display().to_string()), "{e}");
+            }
+            other => panic!("expected Damaged or Tampered, got {other:?}"),
+        }
+    }
+}
+
+/// A closed journal of five holes (everything in the main file).
+fn closed_journal(dir: &tempfile::TempDir) -> std::path::PathBuf {
+    let mut j = new_journal(dir, 5);
+    for _ in 0..5 {
+        let id = j.next_hole().unwrap().unwrap();
+        run_steps(&mut j, &id, &Step::ALL);
+        j.complete_hole(&id, "ok").unwrap();
+    }
+    let path = j.path().to_owned();
+    drop(j);
+    assert!(!path.with_file_name("journal.sqlite-wal").exists());
+    path
+}
+
+#[test]
+fn a_journal_with_a_row_altered_in_its_main_file_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = closed_journal(&dir);
+    // Every copy of the drill's tool serial, in the holes and in the steps'
+    // details, one letter changed: the rows are altered, the file's
+    // structure is not.
+    let mut bytes = std::fs::read(&path).unwrap();
+    let needle = b"DRL-0042";
+    let mut hits = 0;
+    for i in 0..bytes.len() - needle.len() {
+        if &bytes[i..i + needle.len()] == needle {
+            bytes[i + 7] = b'3';
+            hits += 1;
+        }
+    }
+    assert!(hits >= 5, "{hits}");
+    std::fs::write(&path, &bytes).unwrap();
+    expect_damaged(&path);
+}
+
+#[test]
+fn a_journal_with_a_page_flipped_in_its_main_file_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = closed_journal(&dir);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let page = u16::from_be_bytes([bytes[16], bytes[17]]) as usize;
+    let pages = bytes.len() / page;
+    assert!(pages >= 4, "{pages} pages");
+    // Every page but the first (the header and the schema) with eight bytes
+    // of its b-tree header flipped.
+    for p in 1..pages {
+        for b in &mut bytes[p * page..p * page + 8] {
+            *b = !*b;
+        }
+    }
+    std::fs::write(&path, &bytes).unwrap();
+    expect_damaged(&path);
+}
+
+#[test]
+fn a_sealed_journal_without_its_seal_or_with_an_old_one_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = closed_journal(&dir);
+    let seal = journal::seal_path(&path);
+    let old = std::fs::read(&seal).unwrap();
+    std::fs::remove_file(&seal).unwrap();
+    for r in [Journal::open(&path), Journal::open_for_reading(&path)] {
+        match r {
+            Err(e @ JournalError::Unsealed { .. }) => {
+                assert!(e.to_string().contains(&path.display().to_string()), "{e}")
+            }
+            other => panic!("expected Unsealed, got {other:?}"),
+        }
+    }
+    // A seal from earlier in the same journal's life.
+    std::fs::write(&seal, &old).unwrap();
+    let mut j = Journal::open(&path).unwrap();
+    j.set_meta("operator", "x").unwrap();
+    j.set_meta("operator", "y").unwrap();
+    drop(j);
+    std::fs::write(&seal, &old).unwrap();
+    match Journal::open(&path) {
+        Err(e @ JournalError::Tampered { .. }) => {
+            assert!(e.to_string().contains("older"), "{e}")
+        }
+        other => panic!("expected Tampered, got {other:?}"),
+    }
+    // A journal file gone, its seal left: not a new journal.
+    std::fs::remove_file(&path).unwrap();
+    std::fs::write(&seal, &old).unwrap();
+    assert!(matches!(
+        Journal::open(&path),
+        Err(JournalError::Incomplete { found: 0, .. })
+    ));
+}

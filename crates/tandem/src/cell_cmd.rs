@@ -68,7 +68,7 @@ pub fn journal_cmd(args: JournalArgs) -> Result<(), Failure> {
             args.db.display()
         )));
     }
-    let j = Journal::open(&args.db).map_err(Failure::input)?;
+    let j = Journal::open_for_reading(&args.db).map_err(Failure::input)?;
     if args.events {
         for (at, kind, detail) in j.events().map_err(Failure::input)? {
             outln!("{at}\t{kind}\t{detail}");

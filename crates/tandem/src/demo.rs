@@ -156,7 +156,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         // which is renamed into place only once they are durable: a journal
         // at `db` always knows how to resume, however early a run was killed.
         let fresh = out.join("journal.sqlite.new");
-        for f in ["", "-wal", "-shm"] {
+        for f in ["", "-wal", "-shm", ".seal"] {
             let _ = std::fs::remove_file(out.join(format!("journal.sqlite.new{f}")));
         }
         {
@@ -165,7 +165,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
                 json!({"seed": args.seed, "holes": args.holes, "config": text}).to_string();
             j.set_meta("demo", &settings).map_err(Failure::other)?;
         }
-        for f in ["-wal", "-shm"] {
+        for f in ["-wal", "-shm", ".seal"] {
             let side = out.join(format!("journal.sqlite.new{f}"));
             if side.exists() {
                 std::fs::rename(&side, out.join(format!("journal.sqlite{f}")))

@@ -153,11 +153,13 @@ pub async fn run_trial(
     let times = PlanOptions::default();
     let p = plan(&program, &geometry, &times)?;
     let journal_path = dir.join("journal.sqlite");
-    if journal_path.exists() {
-        std::fs::remove_file(&journal_path).map_err(|source| TrialError::Io {
-            path: journal_path.display().to_string(),
-            source,
-        })?;
+    for old in [journal_path.clone(), journal::seal_path(&journal_path)] {
+        if old.exists() {
+            std::fs::remove_file(&old).map_err(|source| TrialError::Io {
+                path: old.display().to_string(),
+                source,
+            })?;
+        }
     }
     let mut journal = Journal::open(&journal_path)?;
     journal.plan_holes(&runner::planned_rows(&p, &program))?;
