@@ -942,7 +942,10 @@ impl Journal {
             path: path.to_owned(),
             version: SCHEMA_VERSION,
         };
-        journal.init_schema(version)?;
+        if let Err(e) = journal.init_schema(version) {
+            keep_as_found(&journal.conn);
+            return Err(e);
+        }
         Ok(journal)
     }
 
@@ -965,8 +968,11 @@ impl Journal {
         let version = schema_version(&conn, path, 1)?;
         conn.pragma_update(None, "query_only", true)
             .map_err(open_err)?;
-        if version == SCHEMA_VERSION {
-            check_for_reading(&conn, path)?;
+        if version == SCHEMA_VERSION
+            && let Err(e) = check_for_reading(&conn, path)
+        {
+            keep_as_found(&conn);
+            return Err(e);
         }
         Ok(Journal {
             conn,
@@ -1509,6 +1515,18 @@ impl Journal {
         let rows = stmt.query_map([], |r| r.get(0))?;
         Ok(rows.collect::<Result<_, _>>()?)
     }
+}
+
+/// Leaves a refused journal as it was found: without this, closing the last
+/// connection would checkpoint what SQLite could read of a damaged or cut
+/// WAL into the main file and delete the WAL, destroying the evidence.
+fn keep_as_found(conn: &Connection) {
+    // A failure leaves SQLite's default (checkpoint on close): nothing
+    // better can be done on a connection that is being given up.
+    let _ = conn.set_db_config(
+        rusqlite::config::DbConfig::SQLITE_DBCONFIG_NO_CKPT_ON_CLOSE,
+        true,
+    );
 }
 
 /// [`check_sealed`] for a reader, which holds no lock: the seal is read

@@ -835,8 +835,18 @@ fn done(j: &Journal) -> usize {
 /// Opening the journal at `path` (to write, and to read) is refused as
 /// incomplete, naming the file, and the refusal writes nothing.
 fn expect_incomplete(path: &Path) {
-    let seal = journal::seal_path(path);
-    let before = std::fs::read(&seal).unwrap();
+    let files = [
+        journal::seal_path(path),
+        path.to_owned(),
+        path.with_file_name("journal.sqlite-wal"),
+    ];
+    // (An empty WAL SQLite leaves is no WAL.)
+    let read = || {
+        files
+            .each_ref()
+            .map(|f| std::fs::read(f).ok().filter(|b| !b.is_empty()))
+    };
+    let before = read();
     for r in [Journal::open(path), Journal::open_for_reading(path)] {
         match r {
             Err(
@@ -852,11 +862,7 @@ fn expect_incomplete(path: &Path) {
             other => panic!("expected Incomplete, got {other:?}"),
         }
     }
-    assert_eq!(
-        std::fs::read(&seal).unwrap(),
-        before,
-        "a refusal wrote the seal"
-    );
+    assert!(read() == before, "a refusal changed the journal's files");
 }
 
 #[test]

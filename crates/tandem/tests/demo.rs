@@ -448,3 +448,155 @@ fn an_interrupt_of_the_process_group_holds_the_demo_not_its_robots() {
     );
     assert!(!err.contains("robot-sim process exited"), "{err}");
 }
+
+/// Copies the files of the demo folder `from` into a new folder `to`, the
+/// SQLite shared-memory index left out (as a copy by hand would).
+fn copy_run(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let name = e.file_name();
+        if e.file_type().unwrap().is_file() && !name.to_string_lossy().ends_with("-shm") {
+            std::fs::copy(e.path(), to.join(&name)).unwrap();
+        }
+    }
+}
+
+/// Runs a demo until it has done three holes and kills it (SIGKILL): the
+/// journal's recent history is then in `journal.sqlite-wal` only.
+fn killed_after_three_holes(out: &std::path::Path) {
+    let mut child = Command::new(BIN)
+        .args([
+            "demo", "--holes", "30", "--speed", "40", "--seed", "5", "--out",
+        ])
+        .arg(out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let db = out.join("journal.sqlite");
+    let deadline = std::time::Instant::now() + Duration::from_secs(180);
+    loop {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the demo did not do three holes"
+        );
+        assert!(child.try_wait().unwrap().is_none(), "the demo ended early");
+        let done = journal::Journal::open_for_reading(&db)
+            .and_then(|j| j.holes())
+            .map(|h| {
+                h.iter()
+                    .filter(|h| h.state == journal::HoleState::Done)
+                    .count()
+            })
+            .unwrap_or(0);
+        if done >= 3 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
+#[test]
+fn a_journal_with_its_history_lost_or_damaged_is_refused_and_nothing_is_drilled_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let killed = dir.path().join("killed");
+    killed_after_three_holes(&killed);
+    assert!(
+        std::fs::metadata(killed.join("journal.sqlite-wal"))
+            .unwrap()
+            .len()
+            > 0,
+        "no history in the WAL"
+    );
+
+    // Each way of losing or damaging the history, on its own copy.
+    type Damage = fn(&std::path::Path);
+    let cases: [(&str, Damage); 4] = [
+        ("wal-deleted", |d| {
+            std::fs::remove_file(d.join("journal.sqlite-wal")).unwrap()
+        }),
+        ("wal-truncated", |d| {
+            let wal = d.join("journal.sqlite-wal");
+            let len = std::fs::metadata(&wal).unwrap().len();
+            std::fs::OpenOptions::new()
+                .write(true)
+                .open(&wal)
+                .unwrap()
+                .set_len(len / 2)
+                .unwrap();
+        }),
+        ("wal-flipped", |d| {
+            let wal = d.join("journal.sqlite-wal");
+            let mut bytes = std::fs::read(&wal).unwrap();
+            let mid = bytes.len() / 2;
+            for b in &mut bytes[mid..mid + 8] {
+                *b = !*b;
+            }
+            std::fs::write(&wal, &bytes).unwrap();
+        }),
+        ("page-flipped", |d| {
+            // Closed cleanly first (the WAL checkpointed into the main
+            // file), then eight bytes of every page but the first flipped.
+            let db = d.join("journal.sqlite");
+            drop(journal::Journal::open(&db).unwrap());
+            assert!(!d.join("journal.sqlite-wal").exists());
+            let mut bytes = std::fs::read(&db).unwrap();
+            let page = u16::from_be_bytes([bytes[16], bytes[17]]) as usize;
+            for p in 1..bytes.len() / page {
+                for b in &mut bytes[p * page..p * page + 8] {
+                    *b = !*b;
+                }
+            }
+            std::fs::write(&db, &bytes).unwrap();
+        }),
+    ];
+    for (name, damage) in cases {
+        let run = dir.path().join(name);
+        copy_run(&killed, &run);
+        damage(&run);
+        let db = run.join("journal.sqlite");
+        let seal = std::fs::read(run.join("journal.sqlite.seal")).unwrap();
+        let main = std::fs::read(&db).unwrap();
+        for args in [
+            vec![
+                "demo".into(),
+                "--resume".into(),
+                run.clone().into_os_string(),
+            ],
+            vec!["journal".into(), "--db".into(), db.clone().into_os_string()],
+        ] {
+            let o = Command::new(BIN).args(&args).output().unwrap();
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{name} {args:?}: {err}");
+            assert_eq!(err.trim().lines().count(), 1, "{name}: {err}");
+            assert!(
+                err.contains(&db.display().to_string()) && err.contains("refusing"),
+                "{name}: {err}"
+            );
+        }
+        // Refused before anything ran: the journal and its seal as they were.
+        assert_eq!(
+            std::fs::read(run.join("journal.sqlite.seal")).unwrap(),
+            seal
+        );
+        assert_eq!(std::fs::read(&db).unwrap(), main, "{name}");
+    }
+
+    // The killed journal itself, whole, resumes: no hole drilled twice.
+    let o = Command::new(BIN)
+        .args(["demo", "--resume"])
+        .arg(&killed)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let holes = journal(&killed);
+    assert_eq!(holes.len(), 30);
+    assert!(
+        holes
+            .iter()
+            .all(|h| h["drill_count"].as_u64().unwrap() <= 1)
+    );
+}
