@@ -39,10 +39,21 @@
 //! drilled (position and axis of each tool on its side, and the two tools'
 //! coaxiality). A real cell leaves them empty.
 //!
+//! Version 4 seals the journal: every commit is recorded in a side file,
+//! `journal.sqlite.seal`, and opening refuses a journal whose history is
+//! incomplete (a copy without its `-wal` file, a WAL cut short or damaged),
+//! altered or damaged, naming the file (the [`seal`] module, and
+//! [`JournalError::Incomplete`], [`JournalError::Tampered`],
+//! [`JournalError::Unsealed`], [`JournalError::Damaged`]). A refused journal
+//! is left as it was found. Readers check the seal too.
+//!
 //! A journal written by a newer schema version is refused; an empty file is
-//! initialised; a version 1 or 2 journal is upgraded in place, in one
-//! transaction (version 2 adds `events`; version 3 adds the `truth_*`
-//! columns and rebuilds `steps` with the new step allowed).
+//! initialised (unless a seal of a journal with history lies next to it);
+//! a version 1, 2 or 3 journal is upgraded in place, in one transaction
+//! (version 2 adds `events`; version 3 adds the `truth_*` columns and
+//! rebuilds `steps` with the new step allowed; version 4 seals it, taking
+//! its rows as they are: an older journal has nothing to check them
+//! against). A reader reads an older journal as it is, unverified.
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -57,7 +68,7 @@ use rusqlite::{
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-mod seal;
+pub mod seal;
 pub use seal::seal_path;
 use seal::{RowKey, SealFile, SealState};
 
@@ -65,7 +76,7 @@ use seal::{RowKey, SealFile, SealState};
 pub const SCHEMA_VERSION: i64 = 4;
 
 /// The check of the file's structure at every opening of a sealed journal.
-const OPEN_CHECK: &str = "PRAGMA quick_check";
+const OPEN_CHECK: &str = "PRAGMA integrity_check";
 
 /// The `meta` key under which the journal keeps the plan it was given.
 const PLAN_KEY: &str = "journal.plan";
@@ -308,7 +319,7 @@ pub enum JournalError {
         /// The seal file that is missing.
         seal: PathBuf,
     },
-    /// SQLite finds the file damaged (`PRAGMA quick_check`, or a read of
+    /// SQLite finds the file damaged (`PRAGMA integrity_check`, or a read of
     /// every row failing: "database disk image is malformed").
     #[error("the hole journal {path} is damaged: {why}; refusing to open it")]
     Damaged {

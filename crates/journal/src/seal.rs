@@ -17,7 +17,7 @@
 //!
 //! # What it holds
 //!
-//! A [`SealState`]: the number of commits the journal has made, the number
+//! A seal state: the number of commits the journal has made, the number
 //! of rows of each table and a digest of their content: the XOR of one
 //! SHA-256 per row (over the table's name and each column's type and
 //! value, the row's key included). The XOR of row hashes is a set digest:
@@ -42,7 +42,9 @@
 //!
 //! # What opening checks
 //!
-//! `PRAGMA quick_check` (the file's structure), the digest recomputed from
+//! `PRAGMA integrity_check` (the file's structure and its indexes, which
+//! `quick_check` leaves out: a damaged `steps_hole` index could hide a
+//! hole's drill step from the step rules), the digest recomputed from
 //! every row against the state the database recorded (altered, missing or
 //! added rows: main-file damage), and that state against the seal file's
 //! (fewer commits: lost history; another state: a seal of another journal,

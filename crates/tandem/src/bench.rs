@@ -8,6 +8,21 @@ use crate::Failure;
 /// Benchmarks.
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// The hole journal's cost: each hole's commits (every step begun and
+    /// finished, the hole completed; each commit sealed and synced), and
+    /// opening (the structure check and the seal's digest of every row).
+    Journal {
+        /// Holes in the plan.
+        #[arg(long, default_value_t = 10_000)]
+        holes: usize,
+        /// Holes run through every step (timed).
+        #[arg(long, default_value_t = 200)]
+        done: usize,
+        /// Folder for the journal (default: a new temporary folder; give a
+        /// folder on the cell's own disk to measure its fsync).
+        #[arg(long)]
+        dir: Option<std::path::PathBuf>,
+    },
     /// The robot link through the whole stack (codec, authentication, server,
     /// robot-sim processes) against a raw TCP echo of the same size.
     Comm {
@@ -79,6 +94,7 @@ pub enum BenchCommand {
 pub fn run(cmd: BenchCommand) -> Result<(), Failure> {
     match cmd {
         BenchCommand::Twin { sessions } => twin(sessions)?,
+        BenchCommand::Journal { holes, done, dir } => journal_bench(holes, done, dir)?,
         BenchCommand::Accuracy {
             seeds,
             holes,
@@ -624,5 +640,94 @@ fn accuracy(opts: &AccuracyOptions, json: bool) -> Result<(), Failure> {
         "  figures are mean / max over every drilled hole of every seed; axes: the largest angle between the tools"
     );
     outln!("  the paper (second, tracker-corrected positioning): coaxiality 0.109 mean, 0.144 max");
+    Ok(())
+}
+
+/// `tandem bench journal`: a plan of `holes` holes, `done` of them run
+/// through every step, each timed; then the journal opened again.
+fn journal_bench(
+    holes: usize,
+    done: usize,
+    dir: Option<std::path::PathBuf>,
+) -> Result<(), Failure> {
+    use journal::{Journal, Measurements, PlannedRow, RobotId, Step};
+    use std::time::Instant;
+    if done > holes || holes == 0 {
+        return Err(Failure::input(
+            "--holes must be at least 1 and at least --done",
+        ));
+    }
+    let tmp = tempfile::Builder::new()
+        .prefix("tandem-bench-journal-")
+        .tempdir_in(dir.unwrap_or_else(std::env::temp_dir))
+        .map_err(|e| Failure::input(format!("--dir: {e}")))?;
+    let path = tmp.path().join("journal.sqlite");
+    let plan: Vec<PlannedRow> = (0..holes)
+        .map(|i| PlannedRow {
+            id: format!("H{i:05}"),
+            seq: i as i64,
+            master: [RobotId::One, RobotId::Two][i % 2],
+            e1_mm: [100.0 + i as f64; 2],
+            fastener: "NAS1097AD5".into(),
+            stack_mm: 3.2,
+        })
+        .collect();
+    let mut j = Journal::open(&path).map_err(Failure::other)?;
+    let t = Instant::now();
+    j.plan_holes(&plan).map_err(Failure::other)?;
+    let plan_s = t.elapsed().as_secs_f64();
+    let measured = Measurements {
+        drill_depth_mm: Some(3.4),
+        tool_serial: Some("DRL-1".into()),
+        ..Measurements::default()
+    };
+    let mut per_hole = Vec::with_capacity(done);
+    for h in plan.iter().take(done) {
+        let t = Instant::now();
+        for step in Step::ALL {
+            j.begin_step(&h.id, step, &serde_json::json!({ "step": step.as_str() }))
+                .map_err(Failure::other)?;
+            j.finish_step(&h.id, step, &measured)
+                .map_err(Failure::other)?;
+        }
+        j.complete_hole(&h.id, "ok").map_err(Failure::other)?;
+        per_hole.push(t.elapsed().as_secs_f64());
+    }
+    drop(j);
+    let t = Instant::now();
+    let j = Journal::open(&path).map_err(Failure::other)?;
+    let open_s = t.elapsed().as_secs_f64();
+    drop(j);
+    let t = Instant::now();
+    let j = Journal::open_for_reading(&path).map_err(Failure::other)?;
+    let read_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let check = j.integrity_check().map_err(Failure::other)?;
+    let integrity_s = t.elapsed().as_secs_f64();
+    let commits = 2 * Step::ALL.len() + 1;
+    outln!(
+        "Hole journal: {holes} holes planned, {done} run through every step ({commits} sealed commits per hole)"
+    );
+    outln!("  plan: {:.1} ms", plan_s * 1e3);
+    if !per_hole.is_empty() {
+        let mean = per_hole.iter().sum::<f64>() / per_hole.len() as f64;
+        let max = per_hole.iter().copied().fold(0.0, f64::max);
+        outln!(
+            "  per hole: mean {:.1} ms, max {:.1} ms ({:.2} ms per commit)",
+            mean * 1e3,
+            max * 1e3,
+            mean * 1e3 / commits as f64
+        );
+    }
+    outln!(
+        "  open to write: {:.1} ms; open to read: {:.1} ms (integrity_check and the seal's digest of every row)",
+        open_s * 1e3,
+        read_s * 1e3
+    );
+    outln!(
+        "  PRAGMA integrity_check alone: {:.1} ms ({})",
+        integrity_s * 1e3,
+        check.join("; ")
+    );
     Ok(())
 }
