@@ -622,7 +622,9 @@ fn crash_safety_under_sigkill() {
                 break;
             }
         }
-        std::thread::sleep(Duration::from_millis(rng.random_range(2..150)));
+        // Long enough for a few sealed commits (each synced three times) on a
+        // loaded machine, short enough to land mid-hole.
+        std::thread::sleep(Duration::from_millis(rng.random_range(2..1500)));
         child.kill().unwrap();
         let status = child.wait().unwrap();
         reader.join().unwrap();
