@@ -44,7 +44,7 @@ pub fn journal_cmd(args: JournalArgs) -> Result<(), Failure> {
             args.db.display()
         )));
     }
-    let j = Journal::open(&args.db).map_err(Failure::input)?;
+    let j = Journal::open_for_reading(&args.db).map_err(Failure::input)?;
     let input = |e: journal::JournalError| Failure::input(format!("{}: {e}", args.db.display()));
     if args.events {
         let events = j.events().map_err(input)?;
