@@ -316,6 +316,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         .await?;
         let cell = sim.cell();
         crate::operator::watch_robots(cell, &hub);
+        crate::operator::interrupt_aborts(&hub);
         if args.wait_start {
             eprintln!("tandem: waiting for an operator's Start (HMI or OPC UA)");
         }
@@ -354,7 +355,6 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
                 })
                 .unwrap_or(0),
         );
-        crate::operator::interrupt_aborts(&hub);
         let outcome = sim
             .supervise(async {
                 run.run_program(&mut journal, &plan, &program, |id, r| {

@@ -305,10 +305,20 @@ pub fn watch_robots(cell: &Cell, hub: &Hub) {
 
 /// An interrupt on the console (Ctrl-C) is an operator's Abort: the cell
 /// stops after the hole in progress, in its safe state, resumable.
+///
+/// The handler is in place when this returns (an interrupt that comes
+/// right after, for example just after the "waiting for Start" line, is not
+/// lost), so call it before telling anyone the cell waits.
 pub fn interrupt_aborts(hub: &Hub) {
+    use tokio::signal::unix::{SignalKind, signal};
     let hub = hub.clone();
+    let registered = signal(SignalKind::interrupt());
     tokio::spawn(async move {
-        if tokio::signal::ctrl_c().await.is_ok() {
+        let interrupted = match registered {
+            Ok(mut s) => s.recv().await.is_some(),
+            Err(_) => tokio::signal::ctrl_c().await.is_ok(),
+        };
+        if interrupted {
             let _ = hub.command(control::Command::Abort, &control::Identity::local());
         }
     });

@@ -232,13 +232,13 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
             .await
             .map_err(Failure::other)?;
         eprintln!("tandem: robots 1 and 2 connected");
+        crate::operator::interrupt_aborts(&hub);
         if args.start {
             hub.command(control::Command::Start, &control::Identity::local())
                 .map_err(Failure::other)?;
         } else {
             eprintln!("tandem: waiting for an operator's Start (HMI or OPC UA)");
         }
-        crate::operator::interrupt_aborts(&hub);
         let run = Runner::new(
             &cell,
             devices,
