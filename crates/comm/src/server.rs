@@ -630,21 +630,9 @@ async fn connection(
         handshake(&mut conn, &shared, peer, encoding),
     )
     .await;
-    let address = match hs {
-        Ok(Ok(a)) => a,
-        Ok(Err(reason)) => {
-            refuse(
-                &mut conn,
-                &shared,
-                peer,
-                reason,
-                REFUSED_BEFORE_AUTHENTICATION,
-            )
-            .await;
-            return;
-        }
-        Err(_) => {
-            let reason = "handshake timed out".to_string();
+    let address = match hs.unwrap_or_else(|_| Err("handshake timed out".into())) {
+        Ok(a) => a,
+        Err(reason) => {
             refuse(
                 &mut conn,
                 &shared,

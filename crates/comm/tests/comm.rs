@@ -40,6 +40,19 @@ fn key(n: u8) -> Psk {
     Psk::new(&[n; 32]).unwrap()
 }
 
+/// Encodes `message` on `link` and writes it to `s` (a robot by hand).
+async fn send_by_hand(
+    s: &mut tokio::net::TcpStream,
+    link: &mut comm::link::Link,
+    message: &proto::Message,
+) {
+    use tokio::io::AsyncWriteExt;
+    let mut out = Vec::new();
+    link.encode(comm::clock::now_us(), message, &mut out)
+        .unwrap();
+    s.write_all(&out).await.unwrap();
+}
+
 async fn cell(robots: &[u16]) -> Cell {
     let keys: HashMap<u16, Psk> = robots.iter().map(|a| (*a, key(*a as u8))).collect();
     let config = ServerConfig {
@@ -225,7 +238,6 @@ async fn wrong_key_unknown_code_and_duplicates_are_refused_while_others_work() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_silent_robot_is_lost_within_three_heartbeats_and_may_rejoin() {
-    use tokio::io::AsyncWriteExt;
     let cell = cell(&[1, 3]).await;
     let a = cell.local_addr();
     let mut ev = cell.events();
@@ -234,14 +246,7 @@ async fn a_silent_robot_is_lost_within_three_heartbeats_and_may_rejoin() {
     let mut s = tokio::net::TcpStream::connect(a).await.unwrap();
     let mut link = comm::link::Link::new(Encoding::Binary, comm::link::Side::Robot, 3, 0);
     let nonce = proto::auth::nonce().unwrap();
-    let mut out = Vec::new();
-    link.encode(
-        comm::clock::now_us(),
-        &proto::Message::Hello { nonce },
-        &mut out,
-    )
-    .unwrap();
-    s.write_all(&out).await.unwrap();
+    send_by_hand(&mut s, &mut link, &proto::Message::Hello { nonce }).await;
     let mut buf = vec![0u8; 4096];
     let challenge = loop {
         use tokio::io::AsyncReadExt;
@@ -257,15 +262,8 @@ async fn a_silent_robot_is_lost_within_three_heartbeats_and_may_rejoin() {
     else {
         panic!("expected a challenge");
     };
-    out.clear();
     let mac = proto::auth::client_mac(&key(3), 3, &server_nonce, &nonce);
-    link.encode(
-        comm::clock::now_us(),
-        &proto::Message::Auth { mac },
-        &mut out,
-    )
-    .unwrap();
-    s.write_all(&out).await.unwrap();
+    send_by_hand(&mut s, &mut link, &proto::Message::Auth { mac }).await;
     // The server's proof, checked as `proto::auth`'s documentation gives it:
     // HMAC-SHA256(psk, "tandem-auth-server" | address BE | client_nonce |
     // server_nonce), computed here from that text alone.
@@ -398,7 +396,7 @@ async fn a_binary_robot_from_another_ip_than_its_controller_is_refused_even_with
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_prober_is_not_told_which_address_codes_exist() {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio::io::AsyncReadExt;
     let cell = cell(&[1]).await;
     let mut ev = cell.events();
     // An unknown code (5) and a known one without its key (1): the prober
@@ -408,15 +406,8 @@ async fn a_prober_is_not_told_which_address_codes_exist() {
             .await
             .unwrap();
         let mut link = comm::link::Link::new(Encoding::Binary, comm::link::Side::Robot, code, 0);
-        let mut out = Vec::new();
         let nonce = proto::auth::nonce().unwrap();
-        link.encode(
-            comm::clock::now_us(),
-            &proto::Message::Hello { nonce },
-            &mut out,
-        )
-        .unwrap();
-        s.write_all(&out).await.unwrap();
+        send_by_hand(&mut s, &mut link, &proto::Message::Hello { nonce }).await;
         let mut buf = vec![0u8; 4096];
         let told = loop {
             if let Some(f) = link.next_frame().unwrap() {
@@ -424,14 +415,8 @@ async fn a_prober_is_not_told_which_address_codes_exist() {
                     proto::Message::Refused { reason } => break reason,
                     proto::Message::Challenge { .. } => {
                         // Answer the challenge with a wrong proof.
-                        out.clear();
-                        link.encode(
-                            comm::clock::now_us(),
-                            &proto::Message::Auth { mac: [7; 32] },
-                            &mut out,
-                        )
-                        .unwrap();
-                        s.write_all(&out).await.unwrap();
+                        let wrong = proto::Message::Auth { mac: [7; 32] };
+                        send_by_hand(&mut s, &mut link, &wrong).await;
                         continue;
                     }
                     other => panic!("unexpected {other:?}"),
