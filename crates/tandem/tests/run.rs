@@ -466,19 +466,23 @@ fn a_bad_config_is_refused_with_file_line_and_key_before_anything_starts() {
     )
     .unwrap();
     let program = short_program(dir.path(), 1);
-    let o = Command::new(BIN)
-        .args(["run", "--start", "--config"])
-        .arg(&config)
-        .arg("--program")
-        .arg(&program)
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&o.stderr);
+    // `run --start` exits 2; its standard error. Nothing started: no
+    // journal was created.
+    let refused = || {
+        let o = Command::new(BIN)
+            .args(["run", "--start", "--config"])
+            .arg(&config)
+            .arg("--program")
+            .arg(&program)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2));
+        assert!(!dir.path().join("journal.sqlite").exists());
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let err = refused();
     assert!(err.contains("cell.toml:"), "{err}");
     assert!(err.contains("heartbeat_ms"), "{err}");
-    // Nothing started: no journal was created.
-    assert!(!dir.path().join("journal.sqlite").exists());
     // Tracker guidance needs a tracker interface, which a real cell's run
     // does not have: refused before anything starts, naming the key.
     std::fs::write(
@@ -486,17 +490,8 @@ fn a_bad_config_is_refused_with_file_line_and_key_before_anything_starts() {
         format!("{text}\n[process]\ntracker_guided = true\n"),
     )
     .unwrap();
-    let o = Command::new(BIN)
-        .args(["run", "--start", "--config"])
-        .arg(&config)
-        .arg("--program")
-        .arg(&program)
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = refused();
     assert!(err.contains("tracker_guided"), "{err}");
-    assert!(!dir.path().join("journal.sqlite").exists());
     // A missing key file names the key.
     std::fs::write(&config, text.replace("keys/robot2.key", "keys/missing.key")).unwrap();
     let o = Command::new(BIN)
