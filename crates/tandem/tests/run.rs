@@ -567,3 +567,46 @@ fn run_check_refuses_timing_out_of_range_and_files_without_end() {
     // Nothing was created.
     assert!(!dir.path().join("journal.sqlite").exists());
 }
+
+#[path = "support/lines.rs"]
+mod lines;
+
+#[test]
+fn a_refused_robot_connection_is_reported_on_standard_error() {
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let (_devices, port, config) = block_rule_cell(dir.path());
+    let program = short_program(dir.path(), 1);
+    let (child, rx) = lines::spawn_reading_stderr(
+        Command::new(BIN)
+            .args(["run", "--start", "--connect-timeout", "20", "--config"])
+            .arg(&config)
+            .arg("--program")
+            .arg(&program),
+        "run: ",
+    );
+    let run = Proc(child);
+    let server: std::net::SocketAddr = lines::first(&rx, Duration::from_secs(60), |l| {
+        l.strip_prefix("tandem: robot server on ")
+            .and_then(|a| a.trim().parse().ok())
+    })
+    .unwrap();
+    assert_eq!(server.port(), port);
+    // Someone who is not a configured robot: a hello for address code 9.
+    let mut s = std::net::TcpStream::connect(server).unwrap();
+    let mut link =
+        comm::link::Link::new(comm::link::Encoding::Binary, comm::link::Side::Robot, 9, 0);
+    let mut out = Vec::new();
+    let nonce = proto::auth::nonce().unwrap();
+    link.encode(0, &proto::Message::Hello { nonce }, &mut out)
+        .unwrap();
+    s.write_all(&out).unwrap();
+    let line = lines::first(&rx, Duration::from_secs(20), |l| {
+        l.contains("refused a connection from")
+            .then(|| l.to_string())
+    })
+    .unwrap();
+    assert!(line.contains("127.0.0.1:"), "{line}");
+    assert!(line.contains("unknown address code 9"), "{line}");
+    drop(run);
+}
