@@ -60,6 +60,9 @@ pub struct Outcome {
     pub references: Vec<Value>,
     /// Why the run stopped before the end, when it did.
     pub held: Option<String>,
+    /// Each operator Hold the run was resumed from: the hole it held before
+    /// and the hold's message.
+    pub holds: Vec<Value>,
     /// Wall time of the hole loop (s).
     pub loop_s: f64,
     /// Robot link response times (ms), one per acknowledged command.
@@ -1458,6 +1461,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let mut batch: Option<Batch> = None;
         let mut run_index = 0usize;
         let mut held: Option<String> = None;
+        let mut holds = Vec::new();
         self.publish_journal(journal)?;
         self.devices
             .cycle()
@@ -1476,12 +1480,17 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             if journal.hole(&st.id)?.state != HoleState::Planned {
                 continue;
             }
+            let before = self.hub.snapshot();
+            let holding = matches!(before.state, CellState::Holding | CellState::Held);
             if self.wait(journal, false).await? == Checkpoint::Abort {
                 held = Some(format!(
                     "held by the operator: {}",
                     self.hub.snapshot().message
                 ));
                 break;
+            }
+            if holding {
+                holds.push(json!({"before_hole": st.id, "hold": before.message}));
             }
             let k = st.master;
             let batch_e1 = batch_rail_position(plan, i, k);
@@ -1574,6 +1583,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             results,
             references,
             held,
+            holds,
             loop_s: loop_started.elapsed().as_secs_f64(),
             response_ms: std::mem::take(&mut self.response_ms),
         })

@@ -384,6 +384,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         results,
         references,
         held,
+        holds,
         loop_s,
         response_ms,
     } = outcome;
@@ -439,6 +440,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         "wall_s": wall.elapsed().as_secs_f64(),
         "controller_ms_per_hole": overhead_ms,
         "held": held,
+        "holds": holds,
         "twin_errors": twin_errors,
         "absolute_error_mm": {
             "robot1": {"mean": abs1.mean, "max": abs1.max},

@@ -172,6 +172,14 @@ async fn the_operator_runs_a_demo_from_the_browser() {
         serde_json::from_slice(&std::fs::read(dir.path().join("run/report.json")).unwrap())
             .unwrap();
     assert_eq!(report["holes_done"], HOLES, "{report}");
+    // The operator's Hold, resumed, is in the report; the run did not stop.
+    assert_eq!(report["held"], Value::Null, "{report}");
+    let holds = report["holds"].as_array().unwrap();
+    assert_eq!(holds.len(), 1, "{report}");
+    assert!(
+        holds[0]["hold"].as_str().unwrap().contains("hold by ana"),
+        "{holds:?}"
+    );
 }
 
 async fn drive(url: &str) {
