@@ -254,6 +254,16 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         self
     }
 
+    /// The referencing fit's limits, from the cell's tolerances (the
+    /// scanner's referencing and the trackers' registration alike).
+    fn referencing_limits(&self) -> ReferencingLimits {
+        ReferencingLimits {
+            rigid_max_mm: self.tol.best_fit_limit_mm,
+            after_model_max_mm: self.tol.after_model_limit_mm,
+            ..ReferencingLimits::default()
+        }
+    }
+
     /// The world's trackers, or an error saying that tracker guidance needs
     /// them.
     fn trackers(&mut self) -> Result<&mut dyn Tracker, RunnerError> {
@@ -277,11 +287,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         }
         let holes: Vec<Hole> = program.reference_holes().cloned().collect();
         let ids: Vec<String> = holes.iter().map(|h| h.id.clone()).collect();
-        let limits = ReferencingLimits {
-            rigid_max_mm: self.tol.best_fit_limit_mm,
-            after_model_max_mm: self.tol.after_model_limit_mm,
-            ..ReferencingLimits::default()
-        };
+        let limits = self.referencing_limits();
         let mut fits = Vec::new();
         let mut found = Vec::new();
         for k in RobotId::ALL {
@@ -323,12 +329,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             RunnerError::World("the trackers have not registered the panel".into())
         })?;
         let r = &registered[k.index()];
-        let nominal = self.geometry.world_from_panel * seen_from(hole, k).position;
-        let shift = r
-            .residual_model
-            .map(|m| m.at(&nominal))
-            .unwrap_or_else(Vector3::zeros);
-        let target = r.measured_from_nominal * nominal + shift;
+        let target = r.correct(&(self.geometry.world_from_panel * seen_from(hole, k).position));
         let flange_from_tool = self.geometry.end_effector.flange_from_tool();
         let what = format!("hole {}, tracker-corrected", hole.id);
         let mut moves = 0;
@@ -740,11 +741,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             nominal.push((h.id.clone(), t.point_in_world));
             measured.push((h.id.clone(), believed * on_skin));
         }
-        let limits = ReferencingLimits {
-            rigid_max_mm: self.tol.best_fit_limit_mm,
-            after_model_max_mm: self.tol.after_model_limit_mm,
-            ..ReferencingLimits::default()
-        };
+        let limits = self.referencing_limits();
         let r = reference(&nominal, &measured, &limits)?;
         self.finish(
             journal,

@@ -36,7 +36,7 @@ use rand_distr::StandardNormal;
 
 use crate::robot::SimError;
 use crate::tracker::SimTracker;
-use crate::twin::Twin;
+use crate::twin::{Twin, offset};
 
 /// Seed offset of the hole trackers' draws.
 const SEED: u64 = 0x6D0F_7A11;
@@ -65,18 +65,6 @@ pub struct HoleTrackers {
     /// (the relation's calibration error), per robot.
     probe_error: [Isometry3<f64>; 2],
     rng: ChaCha8Rng,
-}
-
-/// A rigid offset of exactly `mm` and `deg` in directions drawn from `rng`.
-fn offset(rng: &mut ChaCha8Rng, mm: f64, deg: f64) -> Isometry3<f64> {
-    let mut unit = || loop {
-        let v = normal3(rng);
-        if v.norm() > 1e-6 {
-            return v.normalize();
-        }
-    };
-    let (t, r) = (unit() * mm, unit() * deg.to_radians());
-    Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(r))
 }
 
 /// Three standard normal draws.

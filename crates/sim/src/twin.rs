@@ -248,7 +248,7 @@ pub struct Twin {
 }
 
 /// A rigid offset of exactly `mm` and `deg` in directions drawn from `rng`.
-fn offset(rng: &mut ChaCha8Rng, mm: f64, deg: f64) -> Isometry3<f64> {
+pub(crate) fn offset(rng: &mut ChaCha8Rng, mm: f64, deg: f64) -> Isometry3<f64> {
     let mut unit = || loop {
         let v = Vector3::new(
             rng.sample(StandardNormal),
