@@ -42,6 +42,17 @@ impl Kuka {
         )
     }
 
+    /// The six values `X Y Z A B C`.
+    pub fn values(&self) -> [f64; 6] {
+        [self.x, self.y, self.z, self.a, self.b, self.c]
+    }
+
+    /// The frame of six values `X Y Z A B C`.
+    pub fn from_values(v: [f64; 6]) -> Self {
+        let [x, y, z, a, b, c] = v;
+        Kuka { x, y, z, a, b, c }
+    }
+
     /// The KUKA frame of a rigid transform.
     pub fn from_isometry(iso: &Isometry3<f64>) -> Self {
         let [a, b, c] = abc_from_rotation(&iso.rotation.to_rotation_matrix());

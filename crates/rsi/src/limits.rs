@@ -58,6 +58,21 @@ impl Limits {
         axis_total_deg: 2.0,
     };
 
+    /// Tandem's limits for driving the slave along a path from the master's
+    /// pose (`coord::follow`, under `#ABSOLUTE`): 4 mm and 0.5 deg a cycle
+    /// (1 m/s at 4 ms, 333 mm/s at 12 ms), 1500 mm and 20 deg in all (a
+    /// 1 m move with room for the approach), axes as [`Limits::TANDEM`]. A
+    /// context driving the slave so needs `PosCorr` limits as wide, which
+    /// `robot/kuka/TandemRsi.rsix` (made for fine corrections) does not have.
+    pub const FOLLOW: Limits = Limits {
+        per_cycle_mm: 4.0,
+        per_cycle_deg: 0.5,
+        total_mm: 1500.0,
+        total_deg: 20.0,
+        axis_per_cycle_deg: 0.1,
+        axis_total_deg: 2.0,
+    };
+
     /// The first limit that is not a positive finite number, by name.
     pub fn invalid(&self) -> Option<&'static str> {
         [

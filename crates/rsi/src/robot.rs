@@ -64,19 +64,12 @@ pub struct RobotDoc {
 
 /// A frame's six values as `X Y Z A B C`.
 pub(crate) fn kuka_values(k: &Kuka) -> [f64; 6] {
-    [k.x, k.y, k.z, k.a, k.b, k.c]
+    k.values()
 }
 
 /// `X Y Z A B C` as a frame.
 pub(crate) fn kuka_from(v: [f64; 6]) -> Kuka {
-    Kuka {
-        x: v[0],
-        y: v[1],
-        z: v[2],
-        a: v[3],
-        b: v[4],
-        c: v[5],
-    }
+    Kuka::from_values(v)
 }
 
 /// The six named attributes of `tag`, each required, no other allowed.

@@ -11,8 +11,10 @@
 //! the right of the pose). A correction answered in cycle `k` takes effect
 //! in the document of cycle `k + delay_cycles`. `AK` adds to the axes. The
 //! axes are not computed from the pose (there are no kinematics here): with
-//! `RKorr` they stay as they were; `RIst` equals `RSol` and `AIPos` equals
-//! `ASPos` (no servo lag is modelled).
+//! `RKorr` they stay as they were. `RIst` equals `RSol` and `AIPos` equals
+//! `ASPos` unless the caller models the servo: [`RsiRobotSim::set_measured`]
+//! gives the measured (actual) pose and axes the document reports instead,
+//! as the twin's coordinated-motion experiment does.
 //!
 //! The late count: public sources do not say whether a controller's
 //! `Timeout` counts consecutive late answers or all of them since
@@ -170,6 +172,7 @@ pub struct RsiRobotSim {
     programmed: Kuka,
     tool_correction: nalgebra::Isometry3<f64>,
     axes_correction: [f64; 6],
+    measured: Option<(Kuka, [f64; 6])>,
     doc: Box<RobotDoc>,
     answer: Answer,
 }
@@ -198,6 +201,7 @@ impl RsiRobotSim {
             line: [Pending::default(); MAX_DELAY_CYCLES + 1],
             tool_correction: nalgebra::Isometry3::identity(),
             axes_correction: [0.0; 6],
+            measured: None,
             doc: Box::default(),
             answer: Answer::default(),
         })
@@ -211,6 +215,14 @@ impl RsiRobotSim {
     /// Sets the programmed (uncorrected) pose of the cycles to come.
     pub fn set_programmed(&mut self, pose: Kuka) {
         self.programmed = pose;
+    }
+
+    /// Sets the measured pose (`RIst`, mm and deg in the base) and axes
+    /// (`AIPos`, deg) of the documents to come, where the caller models the
+    /// servo's lag; `None` reports the set-point (`RSol`, `ASPos`) as
+    /// measured.
+    pub fn set_measured(&mut self, measured: Option<(Kuka, [f64; 6])>) {
+        self.measured = measured;
     }
 
     /// The corrected pose (`RSol`) now.
@@ -265,8 +277,7 @@ impl RsiRobotSim {
         }
         let scale = 10f64.powi(i32::from(self.config.precision.min(15)));
         let round = |v: f64| (v * scale).round() / scale;
-        let p = self.pose();
-        let pose = Kuka {
+        let round_pose = |p: Kuka| Kuka {
             x: round(p.x),
             y: round(p.y),
             z: round(p.z),
@@ -274,13 +285,18 @@ impl RsiRobotSim {
             b: round(p.b),
             c: round(p.c),
         };
+        let pose = round_pose(self.pose());
         let axes = self.axes().map(round);
+        let (measured_pose, measured_axes) = match self.measured {
+            Some((m, a)) => (round_pose(m), a.map(round)),
+            None => (pose, axes),
+        };
         let external = self.config.external.map(|e| e.map(round));
         let doc = &mut self.doc;
         doc.clear();
-        doc.r_ist = Some(pose);
+        doc.r_ist = Some(measured_pose);
         doc.r_sol = Some(pose);
-        doc.ai_pos = Some(axes);
+        doc.ai_pos = Some(measured_axes);
         doc.as_pos = Some(axes);
         doc.ei_pos = external;
         doc.es_pos = external;

@@ -384,3 +384,25 @@ fn the_latest_pose_is_read_whole() {
     }
     writer.join().unwrap();
 }
+
+#[test]
+fn a_measured_pose_is_reported_as_ist_and_the_set_point_as_sol() {
+    let mut sim = RsiRobotSim::new(at_origin()).unwrap();
+    let mut buf = [0u8; 4096];
+    let lagging = Kuka {
+        x: -0.123_44,
+        ..Kuka::default()
+    };
+    sim.set_measured(Some((lagging, [1.0, 2.0, 3.0, 4.0, 5.0, 6.000_04])));
+    let n = sim.next_document(&mut buf).unwrap();
+    let mut doc = RobotDoc::default();
+    doc.decode(&buf[..n]).unwrap();
+    assert_eq!(doc.r_ist.unwrap().x, -0.1234, "rounded to the precision");
+    assert_eq!(doc.r_sol.unwrap().x, 0.0);
+    assert_eq!(doc.ai_pos.unwrap(), [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+    assert_eq!(doc.as_pos.unwrap(), at_origin().start_axes);
+    sim.end_cycle().unwrap();
+    sim.set_measured(None);
+    let n = sim.next_document(&mut buf).unwrap();
+    assert_eq!(sent_pose(&buf[..n]), Kuka::default());
+}

@@ -816,6 +816,24 @@ impl SimRobot {
         Ok(t)
     }
 
+    /// Sets the joints to `joints_deg` as the servo moves them within a
+    /// motion (one interpolation step of a path, not an arrival): the
+    /// gearboxes' play follows the direction of motion, and no fresh
+    /// repeatability scatter is drawn (the last arrival's stays), so a path
+    /// followed in small steps is as smooth as the joints are. The caller
+    /// models the servo; the twin's coordinated-motion experiment
+    /// ([`crate::follow`]) does.
+    ///
+    /// # Errors
+    /// [`SimError::JointOutOfLimits`] naming the first joint outside its
+    /// limits; the robot does not move.
+    pub fn servo_to(&mut self, joints_deg: [f64; 6]) -> Result<(), SimError> {
+        self.check_joints(&joints_deg)?;
+        self.approach = self.approach_after(&self.approach, &self.joints_deg, &joints_deg);
+        self.joints_deg = joints_deg;
+        Ok(())
+    }
+
     /// Moves the rail to `e1_mm`; returns the duration (s).
     ///
     /// # Errors
