@@ -28,10 +28,17 @@
 //! `#ABSOLUTE` no correction would send the slave back to where it was
 //! programmed).
 //!
-//! It does not know the robots' kinematics: poses are the controllers'
+//! Kinematics: without identified models, poses are the controllers'
 //! Cartesian ones, and the error of each robot's own model stays in the
-//! result (the twin measures it).
+//! result. With the cell's geometry holding both robots' identified models
+//! ([`FollowConfig::identified`]), the master's pose is `RIst` moved by
+//! its identified model's difference from the nominal one at the axes it
+//! reports (`AIPos`), and the slave is commanded the
+//! pose its controller's model maps to the joints its identified model
+//! needs for the target ([`CellGeometry::command_in_base`], the hole
+//! cycle's way); that costs an inverse of the identified model each cycle.
 
+use cell::layout::CellGeometry;
 use geom::frame::Kuka;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rsi::{Correction, Cycle, Limiter, Limits, Mode, RobotDoc};
@@ -69,6 +76,10 @@ pub struct FollowConfig {
     pub limits: Limits,
     /// Documents per window of the clocks' minimum filter.
     pub clock_window: u32,
+    /// The cell's geometry, when both robots have identified models
+    /// (`identified_models`): poses then go through them (see the module
+    /// documentation). `None`: the controllers' own models.
+    pub identified: Option<CellGeometry>,
 }
 
 impl FollowConfig {
@@ -94,6 +105,7 @@ impl FollowConfig {
             max_extrapolation_s: 0.1,
             limits: Limits::FOLLOW,
             clock_window: 250,
+            identified: None,
         }
     }
 }
@@ -134,6 +146,9 @@ pub struct FollowStats {
     pub held: u64,
     /// Slave cycles whose prediction reached past `max_extrapolation_s`.
     pub extrapolation_capped: u64,
+    /// Slave cycles without a joint solution of the identified model for
+    /// the target (the last correction answered again).
+    pub unreachable: u64,
     /// Slave cycles whose correction the limits cut.
     pub clamped: u64,
     /// The longest extrapolation used (s).
@@ -192,6 +207,15 @@ impl Follow {
         if !iso_ok(&config.slave_origin_in_base2) {
             return bad("slave_origin_in_base2", f64::NAN, "a finite transform");
         }
+        if let Some(g) = &config.identified
+            && g.identified_models.iter().any(Option::is_none)
+        {
+            return bad(
+                "identified",
+                f64::NAN,
+                "a geometry with both robots' identified models",
+            );
+        }
         if let Some(name) = config.limits.invalid() {
             return Err(FollowError::Limit { name });
         }
@@ -216,9 +240,45 @@ impl Follow {
         self.stats
     }
 
+    /// The master's flange in BASE1 as the cell believes it from its
+    /// document: `RIst`, or with identified models `RIst` moved by the
+    /// identified model's difference from the nominal one at `AIPos`.
+    pub fn master_flange(&self, doc: &RobotDoc) -> Option<Isometry3<f64>> {
+        match &self.config.identified {
+            Some(g) => {
+                // RIst times the identified model's correction at the axes:
+                // the axes are sent to 1e-4 deg (micrometres at the tool),
+                // too coarse to extrapolate, the correction varies slowly.
+                let axes = doc.ai_pos?;
+                let chain = g.identified_models[0].as_ref()?;
+                let nominal_from_identified =
+                    g.model.forward(&axes).inverse() * chain.forward(&axes);
+                Some(doc.r_ist?.to_isometry() * nominal_from_identified)
+            }
+            None => doc.r_ist.map(|p| p.to_isometry()),
+        }
+    }
+
+    /// The pose to command the slave (in BASE2) for its flange to be at
+    /// `want_in_base2`: `want_in_base2` itself, or with identified models
+    /// the pose the controller's model maps to the identified model's joints
+    /// nearest `near`; `None` when those have no solution.
+    pub fn slave_command(
+        &self,
+        want_in_base2: &Isometry3<f64>,
+        near: Option<&[f64; 6]>,
+    ) -> Option<Isometry3<f64>> {
+        match &self.config.identified {
+            Some(g) => g
+                .command_in_base(1, want_in_base2, near)
+                .map(|c| c.flange_in_base),
+            None => Some(*want_in_base2),
+        }
+    }
+
     /// Takes the master's document that arrived at `arrival_s`.
     pub fn master_document(&mut self, arrival_s: f64, doc: &RobotDoc) {
-        let Some(pose) = doc.r_ist else {
+        let Some(iso) = self.master_flange(doc) else {
             self.stats.master_ignored += 1;
             return;
         };
@@ -227,7 +287,6 @@ impl Follow {
             return;
         }
         self.master_clock.observe(doc.ipoc, arrival_s);
-        let iso = pose.to_isometry();
         if self.history.len() == HISTORY {
             self.history.remove(0);
         }
@@ -307,7 +366,12 @@ impl Follow {
         }
         self.stats.max_extrapolation_s = self.stats.max_extrapolation_s.max(extrapolation);
         let target = self.slave_target_in_base2(&master);
-        let correction = self.config.slave_origin_in_base2.inverse() * target;
+        let Some(command) = self.slave_command(&target, doc.ai_pos.as_ref()) else {
+            self.stats.unreachable += 1;
+            out.rkorr = Kuka::from_values(self.last);
+            return;
+        };
+        let correction = self.config.slave_origin_in_base2.inverse() * command;
         let mut v = Kuka::from_isometry(&correction).values();
         if self.limiter.cartesian(&mut v) {
             self.stats.clamped += 1;

@@ -150,7 +150,7 @@ pub struct MeanMax {
 
 impl MeanMax {
     /// Of the values; NaN for none.
-    fn of(v: impl Iterator<Item = f64>) -> MeanMax {
+    pub(crate) fn of(v: impl Iterator<Item = f64>) -> MeanMax {
         let (mut n, mut sum, mut max) = (0usize, 0.0, f64::NEG_INFINITY);
         for x in v {
             n += 1;

@@ -5,6 +5,9 @@
 //! - [`coincidence`]: the paper's coincidence test (Fig. 7) on the twin,
 //!   first and second (tracker-corrected) positioning, behind `tandem
 //!   experiment coincidence`;
+//! - [`follow`]: the paper's cooperative-motion test (both robots moving
+//!   together, the slave driven over RSI from the master's actual pose),
+//!   behind `tandem experiment follow`;
 //! - [`errors`]: the robots' compliance, backlash, rail drive and thermal
 //!   growth, and the summary of every error source of the twin;
 //! - [`guidance`]: the two laser trackers of a tracker-guided hole cycle
@@ -21,6 +24,7 @@
 
 pub mod coincidence;
 pub mod errors;
+pub mod follow;
 pub mod guidance;
 pub mod panel;
 pub mod robot;

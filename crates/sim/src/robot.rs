@@ -724,7 +724,20 @@ impl SimRobot {
     /// pose plus the last arrival's repeatability scatter (the same for every
     /// reading until the robot moves again).
     pub fn flange_in_world(&self) -> Isometry3<f64> {
-        let exact = self.flange_in_world_exact();
+        self.scattered(self.flange_in_world_exact())
+    }
+
+    /// The true flange pose in the world were the joints at `joints_deg`
+    /// now (the same play, load and arrival scatter as where the robot
+    /// stands): for comparing a pose the robot passes with where it is.
+    pub fn flange_in_world_at(&self, joints_deg: &[f64; 6]) -> Isometry3<f64> {
+        self.scattered(
+            self.world_from_base() * self.truth.forward(&self.true_joints_deg(joints_deg)),
+        )
+    }
+
+    /// `exact` with the last arrival's scatter.
+    fn scattered(&self, exact: Isometry3<f64>) -> Isometry3<f64> {
         let (dp, dr) = self.arrival;
         let rotation = exact.rotation * UnitQuaternion::from_scaled_axis(dr);
         Isometry3::from_parts(Translation3::from(exact.translation.vector + dp), rotation)
