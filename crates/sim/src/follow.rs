@@ -734,7 +734,11 @@ pub fn run(
                 if n > 0
                     && let Err(stop) = controllers[k].rsi.end_cycle()
                 {
-                    stopped = Some(format!("robot {}: {stop}", k + 1));
+                    stopped = Some(format!(
+                        "robot {} at {:.2} s into the move: {stop}",
+                        k + 1,
+                        t - starts_s[0]
+                    ));
                     break;
                 }
                 if k == 0 || spec.mode == FollowMode::OpenLoop {

@@ -102,6 +102,26 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Coordinated motion on the twin: the follow error of the paper's
+    /// cooperative-motion test against the RSI cycle (4 and 12 ms) and the
+    /// network jitter, and the open loop (the paper's way) beside it.
+    Follow {
+        /// Seed of the twin.
+        #[arg(long, default_value_t = 2016)]
+        seed: u64,
+        /// The cell whose twin to run (default: the shipped twin cell).
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        /// Means of the added jitter (ms), comma-separated.
+        #[arg(long = "jitter-ms", value_delimiter = ',', default_values_t = [0.0, 0.1, 0.25, 0.5, 1.0])]
+        jitter_ms: Vec<f64>,
+        /// Path speed (mm/s).
+        #[arg(long = "speed-mm-s", default_value_t = 100.0)]
+        speed_mm_s: f64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Prediction honesty (Monte Carlo) and registration speed.
     Calib {
         /// Monte Carlo trials per point set.
@@ -171,6 +191,13 @@ pub fn run(cmd: BenchCommand) -> Result<(), Failure> {
             },
             json,
         )?,
+        BenchCommand::Follow {
+            seed,
+            config,
+            jitter_ms,
+            speed_mm_s,
+            json,
+        } => follow_bench(seed, config.as_deref(), &jitter_ms, speed_mm_s, json)?,
         BenchCommand::Calib {
             trials,
             pairs,
@@ -870,5 +897,89 @@ fn calib_bench(
             t.min_ms
         );
     }
+    Ok(())
+}
+
+/// `bench follow`: the follow test on clones of one calibrated twin, for
+/// each cycle and jitter with RSI, and the open loop without jitter.
+fn follow_bench(
+    seed: u64,
+    config: Option<&std::path::Path>,
+    jitters_ms: &[f64],
+    speed_mm_s: f64,
+    json: bool,
+) -> Result<(), Failure> {
+    use crate::experiment_cmd::{calibrated_twin, follow_json, follow_spec};
+    let (twin, geometry, cell_name) = calibrated_twin(seed, config)?;
+    let mut rows = Vec::new();
+    for open_loop in [false, true] {
+        for cycle_ms in [4, 12] {
+            let jitters: &[f64] = if open_loop { &[0.0] } else { jitters_ms };
+            for &jitter in jitters {
+                let spec = follow_spec(cycle_ms, jitter, speed_mm_s, 1000.0, open_loop, seed)?;
+                let mut t = twin.clone();
+                let started = std::time::Instant::now();
+                let r = sim::follow::run(&mut t, &geometry, &spec).map_err(Failure::input)?;
+                rows.push((r, started.elapsed().as_secs_f64()));
+            }
+        }
+    }
+    if json {
+        let out: Vec<_> = rows
+            .iter()
+            .map(|(r, s)| {
+                let mut v = follow_json(r);
+                v["run_s"] = serde_json::json!(s);
+                v
+            })
+            .collect();
+        outln!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "seed": seed,
+                "cell": cell_name,
+                "rows": out,
+            }))
+            .unwrap_or_default()
+        );
+        return Ok(());
+    }
+    outln!(
+        "follow error on the twin of {cell_name:?} (seed {seed}): 1000 mm along the panel at {speed_mm_s} mm/s, scored every 2 ms against the truth (mm, mean / max)"
+    );
+    outln!(
+        "{:<10} {:>6} {:>8} {:>15} {:>15} {:>15} {:>12} {:>8}  {}",
+        "slave",
+        "cycle",
+        "jitter",
+        "follow error",
+        "motion's part",
+        "kinematic part",
+        "late 1 / 2",
+        "run s",
+        "stopped"
+    );
+    for (r, s) in &rows {
+        let mm = |m: &sim::coincidence::MeanMax| format!("{:.3} / {:.3}", m.mean, m.max);
+        outln!(
+            "{:<10} {:>3} ms {:>5} ms {:>15} {:>15} {:>15} {:>12} {:>8.2}  {}",
+            match r.mode {
+                sim::follow::FollowMode::Rsi => "RSI",
+                sim::follow::FollowMode::OpenLoop => "open loop",
+            },
+            r.cycle_ms,
+            r.jitter_ms,
+            mm(&r.follow_error_mm),
+            mm(&r.dynamic_error_mm),
+            mm(&r.static_error_mm),
+            format!("{} / {}", r.late[0], r.late[1]),
+            s,
+            r.stopped.as_deref().unwrap_or("-")
+        );
+    }
+    outln!(
+        "(the paper's largest follow error: {} mm; jitter: the mean of an exponential delay added to every datagram each way; a controller stops at 100 late answers)",
+        sim::follow::PAPER_MAX_MM
+    );
     Ok(())
 }
