@@ -57,8 +57,10 @@ pub struct FollowConfig {
     /// axis (mm): the skin stack and both tools' stand-off.
     pub gap_mm: f64,
     /// The slave's programmed flange pose in BASE2 while corrected (its pose
-    /// at `RSI_ON`): the corrections are from it.
-    pub slave_origin_in_base2: Isometry3<f64>,
+    /// at `RSI_ON`): the corrections are from it. `None`: the `RSol` of the
+    /// first slave document (where the slave stands when the corrector
+    /// starts; corrected motion must begin with the corrector running).
+    pub slave_origin_in_base2: Option<Isometry3<f64>>,
     /// The slave's RSI cycle.
     pub slave_cycle: Cycle,
     /// Cycles from an answer to the slave's applying it.
@@ -72,6 +74,10 @@ pub struct FollowConfig {
     pub one_way_s: f64,
     /// The longest the master's pose is extrapolated (s); beyond, it is held.
     pub max_extrapolation_s: f64,
+    /// The largest acceleration of the master's flange the prediction
+    /// believes (mm/s^2): a parabola through samples that arrived damaged
+    /// in time (a controller's late cycle) is cut to it.
+    pub max_accel_mm_s2: f64,
     /// The PC's correction limits.
     pub limits: Limits,
     /// Documents per window of the clocks' minimum filter.
@@ -85,13 +91,14 @@ pub struct FollowConfig {
 impl FollowConfig {
     /// The settings with Tandem's defaults for everything but the geometry:
     /// a 4 ms slave that applies a correction 2 cycles on, 6 ms of lead, 0.1
-    /// ms of least network delay, extrapolation up to 100 ms, the
+    /// ms of least network delay, extrapolation up to 100 ms, accelerations
+    /// up to 5 m/s^2 (beyond a KR 500's LIN acceleration), the
     /// [`Limits::FOLLOW`] limits, windows of 250 documents (1 s at 4 ms).
     pub fn new(
         base2_from_base1: Isometry3<f64>,
         tool_length_mm: f64,
         gap_mm: f64,
-        slave_origin_in_base2: Isometry3<f64>,
+        slave_origin_in_base2: Option<Isometry3<f64>>,
     ) -> Self {
         FollowConfig {
             base2_from_base1,
@@ -103,6 +110,7 @@ impl FollowConfig {
             slave_lead_s: 0.006,
             one_way_s: 1.0e-4,
             max_extrapolation_s: 0.1,
+            max_accel_mm_s2: 5000.0,
             limits: Limits::FOLLOW,
             clock_window: 250,
             identified: None,
@@ -192,6 +200,7 @@ impl Follow {
             ("slave_lead_s", config.slave_lead_s),
             ("one_way_s", config.one_way_s),
             ("max_extrapolation_s", config.max_extrapolation_s),
+            ("max_accel_mm_s2", config.max_accel_mm_s2),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return bad(name, value, "a finite number, not negative");
@@ -204,7 +213,7 @@ impl Follow {
         if !iso_ok(&config.base2_from_base1) {
             return bad("base2_from_base1", f64::NAN, "a finite transform");
         }
-        if !iso_ok(&config.slave_origin_in_base2) {
+        if config.slave_origin_in_base2.is_some_and(|o| !iso_ok(&o)) {
             return bad("slave_origin_in_base2", f64::NAN, "a finite transform");
         }
         if let Some(g) = &config.identified
@@ -317,7 +326,11 @@ impl Follow {
                 let first = self.history[n - 3];
                 let dt0 = prev.t_s - first.t_s;
                 let v0 = (prev.position - first.position) / dt0;
-                let accel = (velocity - v0) / ((dt + dt0) / 2.0);
+                let mut accel = (velocity - v0) / ((dt + dt0) / 2.0);
+                let most = self.config.max_accel_mm_s2;
+                if accel.norm() > most {
+                    accel *= most / accel.norm();
+                }
                 velocity += accel * (dt / 2.0);
                 position += accel * (h * h / 2.0);
             }
@@ -346,6 +359,16 @@ impl Follow {
     /// at `arrival_s` (see the module documentation).
     pub fn slave_correction(&mut self, arrival_s: f64, doc: &RobotDoc, out: &mut Correction) {
         self.slave_clock.observe(doc.ipoc, arrival_s);
+        if self.config.slave_origin_in_base2.is_none() {
+            match doc.r_sol {
+                Some(p) => self.config.slave_origin_in_base2 = Some(p.to_isometry()),
+                None => {
+                    self.stats.held += 1;
+                    out.rkorr = Kuka::from_values(self.last);
+                    return;
+                }
+            }
+        }
         let c = &self.config;
         let applied_ipoc = doc
             .ipoc
@@ -371,7 +394,11 @@ impl Follow {
             out.rkorr = Kuka::from_values(self.last);
             return;
         };
-        let correction = self.config.slave_origin_in_base2.inverse() * command;
+        let origin = self
+            .config
+            .slave_origin_in_base2
+            .unwrap_or_else(Isometry3::identity);
+        let correction = origin.inverse() * command;
         let mut v = Kuka::from_isometry(&correction).values();
         if self.limiter.cartesian(&mut v) {
             self.stats.clamped += 1;
@@ -413,15 +440,9 @@ mod tests {
     }
 
     fn corrector(v: f64) -> Follow {
-        let mut f = Follow::new(FollowConfig::new(
-            base2_from_base1(),
-            400.0,
-            30.0,
-            Isometry3::identity(),
-        ))
-        .unwrap();
+        let mut f = Follow::new(FollowConfig::new(base2_from_base1(), 400.0, 30.0, None)).unwrap();
         let origin = f.slave_target_in_base2(&master_at(0.0, v));
-        f.config.slave_origin_in_base2 = origin;
+        f.config.slave_origin_in_base2 = Some(origin);
         f
     }
 
@@ -469,7 +490,7 @@ mod tests {
             }
             let reached = 4.0e-3 * 29.0 + slave_phase + 0.008 + f.config.slave_lead_s;
             let want = f.slave_target_in_base2(&master_at(reached, v));
-            let got = f.config.slave_origin_in_base2 * out.rkorr.to_isometry();
+            let got = f.config.slave_origin_in_base2.unwrap() * out.rkorr.to_isometry();
             prop_assert!(
                 (got.translation.vector - want.translation.vector).norm() < 1e-3,
                 "got {:?}, want {:?}", got.translation, want.translation
@@ -503,8 +524,37 @@ mod tests {
     }
 
     #[test]
+    fn without_an_origin_the_first_slave_document_s_set_point_is_it() {
+        let mut f = corrector(100.0);
+        f.config.slave_origin_in_base2 = None;
+        let mut out = Correction::default();
+        // The master stands; the slave's first document says where it was
+        // programmed: 10 mm from where it should be.
+        let master = master_at(0.0, 100.0);
+        let want = f.slave_target_in_base2(&master);
+        let programmed = want * Translation3::new(0.0, 0.0, -10.0);
+        let slave_doc = RobotDoc {
+            r_sol: Some(Kuka::from_isometry(&programmed)),
+            ipoc: 0,
+            ..RobotDoc::default()
+        };
+        for k in 0..10u64 {
+            let t = 0.004 * k as f64 + 1e-4;
+            f.master_document(t, &doc(&master, 4 * k));
+            let d = RobotDoc {
+                ipoc: 4 * k,
+                ..slave_doc.clone()
+            };
+            f.slave_correction(t, &d, &mut out);
+        }
+        let origin = f.config.slave_origin_in_base2.unwrap();
+        assert!((origin.translation.vector - programmed.translation.vector).norm() < 1e-6);
+        assert!((out.rkorr.z - 10.0).abs() < 1e-9, "{:?}", out.rkorr);
+    }
+
+    #[test]
     fn unusable_settings_are_named() {
-        let mut c = FollowConfig::new(Isometry3::identity(), 400.0, 30.0, Isometry3::identity());
+        let mut c = FollowConfig::new(Isometry3::identity(), 400.0, 30.0, None);
         c.slave_lead_s = f64::NAN;
         let e = Follow::new(c).unwrap_err();
         assert!(e.to_string().contains("slave_lead_s"), "{e}");

@@ -14,15 +14,19 @@
 //! This crate owns:
 //! - [`clock`]: a controller's clock (its `IPOC`) mapped onto the cell PC's,
 //!   from the documents' arrival times;
-//! - [`follow`]: the follow corrector, its settings and its counts.
+//! - [`follow`]: the follow corrector, its settings and its counts;
+//! - [`live`]: the corrector on two of `rsi`'s endpoints, one per
+//!   controller, each on its thread (`tandem follow`).
 //!
-//! It is sans-IO: times are the caller's (seconds on the PC's monotonic
-//! clock), documents come decoded ([`rsi::RobotDoc`]), corrections go out as
-//! [`rsi::Correction`]. The socket side is `rsi`'s endpoint; the twin runs
-//! the same corrector cycle by cycle in `sim::follow`.
+//! [`clock`] and [`follow`] are sans-IO: times are the caller's (seconds on
+//! the PC's monotonic clock), documents come decoded ([`rsi::RobotDoc`]),
+//! corrections go out as [`rsi::Correction`]. The twin runs the same
+//! corrector cycle by cycle in `sim::follow`.
 
 pub mod clock;
 pub mod follow;
+pub mod live;
 
 pub use clock::ClockMap;
 pub use follow::{Follow, FollowConfig, FollowError, FollowStats};
+pub use live::{LiveFollow, LiveReport};

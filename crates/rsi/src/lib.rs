@@ -72,6 +72,6 @@ pub use limits::{Limiter, Limits, Mode};
 pub use realtime::{Realtime, RealtimeOutcome, Setting};
 pub use robot::RobotDoc;
 pub use robot_sim::{Received, RsiRobotSim, SimConfig, SimConfigError, SimStats, SimStop};
-pub use shared::LatestPose;
+pub use shared::{LatestPose, Sample};
 pub use stats::{CycleStats, LatencyHistogram};
 pub use timing::{Cycle, IpocStep, IpocTracker};

@@ -56,6 +56,29 @@ pub fn run(
     stop: &AtomicBool,
     round_trips: &mut LatencyHistogram,
 ) -> Result<LinkEnd, LinkError> {
+    run_moving(
+        sim,
+        socket,
+        target,
+        count,
+        stop,
+        round_trips,
+        &mut |_, _| {},
+    )
+}
+
+/// [`run`] with `on_cycle` called before each cycle's document with the
+/// cycle's number: where the caller moves the controller's programmed pose
+/// (a path, as the program's motion would) or reads where it stands.
+pub fn run_moving(
+    sim: &mut RsiRobotSim,
+    socket: &UdpSocket,
+    target: SocketAddr,
+    count: Option<u64>,
+    stop: &AtomicBool,
+    round_trips: &mut LatencyHistogram,
+    on_cycle: &mut dyn FnMut(&mut RsiRobotSim, u64),
+) -> Result<LinkEnd, LinkError> {
     let cycle = sim.config().cycle.duration();
     let mut me = socket.local_addr()?;
     if me.ip().is_unspecified() {
@@ -70,7 +93,16 @@ pub fn run(
     let done_ticking = AtomicBool::new(false);
     std::thread::scope(|scope| {
         let timer = scope.spawn(|| tick(&ticker, me, cycle, &done_ticking));
-        let result = cycles(sim, socket, target, tick_from, count, stop, round_trips);
+        let result = cycles(
+            sim,
+            socket,
+            target,
+            tick_from,
+            count,
+            stop,
+            round_trips,
+            on_cycle,
+        );
         done_ticking.store(true, Ordering::Relaxed);
         let _ = timer.join();
         result
@@ -91,6 +123,7 @@ fn tick(ticker: &UdpSocket, to: SocketAddr, cycle: Duration, done: &AtomicBool) 
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn cycles(
     sim: &mut RsiRobotSim,
     socket: &UdpSocket,
@@ -99,6 +132,7 @@ fn cycles(
     count: Option<u64>,
     stop: &AtomicBool,
     round_trips: &mut LatencyHistogram,
+    on_cycle: &mut dyn FnMut(&mut RsiRobotSim, u64),
 ) -> Result<LinkEnd, LinkError> {
     let mut tx = vec![0u8; 16_384];
     let mut rx = vec![0u8; 65_536];
@@ -107,6 +141,7 @@ fn cycles(
         if stop.load(Ordering::Relaxed) {
             return Ok(LinkEnd::Interrupted);
         }
+        on_cycle(sim, k);
         let n = sim
             .next_document(&mut tx)
             .map_err(|e| LinkError::Encode(Box::new(e)))?;

@@ -13,7 +13,7 @@ use geom::frame::Kuka;
 use rsi::sim_link::{self, LinkEnd};
 use rsi::{
     Answer, Correction, Cycle, Ended, Endpoint, EndpointConfig, IpocStep, IpocTracker, Label,
-    LatencyHistogram, LatestPose, Limiter, Limits, Mode, Received, RobotDoc, RsiRobotSim,
+    LatencyHistogram, LatestPose, Limiter, Limits, Mode, Received, RobotDoc, RsiRobotSim, Sample,
     SimConfig, SimStop, ZeroCorrection,
 };
 
@@ -369,15 +369,25 @@ fn the_latest_pose_is_read_whole() {
                     b: v,
                     c: v,
                 };
-                shared.publish(&pose, k);
+                let axes = (k % 2 == 0).then_some([v; 6]);
+                shared.publish_sample(&Sample {
+                    pose,
+                    axes,
+                    ipoc: k,
+                    arrival_s: v,
+                });
             }
         })
     };
     let mut last = 0;
     while !writer.is_finished() || last < 20_000 {
-        if let Some((p, ipoc)) = shared.read() {
+        if let Some(s) = shared.read_sample() {
+            let (p, ipoc) = (s.pose, s.ipoc);
             let v = ipoc as f64;
             assert_eq!([p.x, p.y, p.z, p.a, p.b, p.c], [v; 6], "a torn read");
+            assert_eq!(s.arrival_s, v, "a torn read");
+            assert_eq!(s.axes, (ipoc % 2 == 0).then_some([v; 6]), "a torn read");
+            assert_eq!(shared.read().map(|r| r.1 >= ipoc), Some(true));
             assert!(ipoc >= last);
             last = ipoc;
         }

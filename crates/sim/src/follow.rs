@@ -501,7 +501,8 @@ pub fn run(
     };
     let tool_length_mm = geometry.end_effector.tool_length_mm;
     let gap_mm = hole.stack_mm + 2.0 * spec.standoff_mm;
-    let mut follow_config = FollowConfig::new(base2_from_base1, tool_length_mm, gap_mm, start);
+    let mut follow_config =
+        FollowConfig::new(base2_from_base1, tool_length_mm, gap_mm, Some(start));
     let cycle_s = spec.cycle.duration().as_secs_f64();
     follow_config.slave_cycle = spec.cycle;
     follow_config.slave_delay_cycles = spec.delay_cycles as u32;
@@ -544,7 +545,7 @@ pub fn run(
         .ok_or_else(|| unreachable("robot 2's start"))?;
     let mut follow = {
         let mut c = follow.config().clone();
-        c.slave_origin_in_base2 = slave_start;
+        c.slave_origin_in_base2 = Some(slave_start);
         Follow::new(c).map_err(|e| bad("follow", e.to_string()))?
     };
     let pre = Isometry3::from_parts(

@@ -1,5 +1,6 @@
-//! `tandem experiment coincidence`: the paper's coincidence test on the twin.
-//! The second (tracker-corrected) positioning must beat the first, and the
+//! `tandem experiment ...`: the paper's coincidence and cooperative-motion
+//! tests on the twin. The second (tracker-corrected) positioning must beat
+//! the first, the follow error must be within reach of the goal, and the
 //! JSON keys scripts read must be there.
 
 #![allow(clippy::unwrap_used)] // a failed unwrap in a test is a failed test
@@ -56,4 +57,50 @@ fn coincidence_second_positioning_beats_the_first_and_reports_the_keys() {
         figure(&v, "second", "sum_of_axes_mm", "mean"),
         figure(&v, "second", "measured_sum_of_axes_mm", "mean")
     );
+}
+
+#[test]
+fn follow_reports_the_follow_error_beside_the_paper_s() {
+    let out = Command::new(BIN)
+        .args([
+            "experiment",
+            "follow",
+            "--seed",
+            "7",
+            "--length-mm",
+            "200",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["seed"], 7);
+    assert_eq!(v["mode"], "rsi");
+    assert_eq!(v["cycle_ms"], 4);
+    assert_eq!(v["paper_max_mm"], 8.25);
+    for k in ["follow_error_mm", "dynamic_error_mm", "static_error_mm"] {
+        for s in ["mean", "max"] {
+            let x = v[k][s].as_f64().unwrap();
+            assert!(x.is_finite() && x > 0.0, "{k}.{s} = {x}");
+        }
+    }
+    assert!(v["follow_error_mm"]["max"].as_f64().unwrap() < 1.0, "{v}");
+    assert_eq!(v["stopped"], Value::Null);
+    assert!(v["corrector"]["corrections"].as_u64().unwrap() > 500, "{v}");
+}
+
+#[test]
+fn follow_refuses_a_cycle_rsi_does_not_have() {
+    let out = Command::new(BIN)
+        .args(["experiment", "follow", "--cycle-ms", "8"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--cycle-ms 8"), "{err}");
 }
