@@ -2,7 +2,7 @@
 //! actual pose.
 //!
 //! The master's documents ([`Follow::master_document`]) give its actual
-//! flange pose in BASE1 (`RIst`, `$TOOL` the flange) at its clock's tick
+//! flange pose in its base (`RIst`, `$TOOL` the flange) at its clock's tick
 //! (`IPOC`); the last three are kept. For each slave document
 //! ([`Follow::slave_correction`]) the corrector works out when the
 //! correction it answers now will be reached by the slave's tool, on the
@@ -38,6 +38,7 @@
 //! needs for the target ([`CellGeometry::command_in_base`], the hole
 //! cycle's way); that costs an inverse of the identified model each cycle.
 
+use cell::hole::RobotId;
 use cell::layout::CellGeometry;
 use geom::frame::Kuka;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
@@ -48,19 +49,21 @@ use crate::clock::{ClockMap, ms_to_s};
 /// The follow corrector's settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FollowConfig {
-    /// BASE2 from BASE1 at the robots' rail positions (the calibration,
-    /// `cell::layout::CellGeometry::base2_from_base1`).
-    pub base2_from_base1: Isometry3<f64>,
+    /// The master (the drilling robot); the other robot is driven.
+    pub master: RobotId,
+    /// The slave's base from the master's at the robots' rail positions
+    /// (the calibration: `cell::layout::CellGeometry::base_from_base`).
+    pub slave_base_from_master_base: Isometry3<f64>,
     /// The tool's length along the flange's X (mm), both robots.
     pub tool_length_mm: f64,
     /// The slave's tool point beyond the master's along the master's tool
     /// axis (mm): the skin stack and both tools' stand-off.
     pub gap_mm: f64,
-    /// The slave's programmed flange pose in BASE2 while corrected (its pose
+    /// The slave's programmed flange pose in its base while corrected (its pose
     /// at `RSI_ON`): the corrections are from it. `None`: the `RSol` of the
     /// first slave document (where the slave stands when the corrector
     /// starts; corrected motion must begin with the corrector running).
-    pub slave_origin_in_base2: Option<Isometry3<f64>>,
+    pub slave_origin_in_slave_base: Option<Isometry3<f64>>,
     /// The slave's RSI cycle.
     pub slave_cycle: Cycle,
     /// Cycles from an answer to the slave's applying it.
@@ -90,21 +93,22 @@ pub struct FollowConfig {
 
 impl FollowConfig {
     /// The settings with Tandem's defaults for everything but the geometry:
-    /// a 4 ms slave that applies a correction 2 cycles on, 6 ms of lead, 0.1
+    /// robot 1 the master, a 4 ms slave that applies a correction 2 cycles on, 6 ms of lead, 0.1
     /// ms of least network delay, extrapolation up to 100 ms, accelerations
     /// up to 5 m/s^2 (beyond a KR 500's LIN acceleration), the
     /// [`Limits::FOLLOW`] limits, windows of 250 documents (1 s at 4 ms).
     pub fn new(
-        base2_from_base1: Isometry3<f64>,
+        slave_base_from_master_base: Isometry3<f64>,
         tool_length_mm: f64,
         gap_mm: f64,
-        slave_origin_in_base2: Option<Isometry3<f64>>,
+        slave_origin_in_slave_base: Option<Isometry3<f64>>,
     ) -> Self {
         FollowConfig {
-            base2_from_base1,
+            master: RobotId::One,
+            slave_base_from_master_base,
             tool_length_mm,
             gap_mm,
-            slave_origin_in_base2,
+            slave_origin_in_slave_base,
             slave_cycle: Cycle::Ms4,
             slave_delay_cycles: 2,
             slave_lead_s: 0.006,
@@ -210,11 +214,18 @@ impl Follow {
             i.translation.vector.iter().all(|v| v.is_finite())
                 && i.rotation.coords.iter().all(|v| v.is_finite())
         };
-        if !iso_ok(&config.base2_from_base1) {
-            return bad("base2_from_base1", f64::NAN, "a finite transform");
+        if !iso_ok(&config.slave_base_from_master_base) {
+            return bad(
+                "slave_base_from_master_base",
+                f64::NAN,
+                "a finite transform",
+            );
         }
-        if config.slave_origin_in_base2.is_some_and(|o| !iso_ok(&o)) {
-            return bad("slave_origin_in_base2", f64::NAN, "a finite transform");
+        if config
+            .slave_origin_in_slave_base
+            .is_some_and(|o| !iso_ok(&o))
+        {
+            return bad("slave_origin_in_slave_base", f64::NAN, "a finite transform");
         }
         if let Some(g) = &config.identified
             && g.identified_models.iter().any(Option::is_none)
@@ -249,7 +260,7 @@ impl Follow {
         self.stats
     }
 
-    /// The master's flange in BASE1 as the cell believes it from its
+    /// The master's flange in its base as the cell believes it from its
     /// document: `RIst`, or with identified models `RIst` moved by the
     /// identified model's difference from the nominal one at `AIPos`.
     pub fn master_flange(&self, doc: &RobotDoc) -> Option<Isometry3<f64>> {
@@ -259,7 +270,7 @@ impl Follow {
                 // the axes are sent to 1e-4 deg (micrometres at the tool),
                 // too coarse to extrapolate, the correction varies slowly.
                 let axes = doc.ai_pos?;
-                let chain = g.identified_models[0].as_ref()?;
+                let chain = g.identified_models[self.config.master.index()].as_ref()?;
                 let nominal_from_identified =
                     g.model.forward(&axes).inverse() * chain.forward(&axes);
                 Some(doc.r_ist?.to_isometry() * nominal_from_identified)
@@ -268,20 +279,20 @@ impl Follow {
         }
     }
 
-    /// The pose to command the slave (in BASE2) for its flange to be at
-    /// `want_in_base2`: `want_in_base2` itself, or with identified models
+    /// The pose to command the slave (in its base) for its flange to be at
+    /// `want_in_slave_base`: `want_in_slave_base` itself, or with identified models
     /// the pose the controller's model maps to the identified model's joints
     /// nearest `near`; `None` when those have no solution.
     pub fn slave_command(
         &self,
-        want_in_base2: &Isometry3<f64>,
+        want_in_slave_base: &Isometry3<f64>,
         near: Option<&[f64; 6]>,
     ) -> Option<Isometry3<f64>> {
         match &self.config.identified {
             Some(g) => g
-                .command_in_base(1, want_in_base2, near)
+                .command_in_base(self.config.master.other().index(), want_in_slave_base, near)
                 .map(|c| c.flange_in_base),
-            None => Some(*want_in_base2),
+            None => Some(*want_in_slave_base),
         }
     }
 
@@ -308,7 +319,7 @@ impl Follow {
         self.stats.master_documents += 1;
     }
 
-    /// The master's flange in BASE1 predicted at its clock's `t_s`, and the
+    /// The master's flange in its base predicted at its clock's `t_s`, and the
     /// extrapolation used (s); `None` before its first document.
     pub fn predicted_master(&self, t_s: f64) -> Option<(Isometry3<f64>, f64)> {
         let newest = *self.history.last()?;
@@ -344,12 +355,15 @@ impl Follow {
         ))
     }
 
-    /// The slave's target flange pose in BASE2 for the master's flange at
-    /// `master_flange_in_base1`.
-    pub fn slave_target_in_base2(&self, master_flange_in_base1: &Isometry3<f64>) -> Isometry3<f64> {
+    /// The slave's target flange pose in its base for the master's flange at
+    /// `master_flange_in_master_base`.
+    pub fn slave_target_in_slave_base(
+        &self,
+        master_flange_in_master_base: &Isometry3<f64>,
+    ) -> Isometry3<f64> {
         cell::process::slave_pose(
-            master_flange_in_base1,
-            &self.config.base2_from_base1,
+            master_flange_in_master_base,
+            &self.config.slave_base_from_master_base,
             self.config.tool_length_mm,
             self.config.gap_mm,
         )
@@ -359,9 +373,9 @@ impl Follow {
     /// at `arrival_s` (see the module documentation).
     pub fn slave_correction(&mut self, arrival_s: f64, doc: &RobotDoc, out: &mut Correction) {
         self.slave_clock.observe(doc.ipoc, arrival_s);
-        if self.config.slave_origin_in_base2.is_none() {
+        if self.config.slave_origin_in_slave_base.is_none() {
             match doc.r_sol {
-                Some(p) => self.config.slave_origin_in_base2 = Some(p.to_isometry()),
+                Some(p) => self.config.slave_origin_in_slave_base = Some(p.to_isometry()),
                 None => {
                     self.stats.held += 1;
                     out.rkorr = Kuka::from_values(self.last);
@@ -388,7 +402,7 @@ impl Follow {
             self.stats.extrapolation_capped += 1;
         }
         self.stats.max_extrapolation_s = self.stats.max_extrapolation_s.max(extrapolation);
-        let target = self.slave_target_in_base2(&master);
+        let target = self.slave_target_in_slave_base(&master);
         let Some(command) = self.slave_command(&target, doc.ai_pos.as_ref()) else {
             self.stats.unreachable += 1;
             out.rkorr = Kuka::from_values(self.last);
@@ -396,7 +410,7 @@ impl Follow {
         };
         let origin = self
             .config
-            .slave_origin_in_base2
+            .slave_origin_in_slave_base
             .unwrap_or_else(Isometry3::identity);
         let correction = origin.inverse() * command;
         let mut v = Kuka::from_isometry(&correction).values();
@@ -416,7 +430,7 @@ mod tests {
     use proptest::prelude::*;
 
     /// The master's flange at its clock's `t` (s): a line along Y at
-    /// `v` mm/s, its tool (flange X) pointing along -X of BASE1.
+    /// `v` mm/s, its tool (flange X) pointing along -X of its base.
     fn master_at(t: f64, v: f64) -> Isometry3<f64> {
         Isometry3::from_parts(
             Translation3::new(1800.0, -300.0 + v * t, 1200.0),
@@ -432,7 +446,7 @@ mod tests {
         }
     }
 
-    fn base2_from_base1() -> Isometry3<f64> {
+    fn slave_base_from_master_base() -> Isometry3<f64> {
         Isometry3::from_parts(
             Translation3::new(3600.0, 150.0, -20.0),
             UnitQuaternion::from_euler_angles(0.001, -0.002, std::f64::consts::PI),
@@ -440,9 +454,15 @@ mod tests {
     }
 
     fn corrector(v: f64) -> Follow {
-        let mut f = Follow::new(FollowConfig::new(base2_from_base1(), 400.0, 30.0, None)).unwrap();
-        let origin = f.slave_target_in_base2(&master_at(0.0, v));
-        f.config.slave_origin_in_base2 = Some(origin);
+        let mut f = Follow::new(FollowConfig::new(
+            slave_base_from_master_base(),
+            400.0,
+            30.0,
+            None,
+        ))
+        .unwrap();
+        let origin = f.slave_target_in_slave_base(&master_at(0.0, v));
+        f.config.slave_origin_in_slave_base = Some(origin);
         f
     }
 
@@ -489,8 +509,8 @@ mod tests {
                 );
             }
             let reached = 4.0e-3 * 29.0 + slave_phase + 0.008 + f.config.slave_lead_s;
-            let want = f.slave_target_in_base2(&master_at(reached, v));
-            let got = f.config.slave_origin_in_base2.unwrap() * out.rkorr.to_isometry();
+            let want = f.slave_target_in_slave_base(&master_at(reached, v));
+            let got = f.config.slave_origin_in_slave_base.unwrap() * out.rkorr.to_isometry();
             prop_assert!(
                 (got.translation.vector - want.translation.vector).norm() < 1e-3,
                 "got {:?}, want {:?}", got.translation, want.translation
@@ -526,12 +546,12 @@ mod tests {
     #[test]
     fn without_an_origin_the_first_slave_document_s_set_point_is_it() {
         let mut f = corrector(100.0);
-        f.config.slave_origin_in_base2 = None;
+        f.config.slave_origin_in_slave_base = None;
         let mut out = Correction::default();
         // The master stands; the slave's first document says where it was
         // programmed: 10 mm from where it should be.
         let master = master_at(0.0, 100.0);
-        let want = f.slave_target_in_base2(&master);
+        let want = f.slave_target_in_slave_base(&master);
         let programmed = want * Translation3::new(0.0, 0.0, -10.0);
         let slave_doc = RobotDoc {
             r_sol: Some(Kuka::from_isometry(&programmed)),
@@ -547,7 +567,7 @@ mod tests {
             };
             f.slave_correction(t, &d, &mut out);
         }
-        let origin = f.config.slave_origin_in_base2.unwrap();
+        let origin = f.config.slave_origin_in_slave_base.unwrap();
         assert!((origin.translation.vector - programmed.translation.vector).norm() < 1e-6);
         assert!((out.rkorr.z - 10.0).abs() < 1e-9, "{:?}", out.rkorr);
     }

@@ -116,10 +116,10 @@ impl LiveFollow {
         *self.stats.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
-    /// Whether both endpoints have ended by themselves (robots silent,
-    /// counts reached).
-    pub fn is_finished(&self) -> bool {
-        self.master.is_finished() && self.slave.is_finished()
+    /// Whether either endpoint has ended by itself (its robot silent or
+    /// never come, its count reached): the caller then stops the other.
+    pub fn any_finished(&self) -> bool {
+        self.master.is_finished() || self.slave.is_finished()
     }
 
     /// Asks both endpoints to stop.

@@ -24,7 +24,7 @@ fn master_at(t: f64) -> Isometry3<f64> {
     )
 }
 
-fn base2_from_base1() -> Isometry3<f64> {
+fn slave_base_from_master_base() -> Isometry3<f64> {
     Isometry3::from_parts(
         Translation3::new(3600.0, 150.0, -20.0),
         UnitQuaternion::from_euler_angles(0.001, -0.002, std::f64::consts::PI),
@@ -34,13 +34,13 @@ fn base2_from_base1() -> Isometry3<f64> {
 #[test]
 fn the_slave_follows_the_master_over_udp() {
     let cycles = 300u64;
-    let mut config = FollowConfig::new(base2_from_base1(), 400.0, 30.0, None);
+    let mut config = FollowConfig::new(slave_base_from_master_base(), 400.0, 30.0, None);
     // The simulated controller has no servo: a correction is where the
     // slave stands once applied.
     config.slave_lead_s = 0.0;
     config.one_way_s = 5e-5;
     let follow = Follow::new(config).unwrap();
-    let target = |m: &Isometry3<f64>| follow.slave_target_in_base2(m);
+    let target = |m: &Isometry3<f64>| follow.slave_target_in_slave_base(m);
     // The slave programmed 2 mm off where it should start.
     let slave_start = target(&master_at(0.0)) * Translation3::new(0.0, 2.0, 0.0);
     let final_target = target(&master_at(10.0));

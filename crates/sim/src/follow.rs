@@ -539,13 +539,13 @@ pub fn run(
             ..RobotDoc::default()
         };
         let master = follow.master_flange(&doc)?;
-        follow.slave_command(&follow.slave_target_in_base2(&master), Some(near))
+        follow.slave_command(&follow.slave_target_in_slave_base(&master), Some(near))
     };
     let slave_start = slave_for(&follow, &q_master, &step.joints_deg[1])
         .ok_or_else(|| unreachable("robot 2's start"))?;
     let mut follow = {
         let mut c = follow.config().clone();
-        c.slave_origin_in_base2 = Some(slave_start);
+        c.slave_origin_in_slave_base = Some(slave_start);
         Follow::new(c).map_err(|e| bad("follow", e.to_string()))?
     };
     let pre = Isometry3::from_parts(

@@ -23,6 +23,7 @@ mod config_cmd;
 mod demo;
 mod device_sim_cmd;
 mod experiment_cmd;
+mod follow_cmd;
 mod journal_cmd;
 mod kin_cmd;
 mod operator;
@@ -77,6 +78,10 @@ enum Command {
     /// Response times of the robot link, as the paper's Fig. 4 measures
     /// them, or (`--rsi`) RSI cycle statistics against a controller.
     Ping(comm_cmd::PingArgs),
+    /// Drive the slave from the master over RSI: one endpoint per
+    /// controller, the slave's corrections every cycle from the master's
+    /// actual pose through the cell's calibration.
+    Follow(follow_cmd::FollowArgs),
     /// Users of the HMI and the OPC UA server: operators and viewers.
     #[command(subcommand)]
     User(user_cmd::UserCommand),
@@ -168,6 +173,7 @@ fn main() -> ExitCode {
         Command::Journal(a) => journal_cmd::journal_cmd(a),
         Command::RobotSim(a) => comm_cmd::robot_sim(a),
         Command::Ping(a) => comm_cmd::ping(a),
+        Command::Follow(a) => follow_cmd::follow(&a),
         Command::User(c) => user_cmd::run(c),
         Command::Opcua(c) => user_cmd::opcua(c),
         Command::Config(c) => config_cmd::config_cmd(c),

@@ -37,6 +37,11 @@ pub struct RsiSimArgs {
     /// Send this many cycles, then end (with --rsi; default: until stopped).
     #[arg(long, requires = "rsi")]
     pub count: Option<u64>,
+    /// `RSI_ON`'s correction mode: `relative` (each answer adds) or
+    /// `absolute` (each answer is the whole correction, as `tandem follow`
+    /// drives a slave) (with --rsi).
+    #[arg(long = "rsi-mode", default_value = "relative", requires = "rsi")]
+    pub rsi_mode: String,
     /// Print the controller's counts as JSON (with --rsi).
     #[arg(long, requires = "rsi")]
     pub json: bool,
@@ -61,7 +66,7 @@ pub struct RsiPingArgs {
     pub cpu: Option<usize>,
 }
 
-fn cycle(ms: u64) -> Result<Cycle, Failure> {
+pub(crate) fn cycle(ms: u64) -> Result<Cycle, Failure> {
     Cycle::from_ms(ms)
         .ok_or_else(|| Failure::input(format!("--cycle-ms {ms}: RSI cycles are 4 or 12 ms")))
 }
@@ -79,10 +84,20 @@ pub fn robot_sim(args: &RsiSimArgs, target: SocketAddr) -> Result<(), Failure> {
     if args.count == Some(0) {
         return Err(Failure::input("--count must be at least 1"));
     }
+    let mode = match args.rsi_mode.as_str() {
+        "relative" => rsi::Mode::Relative,
+        "absolute" => rsi::Mode::Absolute,
+        other => {
+            return Err(Failure::input(format!(
+                "--rsi-mode {other:?}: relative or absolute"
+            )));
+        }
+    };
     let config = SimConfig {
         cycle: cycle(args.cycle_ms)?,
         delay_cycles: args.delay_cycles,
         late_limit: args.late_limit,
+        mode,
         ..SimConfig::default()
     };
     let mut sim = RsiRobotSim::new(config).map_err(Failure::input)?;
@@ -166,7 +181,7 @@ fn stats_json(s: &CycleStats) -> serde_json::Value {
 }
 
 /// The `tandem ping --rsi` JSON document.
-fn report_json(r: &Report, config: &EndpointConfig) -> serde_json::Value {
+pub(crate) fn report_json(r: &Report, config: &EndpointConfig) -> serde_json::Value {
     let mut j = stats_json(&r.stats);
     j["cycle_ms"] = json!(config.cycle.ms());
     j["late_after_ms"] = json!(ms(config.late_after));
@@ -176,11 +191,11 @@ fn report_json(r: &Report, config: &EndpointConfig) -> serde_json::Value {
     j
 }
 
-fn print_report(r: &Report, config: &EndpointConfig) {
+pub(crate) fn print_report(r: &Report, config: &EndpointConfig, what: &str) {
     let s = &r.stats;
     let l = &s.latency;
     outln!(
-        "RSI cycle statistics (answers with zero correction), robot {}",
+        "RSI cycle statistics ({what}), robot {}",
         r.peer.map_or_else(|| "none".to_string(), |p| p.to_string())
     );
     outln!(
@@ -248,7 +263,7 @@ pub fn ping(
             serde_json::to_string_pretty(&report_json(&report, &config)).unwrap_or_default()
         );
     } else {
-        print_report(&report, &config);
+        print_report(&report, &config, "answers with zero correction");
     }
     Ok(())
 }

@@ -146,3 +146,121 @@ fn bad_rsi_options_are_refused() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("correction delay"));
 }
+
+/// A cell folder with the shipped twin cell and a calibration from the
+/// sample tracker session.
+fn twin_cell(dir: &std::path::Path) -> std::path::PathBuf {
+    let config = Command::new(BIN).args(["config", "twin"]).output().unwrap();
+    assert!(config.status.success());
+    let path = dir.join("cell.toml");
+    std::fs::write(&path, &config.stdout).unwrap();
+    let sample = concat!(env!("CARGO_MANIFEST_DIR"), "/../../data/sample");
+    let cal = Command::new(BIN)
+        .args(["calib", "session", sample, "--out"])
+        .arg(dir.join("calibration.json"))
+        .output()
+        .unwrap();
+    assert!(
+        cal.status.success(),
+        "{}",
+        String::from_utf8_lossy(&cal.stderr)
+    );
+    path
+}
+
+#[test]
+fn follow_drives_a_simulated_slave_from_a_simulated_master() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = twin_cell(dir.path());
+    let cycles = 150u64;
+    let mut follow = Command::new(BIN)
+        .args(["follow", "--config"])
+        .arg(&config)
+        .args([
+            "--master-listen",
+            "127.0.0.1:0",
+            "--slave-listen",
+            "127.0.0.1:0",
+            "--wait-s",
+            "30",
+            "--json",
+            "--count",
+        ])
+        .arg(cycles.to_string())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = follow.stderr.take().unwrap();
+    let (tx, rx) = channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("follow: {line}");
+            let _ = tx.send(line);
+        }
+    });
+    let (master, slave) = loop {
+        let line = rx
+            .recv_timeout(Duration::from_secs(30))
+            .expect("follow reports its addresses");
+        if let Some(rest) = line.strip_prefix("follow: listening on ") {
+            let words: Vec<&str> = rest.split_whitespace().collect();
+            break (words[0].to_string(), words[5].to_string());
+        }
+    };
+    let sim = |addr: &str, mode: &str| {
+        Command::new(BIN)
+            .args(["robot-sim", "--rsi", addr, "--rsi-mode", mode, "--json"])
+            .args(["--count", "400"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let master_sim = sim(&master, "relative");
+    let slave_sim = sim(&slave, "absolute");
+    let mut out = String::new();
+    follow
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut out)
+        .unwrap();
+    assert!(follow.wait().unwrap().success(), "{out}");
+    let v: Value = serde_json::from_str(&out).unwrap();
+    for mut p in [master_sim, slave_sim] {
+        let _ = p.kill();
+        let _ = p.wait();
+    }
+    assert_eq!(v["master"]["robot"], 1);
+    assert_eq!(v["slave"]["robot"], 2);
+    assert_eq!(count(&v["slave"]["endpoint"], "answered"), cycles);
+    assert!(count(&v["master"]["endpoint"], "answered") > 0, "{v}");
+    let c = &v["corrector"];
+    assert!(count(c, "master_documents") > 0, "{v}");
+    assert_eq!(count(c, "corrections") + count(c, "held"), cycles, "{v}");
+    // Both simulated controllers start at the same default pose, so the
+    // slave is far from where the master wants it: it is brought there a
+    // cycle's limit at a time.
+    assert!(count(c, "clamped") > 0, "{v}");
+}
+
+#[test]
+fn follow_refuses_a_robot_the_cell_does_not_have() {
+    let out = Command::new(BIN)
+        .args([
+            "follow",
+            "--config",
+            "cell.toml",
+            "--master-listen",
+            "127.0.0.1:0",
+            "--slave-listen",
+            "127.0.0.1:0",
+            "--master",
+            "3",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--master 3"));
+}
