@@ -2,9 +2,11 @@
 //! `TandemRsi.xml` (the Ethernet object's configuration) sends exactly the
 //! elements the robot document has and receives exactly what the endpoint's
 //! answer writes, with fitting types and distinct outputs; `TandemRsi.rsix`
-//! (the context) names that file, stops at the simulated controller's late
-//! limit, corrects in the TOOL frame within the endpoint's totals, and wires
-//! each RECEIVE output to the object that uses it.
+//! and `TandemFollow.rsix` (the contexts of fine corrections and of a
+//! coordinated move) name that file, stop at the simulated controller's late
+//! limit, correct in the TOOL frame within the PC's totals (`Limits::TANDEM`,
+//! `Limits::FOLLOW`), and wire each RECEIVE output to the object that uses
+//! it.
 #![allow(clippy::unwrap_used)]
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -222,8 +224,8 @@ fn the_ethernet_configuration_matches_the_codec() {
 /// (input index, source object, source output index)).
 type Objects = BTreeMap<String, (String, BTreeMap<String, String>, Vec<(u32, String, u32)>)>;
 
-fn objects() -> Objects {
-    let nodes = read("TandemRsi.rsix");
+fn objects(file: &str) -> Objects {
+    let nodes = read(file);
     let mut out: Objects = BTreeMap::new();
     let mut current = String::new();
     for n in &nodes {
@@ -256,7 +258,18 @@ fn objects() -> Objects {
 
 #[test]
 fn the_context_matches_the_configuration_and_the_limits() {
-    let objects = objects();
+    check_context("TandemRsi.rsix", Limits::TANDEM);
+}
+
+#[test]
+fn the_follow_context_matches_the_configuration_and_the_follow_limits() {
+    check_context("TandemFollow.rsix", Limits::FOLLOW);
+}
+
+/// `file` (a context) against the Ethernet configuration, the codec and
+/// the PC's limits `l`.
+fn check_context(file: &str, l: Limits) {
+    let objects = objects(file);
     let ethernet: Vec<_> = objects
         .iter()
         .filter(|(_, (ty, _, _))| ty == "Ethernet")
@@ -291,7 +304,6 @@ fn the_context_matches_the_configuration_and_the_limits() {
         assert!(pos_in.contains(&want), "PosCorr input {i} is RKorr.{axis}");
     }
     assert_eq!(pos["RefCorrSys"], "3", "corrections in the TOOL frame");
-    let l = Limits::TANDEM;
     for axis in ["X", "Y", "Z"] {
         let lower: f64 = pos[&format!("LowerLim{axis}")].parse().unwrap();
         let upper: f64 = pos[&format!("UpperLim{axis}")].parse().unwrap();
