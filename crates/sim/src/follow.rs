@@ -43,10 +43,10 @@
 //!
 //! The figures of the servo, the sway, the clocks and the network are
 //! assumptions, stated with [`FollowSpec::default`]; KUKA publishes none of
-//! them. Left out: the controller's own path deviation beyond the servo lag
-//! (its dynamic model), vibration in other modes than one per robot,
-//! packets lost (as against late), and the skin between the tools (they do
-//! not touch it while moving).
+//! them. Datagrams can be lost (`loss`, none by default). Left out: the
+//! controller's own path deviation beyond the servo lag (its dynamic
+//! model), vibration in other modes than one per robot, and the skin
+//! between the tools (they do not touch it while moving).
 
 use cell::hole::{Program, RobotId};
 use cell::layout::CellGeometry;
@@ -105,6 +105,8 @@ pub struct FollowSpec {
     pub one_way_ms: f64,
     /// Mean of the exponential jitter added to every datagram (ms).
     pub jitter_ms: f64,
+    /// The chance that a datagram is lost, each way (0 to 1).
+    pub loss: f64,
     /// The PC's time to answer a document (ms).
     pub pc_ms: f64,
     /// Cycles from an answer to its correction's effect.
@@ -149,6 +151,7 @@ impl Default for FollowSpec {
             standoff_mm: 20.0,
             one_way_ms: 0.1,
             jitter_ms: 0.0,
+            loss: 0.0,
             pc_ms: 0.06,
             delay_cycles: 2,
             servo_lag_ms: [5.0, 6.0],
@@ -174,6 +177,8 @@ pub struct FollowReport {
     pub speed_mm_s: f64,
     /// The added jitter's mean (ms).
     pub jitter_ms: f64,
+    /// The chance of a datagram lost.
+    pub loss: f64,
     /// The hole the move passes (mm from it along the panel).
     pub hole: String,
     /// The follow error: the slave's true tool point from where it stood
@@ -667,6 +672,7 @@ pub fn run(
             0.0
         }
     };
+    let lost = |rng: &mut ChaCha8Rng| spec.loss > 0.0 && rng.random::<f64>() < spec.loss;
     let one_way_s = spec.one_way_ms / 1000.0;
     let pc_s = spec.pc_ms / 1000.0;
     let mut buf = vec![0u8; 4096];
@@ -773,8 +779,10 @@ pub fn run(
                 let bytes = buf[..len].to_vec();
                 let next = c.tick_time(n + 1);
                 push(&mut queue, next, Event::Tick(k, n + 1));
-                let arrive = t + one_way_s + jitter(&mut rng);
-                push(&mut queue, arrive, Event::ToPc(k, bytes));
+                if !lost(&mut rng) {
+                    let arrive = t + one_way_s + jitter(&mut rng);
+                    push(&mut queue, arrive, Event::ToPc(k, bytes));
+                }
             }
             Event::ToPc(k, bytes) => {
                 doc.decode(&bytes)
@@ -790,8 +798,10 @@ pub fn run(
                 let len = answer
                     .encode(&mut buf)
                     .map_err(|e| bad("RSI answer", e.to_string()))?;
-                let arrive = t + pc_s + one_way_s + jitter(&mut rng);
-                push(&mut queue, arrive, Event::ToRobot(k, buf[..len].to_vec()));
+                if !lost(&mut rng) {
+                    let arrive = t + pc_s + one_way_s + jitter(&mut rng);
+                    push(&mut queue, arrive, Event::ToRobot(k, buf[..len].to_vec()));
+                }
             }
             Event::ToRobot(k, bytes) => {
                 let _ = controllers[k].rsi.receive(&bytes);
@@ -804,6 +814,7 @@ pub fn run(
         length_mm: spec.length_mm,
         speed_mm_s: spec.speed_mm_s,
         jitter_ms: spec.jitter_ms,
+        loss: spec.loss,
         hole: hole.id.clone(),
         follow_error_mm: MeanMax::of(errors_mm.iter().copied()),
         follow_error_deg: MeanMax::of(errors_deg.iter().copied()),

@@ -95,6 +95,27 @@ fn jitter_past_the_cycle_stops_corrected_motion_at_the_late_limit() {
 }
 
 #[test]
+fn lost_datagrams_are_late_answers_and_the_slave_still_follows() {
+    let clean = follow(&short(FollowSpec::default()));
+    let lossy = follow(&short(FollowSpec {
+        loss: 0.01,
+        ..FollowSpec::default()
+    }));
+    assert_eq!(lossy.stopped, None);
+    // About 2 % of the cycles lose the document or the answer.
+    assert!(lossy.late.iter().all(|&n| n > 0), "{:?}", lossy.late);
+    assert!(lossy.late.iter().all(|&n| n < 100), "{:?}", lossy.late);
+    // A lost answer is superseded by the next (#ABSOLUTE): the error grows
+    // by no more than a cycle's motion (0.4 mm at 100 mm/s).
+    assert!(
+        lossy.follow_error_mm.max < clean.follow_error_mm.max + 0.4,
+        "{:?} against {:?}",
+        lossy.follow_error_mm,
+        clean.follow_error_mm
+    );
+}
+
+#[test]
 fn runs_are_deterministic_under_the_seed() {
     let spec = short(FollowSpec {
         jitter_ms: 0.2,

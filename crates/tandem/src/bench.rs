@@ -912,17 +912,24 @@ fn follow_bench(
     use crate::experiment_cmd::{calibrated_twin, follow_json, follow_spec};
     let (twin, geometry, cell_name) = calibrated_twin(seed, config)?;
     let mut rows = Vec::new();
-    for open_loop in [false, true] {
-        for cycle_ms in [4, 12] {
-            let jitters: &[f64] = if open_loop { &[0.0] } else { jitters_ms };
-            for &jitter in jitters {
-                let spec = follow_spec(cycle_ms, jitter, speed_mm_s, 1000.0, open_loop, seed)?;
-                let mut t = twin.clone();
-                let started = std::time::Instant::now();
-                let r = sim::follow::run(&mut t, &geometry, &spec).map_err(Failure::input)?;
-                rows.push((r, started.elapsed().as_secs_f64()));
-            }
+    let mut cases = Vec::new();
+    for cycle_ms in [4, 12] {
+        for &jitter in jitters_ms {
+            cases.push((false, cycle_ms, jitter, 0.0));
         }
+        cases.push((false, cycle_ms, 0.0, 0.01));
+    }
+    for cycle_ms in [4, 12] {
+        cases.push((true, cycle_ms, 0.0, 0.0));
+    }
+    // RSI at each cycle and jitter, and with 1 % of the datagrams lost;
+    // the open loop without either.
+    for (open_loop, cycle_ms, jitter, loss) in cases {
+        let spec = follow_spec(cycle_ms, jitter, loss, speed_mm_s, 1000.0, open_loop, seed)?;
+        let mut t = twin.clone();
+        let started = std::time::Instant::now();
+        let r = sim::follow::run(&mut t, &geometry, &spec).map_err(Failure::input)?;
+        rows.push((r, started.elapsed().as_secs_f64()));
     }
     if json {
         let out: Vec<_> = rows
@@ -948,10 +955,11 @@ fn follow_bench(
         "follow error on the twin of {cell_name:?} (seed {seed}): 1000 mm along the panel at {speed_mm_s} mm/s, scored every 2 ms against the truth (mm, mean / max)"
     );
     outln!(
-        "{:<10} {:>6} {:>8} {:>15} {:>15} {:>15} {:>12} {:>8}  {}",
+        "{:<10} {:>6} {:>8} {:>5} {:>15} {:>15} {:>15} {:>12} {:>8}  {}",
         "slave",
         "cycle",
         "jitter",
+        "loss",
         "follow error",
         "motion's part",
         "kinematic part",
@@ -962,13 +970,14 @@ fn follow_bench(
     for (r, s) in &rows {
         let mm = |m: &sim::coincidence::MeanMax| format!("{:.3} / {:.3}", m.mean, m.max);
         outln!(
-            "{:<10} {:>3} ms {:>5} ms {:>15} {:>15} {:>15} {:>12} {:>8.2}  {}",
+            "{:<10} {:>3} ms {:>5} ms {:>4}% {:>15} {:>15} {:>15} {:>12} {:>8.2}  {}",
             match r.mode {
                 sim::follow::FollowMode::Rsi => "RSI",
                 sim::follow::FollowMode::OpenLoop => "open loop",
             },
             r.cycle_ms,
             r.jitter_ms,
+            r.loss * 100.0,
             mm(&r.follow_error_mm),
             mm(&r.dynamic_error_mm),
             mm(&r.static_error_mm),
@@ -978,7 +987,7 @@ fn follow_bench(
         );
     }
     outln!(
-        "(the paper's largest follow error: {} mm; jitter: the mean of an exponential delay added to every datagram each way; a controller stops at 100 late answers)",
+        "(the paper's largest follow error: {} mm; jitter: the mean of an exponential delay added to every datagram each way; loss: the chance a datagram is lost; a controller stops at 100 late answers)",
         sim::follow::PAPER_MAX_MM
     );
     Ok(())

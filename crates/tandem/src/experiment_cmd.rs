@@ -50,6 +50,9 @@ pub enum ExperimentCommand {
         /// Mean of the network jitter added to every datagram (ms).
         #[arg(long = "jitter-ms", default_value_t = 0.0)]
         jitter_ms: f64,
+        /// The chance that a datagram is lost, each way (0 to 1).
+        #[arg(long, default_value_t = 0.0)]
+        loss: f64,
         /// Path speed (mm/s).
         #[arg(long = "speed-mm-s", default_value_t = 100.0)]
         speed_mm_s: f64,
@@ -70,6 +73,7 @@ pub enum ExperimentCommand {
 pub(crate) fn follow_spec(
     cycle_ms: u64,
     jitter_ms: f64,
+    loss: f64,
     speed_mm_s: f64,
     length_mm: f64,
     open_loop: bool,
@@ -86,6 +90,7 @@ pub(crate) fn follow_spec(
         },
         cycle,
         jitter_ms,
+        loss,
         speed_mm_s,
         length_mm,
         seed,
@@ -116,6 +121,7 @@ pub(crate) fn follow_json(r: &FollowReport) -> serde_json::Value {
         "speed_mm_s": r.speed_mm_s,
         "length_mm": r.length_mm,
         "jitter_ms": r.jitter_ms,
+        "loss": r.loss,
         "hole": r.hole,
         "follow_error_mm": mm(&r.follow_error_mm),
         "follow_error_deg": mm(&r.follow_error_deg),
@@ -155,12 +161,15 @@ pub fn run(cmd: ExperimentCommand) -> Result<(), Failure> {
             config,
             cycle_ms,
             jitter_ms,
+            loss,
             speed_mm_s,
             length_mm,
             open_loop,
             json,
         } => {
-            let spec = follow_spec(cycle_ms, jitter_ms, speed_mm_s, length_mm, open_loop, seed)?;
+            let spec = follow_spec(
+                cycle_ms, jitter_ms, loss, speed_mm_s, length_mm, open_loop, seed,
+            )?;
             follow_cmd(seed, config.as_deref(), &spec, json)
         }
     }
@@ -195,11 +204,12 @@ fn follow_cmd(
         ),
     };
     outln!(
-        "Cooperative-motion test on the twin of {cell_name:?}, seed {seed}: both robots {:.0} mm along the panel at {:.0} mm/s past hole {}, {how}, network jitter {} ms",
+        "Cooperative-motion test on the twin of {cell_name:?}, seed {seed}: both robots {:.0} mm along the panel at {:.0} mm/s past hole {}, {how}, network jitter {} ms, {} % of datagrams lost",
         r.length_mm,
         r.speed_mm_s,
         r.hole,
-        r.jitter_ms
+        r.jitter_ms,
+        r.loss * 100.0
     );
     let mm = |m: &coincidence::MeanMax| format!("{:.3} / {:.3}", m.mean, m.max);
     outln!("  {:<44} {:>15}", "", "mean / max");
@@ -258,7 +268,7 @@ fn follow_cmd(
         );
     }
     outln!(
-        "  follow error: the slave's true tool point from where it stood relative to the master's true tool frame at rest; the twin leaves out the controllers' own path deviation beyond the servo lag, vibration modes but one per robot, and lost packets"
+        "  follow error: the slave's true tool point from where it stood relative to the master's true tool frame at rest; the twin leaves out the controllers' own path deviation beyond the servo lag, vibration modes but one per robot, and the robots' repeatability along the path"
     );
     Ok(())
 }
