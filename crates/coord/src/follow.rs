@@ -296,9 +296,16 @@ impl Follow {
         }
     }
 
-    /// Takes the master's document that arrived at `arrival_s`.
+    /// Takes the master's document that arrived at `arrival_s`; one
+    /// without a usable pose (none, or not finite) is counted and ignored.
     pub fn master_document(&mut self, arrival_s: f64, doc: &RobotDoc) {
-        let Some(iso) = self.master_flange(doc) else {
+        let Some(iso) = self.master_flange(doc).filter(|i| {
+            i.translation
+                .vector
+                .iter()
+                .chain(i.rotation.coords.iter())
+                .all(|v| v.is_finite())
+        }) else {
             self.stats.master_ignored += 1;
             return;
         };
@@ -374,7 +381,10 @@ impl Follow {
     pub fn slave_correction(&mut self, arrival_s: f64, doc: &RobotDoc, out: &mut Correction) {
         self.slave_clock.observe(doc.ipoc, arrival_s);
         if self.config.slave_origin_in_slave_base.is_none() {
-            match doc.r_sol {
+            match doc
+                .r_sol
+                .filter(|p| p.values().iter().all(|v| v.is_finite()))
+            {
                 Some(p) => self.config.slave_origin_in_slave_base = Some(p.to_isometry()),
                 None => {
                     self.stats.held += 1;
@@ -531,6 +541,58 @@ mod tests {
         assert_eq!(f.stats().clamped, 1);
         let step = Vector3::new(out.rkorr.x, out.rkorr.y, out.rkorr.z);
         assert!(step.amax() <= Limits::FOLLOW.per_cycle_mm + 1e-12);
+    }
+
+    /// A pose of arbitrary numbers, NaN and infinities among them.
+    fn any_kuka() -> impl Strategy<Value = Kuka> {
+        let v = prop_oneof![
+            8 => -5.0e3..5.0e3f64,
+            1 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+            1 => any::<f64>(),
+        ];
+        proptest::array::uniform6(v).prop_map(Kuka::from_values)
+    }
+
+    proptest! {
+        /// Whatever the documents say (damaged poses, IPOC out of order,
+        /// arrivals in any order), the corrector never panics, and every
+        /// correction it answers is finite and within the limits: a step of
+        /// at most one cycle's limit from the last.
+        #[test]
+        fn any_documents_give_bounded_corrections(
+            docs in proptest::collection::vec(
+                (any::<bool>(), proptest::option::of(any_kuka()), proptest::option::of(any_kuka()), 0..2_000u64, -1.0..1.0f64),
+                1..60,
+            ),
+        ) {
+            let mut f = corrector(100.0);
+            let l = f.config.limits;
+            let mut last = [0.0f64; 6];
+            let mut t = 0.0;
+            for (master, ist, sol, ipoc, dt) in docs {
+                t += dt.abs() * 0.01;
+                let doc = RobotDoc { r_ist: ist, r_sol: sol, ipoc, ..RobotDoc::default() };
+                if master {
+                    f.master_document(t, &doc);
+                } else {
+                    let mut out = Correction::default();
+                    f.slave_correction(t, &doc, &mut out);
+                    let v = out.rkorr.values();
+                    for (i, (x, y)) in v.iter().zip(last).enumerate() {
+                        prop_assert!(x.is_finite(), "{v:?}");
+                        let (step, total) = if i < 3 {
+                            (l.per_cycle_mm, l.total_mm)
+                        } else {
+                            (l.per_cycle_deg, l.total_deg)
+                        };
+                        prop_assert!((x - y).abs() <= step + 1e-9, "{v:?} after {last:?}");
+                        prop_assert!(x.abs() <= total + 1e-9);
+                    }
+                    last = v;
+                }
+            }
+        }
     }
 
     #[test]
