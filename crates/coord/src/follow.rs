@@ -15,18 +15,20 @@
 //! ```
 //!
 //! and predicts the master's pose at that moment on the master's clock:
-//! its position by the parabola through the last three samples, its
-//! orientation turning on at the last two samples' rate, both held beyond
-//! `max_extrapolation_s`. Both clocks are mapped with [`ClockMap`], so
+//! its position by the parabola through the last three samples (its
+//! acceleration bounded by `max_accel_mm_s2`), its orientation turning on at
+//! the last two samples' rate, neither extrapolated beyond
+//! `max_extrapolation_s` (counted). Both clocks are mapped with [`ClockMap`], so
 //! network jitter moves only which sample is the newest, not the times.
 //! The prediction goes through [`cell::process::slave_pose`] (the slave's
 //! tool on the master's axis, `gap_mm` beyond its tool point, facing it)
 //! and becomes the `#ABSOLUTE` correction from the slave's programmed pose,
 //! in the TOOL frame (the RSI context's `RefCorrSys`), kept within the
-//! limits by [`rsi::Limiter`]. Without a master pose yet, or with one older
-//! than the limit, the last correction is answered again (under
-//! `#ABSOLUTE` no correction would send the slave back to where it was
-//! programmed).
+//! limits by [`rsi::Limiter`]. Without a master pose yet (or without the
+//! slave's programmed pose, or a joint solution for the target), the last
+//! correction is answered again: under `#ABSOLUTE` no correction would send
+//! the slave back to where it was programmed. Documents with damaged
+//! (non-finite) poses are ignored.
 //!
 //! Kinematics: without identified models, poses are the controllers'
 //! Cartesian ones, and the error of each robot's own model stays in the
