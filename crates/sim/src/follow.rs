@@ -130,8 +130,8 @@ impl Default for FollowSpec {
     /// figures are published for any of them):
     /// - 100 mm/s and 1000 mm/s^2 (the twin's LIN acceleration), the
     ///   acceleration ramped over 50 ms; 20 mm stand-off;
-    /// - the network 0.1 ms one way, no added jitter, the PC 0.06 ms (the
-    ///   median `tandem bench rsi` measured);
+    /// - the network 0.1 ms one way, no added jitter, nothing lost, the PC
+    ///   0.06 ms (the median `tandem bench rsi` measured);
     /// - a correction takes effect 2 cycles on (`rsi::SimConfig`'s);
     /// - servo lags 5 and 6 ms (two robots never match), the slave's
     ///   identified within 0.3 ms;
