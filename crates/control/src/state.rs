@@ -84,6 +84,8 @@ pub enum HoleStatus {
     NeedsInspection,
     /// Skipped (out of tolerance before drilling).
     Skipped,
+    /// Inspected and scrapped by an operator: never drilled again.
+    Scrapped,
     /// A datum hole (measured, never drilled).
     Reference,
 }
@@ -99,6 +101,9 @@ pub struct Counts {
     pub needs_inspection: u32,
     /// Skipped.
     pub skipped: u32,
+    /// Scrapped at inspection.
+    #[serde(default)]
+    pub scrapped: u32,
 }
 
 /// What a robot does in the current batch.

@@ -24,8 +24,9 @@
 //! # Schema (version [`SCHEMA_VERSION`], in `PRAGMA user_version`)
 //!
 //! - `holes`: one row per planned hole, its state (`planned`, `in_progress`,
-//!   `done`, `needs_inspection`, `skipped`), its plan (seq, master, rail
-//!   positions, fastener, stack) and the last measured value of each quantity;
+//!   `done`, `needs_inspection`, `skipped`, `scrapped`), its plan (seq,
+//!   master, rail positions, fastener, stack), the last measured value of
+//!   each quantity and the operator's last disposition;
 //! - `steps`: the sequential log, one row per step phase (`begun`, `done`,
 //!   `failed`) with a UTC timestamp and a JSON detail;
 //! - `meta`: key/value text (program source, plan, calibration file hash,
@@ -47,13 +48,22 @@
 //! [`JournalError::Unsealed`], [`JournalError::Damaged`]). A refused journal
 //! is left as it was found. Readers check the seal too.
 //!
+//! Version 5 adds the operator's disposition of a `needs_inspection` hole
+//! ([`Journal::dispose`]: accept, redo or scrap, with who, when and why, in
+//! the hole's `disposition*` columns and as an event of kind
+//! `disposition`), the state `scrapped`, and `redo_after_step`, where a
+//! redone hole's new attempt starts in its step log.
+//!
 //! A journal written by a newer schema version is refused; an empty file is
 //! initialised (unless a seal of a journal with history lies next to it);
-//! a version 1, 2 or 3 journal is upgraded in place, in one transaction
+//! a version 1 to 4 journal is upgraded in place, in one transaction
 //! (version 2 adds `events`; version 3 adds the `truth_*` columns and
 //! rebuilds `steps` with the new step allowed; version 4 seals it, taking
 //! its rows as they are: an older journal has nothing to check them
-//! against). A reader reads an older journal as it is, unverified.
+//! against; version 5 rebuilds `holes` with its rows, a version 4 journal
+//! checked against its seal first and sealed again after). A reader reads
+//! an older journal as it is (a version 4 one checked against its seal, the
+//! ones before unverified).
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -73,7 +83,11 @@ pub use seal::seal_path;
 use seal::{RowKey, SealFile, SealState};
 
 /// The schema version this build writes and reads.
-pub const SCHEMA_VERSION: i64 = 4;
+pub const SCHEMA_VERSION: i64 = 5;
+
+/// The first schema version that is sealed (readers check the seal of it
+/// and later ones).
+const SEALED_SINCE: i64 = 4;
 
 /// The check of the file's structure at every opening of a sealed journal.
 const OPEN_CHECK: &str = "PRAGMA integrity_check";
@@ -180,9 +194,68 @@ const V3_COLUMNS: [&str; 7] = [
     "truth_coaxiality_deg",
 ];
 
+/// Version 5: the operator's disposition of a hole that needs inspection
+/// (`scrapped` a new state; SQLite cannot change a CHECK, so `holes` is
+/// rebuilt with its rows, the new columns last and empty).
+const SCHEMA_V5: &str = "
+CREATE TABLE holes_v5 (
+    id TEXT PRIMARY KEY NOT NULL,
+    seq INTEGER NOT NULL UNIQUE,
+    state TEXT NOT NULL DEFAULT 'planned'
+        CHECK (state IN ('planned','in_progress','done','needs_inspection','skipped','scrapped')),
+    master INTEGER NOT NULL CHECK (master IN (1, 2)),
+    e1_robot1_mm REAL,
+    e1_robot2_mm REAL,
+    corrected_x REAL,
+    corrected_y REAL,
+    corrected_z REAL,
+    normal_x REAL,
+    normal_y REAL,
+    normal_z REAL,
+    normal_deviation_deg REAL,
+    clamp_force_robot1_n REAL,
+    clamp_force_robot2_n REAL,
+    stack_mm REAL,
+    drill_depth_mm REAL,
+    countersink_depth_mm REAL,
+    fastener TEXT,
+    rivet_energy_j REAL,
+    result TEXT,
+    drill_count INTEGER NOT NULL DEFAULT 0 CHECK (drill_count >= 0),
+    started_at TEXT,
+    finished_at TEXT,
+    tool_serial TEXT,
+    head_serial TEXT,
+    slave_normal_deviation_deg REAL,
+    truth_position_mm REAL,
+    truth_normal_deg REAL,
+    truth_slave_position_mm REAL,
+    truth_slave_normal_deg REAL,
+    truth_coaxiality_mm REAL,
+    truth_coaxiality_deg REAL,
+    disposition TEXT CHECK (disposition IS NULL OR disposition IN ('accept','redo','scrap')),
+    disposition_by TEXT,
+    disposition_at TEXT,
+    disposition_reason TEXT,
+    redo_after_step INTEGER
+);
+";
+
+/// The columns of `holes` version 5 added.
+const V5_COLUMNS: [&str; 5] = [
+    "disposition",
+    "disposition_by",
+    "disposition_at",
+    "disposition_reason",
+    "redo_after_step",
+];
+
+/// The most characters a disposition's reason may have.
+pub const REASON_MAX_CHARS: usize = 500;
+
 /// Every column of `holes`, in table order: the fields of [`HoleRecord`]
 /// (by name and in this order), the CSV header, the keys of the JSON form.
-pub const HOLE_COLUMNS: [&str; 33] = [
+pub const HOLE_COLUMNS: [&str; 38] = [
     "id",
     "seq",
     "state",
@@ -216,6 +289,11 @@ pub const HOLE_COLUMNS: [&str; 33] = [
     "truth_slave_normal_deg",
     "truth_coaxiality_mm",
     "truth_coaxiality_deg",
+    "disposition",
+    "disposition_by",
+    "disposition_at",
+    "disposition_reason",
+    "redo_after_step",
 ];
 
 /// Errors of the journal. None of them leaves a partial write behind.
@@ -308,7 +386,7 @@ pub enum JournalError {
         /// What does not match.
         why: String,
     },
-    /// A sealed journal (version 4) without its seal file: its history
+    /// A sealed journal (version 4 or later) without its seal file: its history
     /// cannot be verified.
     #[error(
         "the hole journal {path} has no seal ({seal} is missing): its history cannot be verified; refusing to open it (copy a journal with its .seal file, and its -wal file if it has one)"
@@ -480,9 +558,21 @@ pub enum HoleState {
     NeedsInspection,
     /// Skipped before drilling.
     Skipped,
+    /// Inspected and scrapped by an operator: never drilled again.
+    Scrapped,
 }
 
 impl HoleState {
+    /// Every state.
+    pub const ALL: [HoleState; 6] = [
+        HoleState::Planned,
+        HoleState::InProgress,
+        HoleState::Done,
+        HoleState::NeedsInspection,
+        HoleState::Skipped,
+        HoleState::Scrapped,
+    ];
+
     /// The name stored in the journal.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -491,6 +581,7 @@ impl HoleState {
             HoleState::Done => "done",
             HoleState::NeedsInspection => "needs_inspection",
             HoleState::Skipped => "skipped",
+            HoleState::Scrapped => "scrapped",
         }
     }
 }
@@ -504,17 +595,84 @@ impl fmt::Display for HoleState {
 impl FromStr for HoleState {
     type Err = JournalError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        [
-            HoleState::Planned,
-            HoleState::InProgress,
-            HoleState::Done,
-            HoleState::NeedsInspection,
-            HoleState::Skipped,
-        ]
-        .into_iter()
-        .find(|x| x.as_str() == s)
-        .ok_or_else(|| JournalError::Corrupt(format!("unknown hole state {s:?}")))
+        HoleState::ALL
+            .into_iter()
+            .find(|x| x.as_str() == s)
+            .ok_or_else(|| JournalError::Corrupt(format!("unknown hole state {s:?}")))
     }
+}
+
+/// An operator's decision on a hole that needs inspection
+/// ([`Journal::dispose`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Disposition {
+    /// The hole is good as it is: it becomes `done`.
+    Accept,
+    /// The hole is worked again: it becomes `planned`, and the next run or
+    /// resume drills it from its first step.
+    Redo,
+    /// The hole is given up: it becomes `scrapped`, never drilled again.
+    Scrap,
+}
+
+impl Disposition {
+    /// Every disposition.
+    pub const ALL: [Disposition; 3] = [Disposition::Accept, Disposition::Redo, Disposition::Scrap];
+
+    /// The name stored in the journal (`accept`, `redo`, `scrap`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Disposition::Accept => "accept",
+            Disposition::Redo => "redo",
+            Disposition::Scrap => "scrap",
+        }
+    }
+
+    /// The state the hole is in afterwards.
+    pub fn state(self) -> HoleState {
+        match self {
+            Disposition::Accept => HoleState::Done,
+            Disposition::Redo => HoleState::Planned,
+            Disposition::Scrap => HoleState::Scrapped,
+        }
+    }
+
+    /// Parses a name (any case).
+    pub fn parse(name: &str) -> Option<Disposition> {
+        Disposition::ALL
+            .into_iter()
+            .find(|d| d.as_str().eq_ignore_ascii_case(name))
+    }
+}
+
+impl fmt::Display for Disposition {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Checks a disposition's reason: text with something besides white space,
+/// at most [`REASON_MAX_CHARS`] characters, no control characters but line
+/// breaks and tabs. The error names what is wrong.
+pub fn check_reason(reason: &str) -> Result<(), JournalError> {
+    let bad = |why: String| Err(JournalError::InvalidValue(format!("the reason {why}")));
+    if reason.trim().is_empty() {
+        return bad("is empty: say why the hole is accepted, redone or scrapped".into());
+    }
+    let n = reason.chars().count();
+    if n > REASON_MAX_CHARS {
+        return bad(format!(
+            "has {n} characters, more than the {REASON_MAX_CHARS} allowed"
+        ));
+    }
+    if let Some(c) = reason
+        .chars()
+        .find(|c| c.is_control() && !matches!(c, '\n' | '\r' | '\t'))
+    {
+        return bad(format!("holds the control character {:?}", c));
+    }
+    Ok(())
 }
 
 /// One hole of the plan, as given to [`Journal::plan_holes`].
@@ -797,6 +955,17 @@ pub struct HoleRecord {
     pub truth_coaxiality_mm: Option<f64>,
     /// The twin's truth: angle between the two tool axes (degrees).
     pub truth_coaxiality_deg: Option<f64>,
+    /// The operator's last disposition of the hole after inspection.
+    pub disposition: Option<Disposition>,
+    /// Who made it: user, role and interface ("ana (operator, hmi)").
+    pub disposition_by: Option<String>,
+    /// When (UTC, ISO 8601).
+    pub disposition_at: Option<String>,
+    /// Why, in the operator's words.
+    pub disposition_reason: Option<String>,
+    /// The last step (its `seq`) of the hole's attempts before its last
+    /// redo: the step rules look only at the steps after it.
+    pub redo_after_step: Option<i64>,
 }
 
 impl HoleRecord {
@@ -876,6 +1045,19 @@ pub struct Journal {
     version: i64,
 }
 
+/// Writers in one process take turns for a whole commit, seal file
+/// included: SQLite's write lock ends at the commit, before the seal is
+/// confirmed (step 4 of the [`seal`] protocol), and two connections (the
+/// runner's and the HMI's for a disposition) must not confirm out of order.
+static WRITERS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// This process's turn to write a journal.
+fn writers_turn() -> std::sync::MutexGuard<'static, ()> {
+    // A poisoned lock only means a panic in another writer: nothing it
+    // guards is left half done (SQLite rolled the transaction back).
+    WRITERS.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 fn illegal(id: &str, action: impl Into<String>, why: impl Into<String>) -> JournalError {
     JournalError::IllegalTransition {
         id: id.to_owned(),
@@ -946,17 +1128,26 @@ impl Journal {
         }
         conn.pragma_update(None, "synchronous", "FULL")
             .map_err(open_err)?;
-        conn.pragma_update(None, "foreign_keys", "ON")
+        // Off while the schema is brought up to date (this SQLite build
+        // enforces them by default); on from then on.
+        conn.pragma_update(None, "foreign_keys", "OFF")
             .map_err(open_err)?;
         let mut journal = Journal {
             conn,
             path: path.to_owned(),
             version: SCHEMA_VERSION,
         };
+        // Foreign keys are enforced once the schema is current: the upgrade
+        // to version 5 rebuilds `holes`, which `steps` refers to (and checks
+        // the references itself, `PRAGMA foreign_key_check`).
         if let Err(e) = journal.init_schema(version) {
             keep_as_found(&journal.conn);
             return Err(e);
         }
+        journal
+            .conn
+            .pragma_update(None, "foreign_keys", "ON")
+            .map_err(open_err)?;
         Ok(journal)
     }
 
@@ -979,7 +1170,7 @@ impl Journal {
         let version = schema_version(&conn, path, 1)?;
         conn.pragma_update(None, "query_only", true)
             .map_err(open_err)?;
-        if version == SCHEMA_VERSION
+        if version >= SEALED_SINCE
             && let Err(e) = check_for_reading(&conn, path)
         {
             keep_as_found(&conn);
@@ -993,6 +1184,7 @@ impl Journal {
     }
 
     fn init_schema(&mut self, version: i64) -> Result<(), JournalError> {
+        let _turn = writers_turn();
         let path = self.path.clone();
         let seal_file = seal::seal_path(&path);
         let tx = self
@@ -1035,6 +1227,29 @@ impl Journal {
             tx.execute_batch(SCHEMA)?;
             tx.execute_batch(SCHEMA_V2)?;
             tx.execute_batch(SCHEMA_V3)?;
+        } else if version_now == 4 {
+            // A sealed journal: its history must be whole before it is
+            // rebuilt, and the rebuilt one is sealed as its next commit.
+            check_sealed(&tx, &path, existing.as_ref())?;
+            let before = seal::recorded(&tx)
+                .map_err(|why| JournalError::Tampered {
+                    path: path.clone(),
+                    seal: seal_file.clone(),
+                    why,
+                })?
+                .ok_or_else(|| JournalError::Tampered {
+                    path: path.clone(),
+                    seal: seal_file.clone(),
+                    why: "the database records no seal state".into(),
+                })?;
+            upgrade_to_v5(&tx)?;
+            tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
+            let after = SealState {
+                commits: before.commits + 1,
+                content: seal::compute(&tx)?,
+            };
+            seal::record(&tx, &after)?;
+            return seal_then_commit(tx, &path, Some(&before), &after);
         } else if existing.is_some_and(|f| f.sealed.is_some()) {
             return Err(JournalError::Tampered {
                 path,
@@ -1052,6 +1267,7 @@ impl Journal {
         if (1..=2).contains(&version_now) {
             tx.execute_batch(SCHEMA_V3)?;
         }
+        upgrade_to_v5(&tx)?;
         tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
         for table in ["holes", "steps", "meta", "events"] {
             let found: i64 = tx.query_row(
@@ -1086,6 +1302,7 @@ impl Journal {
         keys: impl FnOnce(&Transaction<'_>) -> Result<Vec<RowKey>, JournalError>,
         f: impl FnOnce(&Transaction<'_>) -> Result<T, JournalError>,
     ) -> Result<T, JournalError> {
+        let _turn = writers_turn();
         let path = self.path.clone();
         let tx = self
             .conn
@@ -1345,6 +1562,83 @@ impl Journal {
         )
     }
 
+    /// An operator's `disposition` of hole `id`, which must be
+    /// `needs_inspection`, with the `reason` ([`check_reason`]) and who made
+    /// it (`by`, e.g. "ana (operator, hmi)"). In one transaction: the hole's
+    /// state ([`Disposition::state`]) and its `disposition*` columns, and an
+    /// event of kind `disposition` (hole, disposition, states, who, reason).
+    /// Accept and scrap set `result` and `finished_at`; redo clears them and
+    /// the drill count and starts a new attempt: the step rules look only at
+    /// the steps after this (the earlier ones stay in the log). Returns the
+    /// new state.
+    ///
+    /// Refused: an invalid reason or an empty `by`; a hole not in the plan;
+    /// a hole in any other state.
+    pub fn dispose(
+        &mut self,
+        id: &str,
+        disposition: Disposition,
+        reason: &str,
+        by: &str,
+    ) -> Result<HoleState, JournalError> {
+        check_reason(reason)?;
+        if by.trim().is_empty() {
+            return Err(JournalError::InvalidValue(
+                "a disposition needs the name of who made it".into(),
+            ));
+        }
+        self.write(
+            |_| Ok(vec![RowKey::Hole(id.to_owned())]),
+            |tx| {
+                let (state, _) = hole_state(tx, id)?;
+                if state != HoleState::NeedsInspection {
+                    return Err(illegal(
+                        id,
+                        format!("{disposition} the hole"),
+                        format!("the hole is {state}, not needs_inspection"),
+                    ));
+                }
+                let to = disposition.state();
+                let result = match disposition {
+                    Disposition::Accept => Some(format!("accepted at inspection: {reason}")),
+                    Disposition::Scrap => Some(format!("scrapped at inspection: {reason}")),
+                    Disposition::Redo => None,
+                };
+                let finished = if disposition == Disposition::Redo {
+                    "NULL".to_owned()
+                } else {
+                    NOW.to_owned()
+                };
+                tx.execute(
+                    &format!(
+                        "UPDATE holes SET state = ?2, result = ?3, finished_at = {finished},
+                         disposition = ?4, disposition_by = ?5, disposition_at = {NOW},
+                         disposition_reason = ?6,
+                         drill_count = CASE WHEN ?4 = 'redo' THEN 0 ELSE drill_count END,
+                         redo_after_step = CASE WHEN ?4 = 'redo'
+                             THEN (SELECT coalesce(max(id), 0) FROM steps WHERE hole_id = ?1)
+                             ELSE redo_after_step END
+                         WHERE id = ?1"
+                    ),
+                    params![id, to.as_str(), result, disposition.as_str(), by, reason],
+                )?;
+                let detail = json!({
+                    "hole": id,
+                    "disposition": disposition,
+                    "from": state,
+                    "to": to,
+                    "by": by,
+                    "reason": reason,
+                });
+                tx.execute(
+                    &format!("INSERT INTO events (at, kind, detail) VALUES ({NOW}, 'disposition', ?1)"),
+                    params![detail.to_string()],
+                )?;
+                Ok(to)
+            },
+        )
+    }
+
     /// Resumes after a crash, in one transaction: every open step is recorded
     /// as failed (interrupted); every `in_progress` hole whose drill step had
     /// begun becomes `needs_inspection` (even if riveted: it was not
@@ -1398,13 +1692,15 @@ impl Journal {
     }
 
     /// The select list of [`HOLE_COLUMNS`]: a journal older than version 3
-    /// (read, not upgraded) has none of the columns version 3 added, and
-    /// reads them as NULL.
+    /// or 5 (read, not upgraded) has none of the columns that version added,
+    /// and reads them as NULL.
     fn hole_select(&self) -> String {
         HOLE_COLUMNS
             .iter()
             .map(|c| {
-                if self.version < 3 && V3_COLUMNS.contains(c) {
+                if (self.version < 3 && V3_COLUMNS.contains(c))
+                    || (self.version < 5 && V5_COLUMNS.contains(c))
+                {
                     format!("NULL AS {c}")
                 } else {
                     (*c).to_owned()
@@ -1651,6 +1947,36 @@ fn content_difference(recorded: &seal::Content, found: &seal::Content) -> String
     }
 }
 
+/// Rebuilds a version 3 or 4 `holes` as version 5 ([`SCHEMA_V5`]), every
+/// row and column kept, in the caller's transaction; foreign keys must be
+/// off (they are while a journal is opened), and are checked after.
+fn upgrade_to_v5(tx: &Transaction<'_>) -> Result<(), JournalError> {
+    let kept: Vec<&str> = HOLE_COLUMNS
+        .iter()
+        .copied()
+        .filter(|c| !V5_COLUMNS.contains(c))
+        .collect();
+    let kept = kept.join(", ");
+    tx.execute_batch(SCHEMA_V5)?;
+    tx.execute_batch(&format!(
+        "INSERT INTO holes_v5 ({kept}) SELECT {kept} FROM holes ORDER BY seq;
+         DROP TABLE holes;
+         ALTER TABLE holes_v5 RENAME TO holes;"
+    ))?;
+    // A cached `SELECT * FROM holes` knows the old table's columns until
+    // it is prepared again (the seal's digest reads every column).
+    tx.flush_prepared_statement_cache();
+    let dangling: i64 = tx.query_row("SELECT count(*) FROM pragma_foreign_key_check", [], |r| {
+        r.get(0)
+    })?;
+    if dangling != 0 {
+        return Err(JournalError::Corrupt(format!(
+            "{dangling} rows refer to holes that are not in the journal"
+        )));
+    }
+    Ok(())
+}
+
 /// Seals a commit (the protocol of the [`seal`] module): the seal accepts
 /// `after` (and `before`), the transaction commits, the seal is `after`.
 fn seal_then_commit(
@@ -1776,9 +2102,13 @@ fn hole_state(tx: &Transaction<'_>, id: &str) -> Result<(HoleState, u32), Journa
     Ok((state.parse()?, drill_count))
 }
 
+/// The steps of hole `id`'s current attempt (after its last redo), oldest
+/// first: what the step rules look at.
 fn step_log(tx: &Transaction<'_>, id: &str) -> Result<Vec<(Step, Phase)>, JournalError> {
-    let mut stmt =
-        tx.prepare_cached("SELECT step, phase FROM steps WHERE hole_id = ?1 ORDER BY id")?;
+    let mut stmt = tx.prepare_cached(
+        "SELECT step, phase FROM steps WHERE hole_id = ?1 AND id > \
+         (SELECT coalesce(redo_after_step, 0) FROM holes WHERE id = ?1) ORDER BY id",
+    )?;
     let mut rows = stmt.query([id])?;
     let mut out = Vec::new();
     while let Some(row) = rows.next()? {
@@ -1997,6 +2327,11 @@ mod tests {
             truth_slave_normal_deg: None,
             truth_coaxiality_mm: None,
             truth_coaxiality_deg: None,
+            disposition: None,
+            disposition_by: None,
+            disposition_at: None,
+            disposition_reason: None,
+            redo_after_step: None,
         };
         let text = serde_json::to_string(&record).unwrap();
         let at: Vec<usize> = HOLE_COLUMNS
@@ -2096,13 +2431,7 @@ mod tests {
 
     #[test]
     fn a_state_reads_and_writes_as_its_name() {
-        for s in [
-            HoleState::Planned,
-            HoleState::InProgress,
-            HoleState::Done,
-            HoleState::NeedsInspection,
-            HoleState::Skipped,
-        ] {
+        for s in HoleState::ALL {
             assert_eq!(serde_json::to_value(s).unwrap(), json!(s.as_str()));
             assert_eq!(s.as_str().parse::<HoleState>().unwrap(), s);
         }
@@ -2263,4 +2592,126 @@ mod tests {
         assert_eq!(steps.len(), 4);
         assert!(steps.windows(2).all(|w| w[0].seq < w[1].seq));
     }
+
+    /// A version 4 journal as the build before version 5 wrote it: sealed,
+    /// one hole done, one needing inspection, one planned, their steps, an
+    /// event and a meta value.
+    fn version_4_journal(path: &Path) {
+        let mut conn = Connection::open(path).unwrap();
+        let mode: String = conn
+            .pragma_update_and_check(None, "journal_mode", "WAL", |r| r.get(0))
+            .unwrap();
+        assert_eq!(mode, "wal");
+        let tx = conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .unwrap();
+        tx.execute_batch(SCHEMA).unwrap();
+        tx.execute_batch(SCHEMA_V2).unwrap();
+        tx.execute_batch(SCHEMA_V3).unwrap();
+        tx.execute_batch(
+            "INSERT INTO holes (id, seq, master, state, drill_count, result, truth_position_mm)
+                 VALUES ('H1', 0, 1, 'done', 1, 'ok', 0.125),
+                        ('H2', 1, 2, 'needs_inspection', 1, NULL, NULL),
+                        ('H3', 2, 1, 'planned', 0, NULL, NULL);
+             INSERT INTO steps (hole_id, step, phase, at, detail) VALUES
+                 ('H1', 'drill', 'begun', '2026-01-01T00:00:00.000Z', '{}'),
+                 ('H1', 'drill', 'done', '2026-01-01T00:00:01.000Z', '{\"truth_position_mm\":0.125}'),
+                 ('H2', 'drill', 'begun', '2026-01-01T00:00:02.000Z', '{}'),
+                 ('H2', 'drill', 'failed', '2026-01-01T00:00:03.000Z', '{\"reason\":\"stall\"}');
+             INSERT INTO events (at, kind, detail) VALUES
+                 ('2026-01-01T00:00:04.000Z', 'command', '{\"command\":\"hold\"}');
+             INSERT INTO meta (key, value) VALUES ('program', 'panel.csv');",
+        )
+        .unwrap();
+        tx.pragma_update(None, "user_version", 4).unwrap();
+        let first = SealState {
+            commits: 1,
+            content: seal::compute(&tx).unwrap(),
+        };
+        seal::record(&tx, &first).unwrap();
+        seal_then_commit(tx, path, None, &first).unwrap();
+    }
+
+    #[test]
+    fn a_version_4_journal_is_checked_upgraded_and_keeps_every_row() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("journal.sqlite");
+        version_4_journal(&path);
+        // A reader checks its seal and reads it as it is.
+        let r = Journal::open_for_reading(&path).unwrap();
+        assert_eq!(r.version, 4);
+        let old_holes = r.holes().unwrap();
+        let old_steps: Vec<StepRecord> = ["H1", "H2", "H3"]
+            .iter()
+            .flat_map(|id| r.steps(id).unwrap())
+            .collect();
+        let old_events = r.events().unwrap();
+        assert_eq!(old_holes.len(), 3);
+        assert_eq!(old_holes[0].truth_position_mm, Some(0.125));
+        assert_eq!(old_holes[1].disposition, None);
+        drop(r);
+
+        let mut j = Journal::open(&path).unwrap();
+        let v: i64 = j
+            .conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(v, SCHEMA_VERSION);
+        assert_eq!(j.holes().unwrap(), old_holes, "every hole, every column");
+        let steps: Vec<StepRecord> = ["H1", "H2", "H3"]
+            .iter()
+            .flat_map(|id| j.steps(id).unwrap())
+            .collect();
+        assert_eq!(steps, old_steps);
+        assert_eq!(j.events().unwrap(), old_events);
+        assert_eq!(j.get_meta("program").unwrap().as_deref(), Some("panel.csv"));
+        let fk: i64 = j
+            .conn
+            .query_row("PRAGMA foreign_keys", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(fk, 1, "foreign keys enforced again after the upgrade");
+        // The new state and columns work on the upgraded journal.
+        j.dispose("H2", Disposition::Scrap, "cracked at the edge", "ana (operator, hmi)")
+            .unwrap();
+        assert_eq!(j.hole("H2").unwrap().state, HoleState::Scrapped);
+        drop(j);
+        // Sealed again: it opens, for writing and for reading.
+        let j = Journal::open(&path).unwrap();
+        assert_eq!(j.hole("H2").unwrap().disposition, Some(Disposition::Scrap));
+        drop(j);
+        assert_eq!(Journal::open_for_reading(&path).unwrap().holes().unwrap().len(), 3);
+    }
+
+    #[test]
+    fn a_version_4_journal_that_does_not_match_its_seal_is_not_upgraded() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("journal.sqlite");
+        version_4_journal(&path);
+        Connection::open(&path)
+            .unwrap()
+            .execute("UPDATE holes SET state = 'done' WHERE id = 'H2'", [])
+            .unwrap();
+        let e = Journal::open(&path).unwrap_err();
+        assert!(matches!(e, JournalError::Tampered { .. }), "{e}");
+        let v: i64 = Connection::open(&path)
+            .unwrap()
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(v, 4, "a refused journal is left as it was");
+    }
+
+    #[test]
+    fn reasons_are_checked_and_dispositions_parse_by_name() {
+        assert!(check_reason("ok").is_ok());
+        assert!(check_reason("two\nlines\twith a tab").is_ok());
+        for bad in ["", " \t\n", "a\u{0}b", "\u{1b}[31m"] {
+            assert!(check_reason(bad).is_err(), "{bad:?}");
+        }
+        for d in Disposition::ALL {
+            assert_eq!(Disposition::parse(&d.as_str().to_uppercase()), Some(d));
+            assert_eq!(serde_json::to_value(d).unwrap(), json!(d.as_str()));
+        }
+        assert_eq!(Disposition::parse("keep"), None);
+    }
+
 }

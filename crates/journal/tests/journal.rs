@@ -11,7 +11,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use journal::{
-    HOLE_COLUMNS, HoleState, Journal, JournalError, Measurements, Phase, PlannedRow, RobotId, Step,
+    Disposition, HOLE_COLUMNS, HoleState, Journal, JournalError, Measurements, Phase, PlannedRow, RobotId, Step,
     to_csv,
 };
 use rand::{Rng, RngCore, SeedableRng};
@@ -1021,4 +1021,125 @@ fn a_sealed_journal_without_its_seal_or_with_an_old_one_is_refused() {
         Journal::open(&path),
         Err(JournalError::Incomplete { found: 0, .. })
     ));
+}
+
+/// Hole `id` drilled and interrupted: `needs_inspection`.
+fn drilled_and_failed(j: &mut Journal, id: &str) {
+    run_steps(j, id, &[Step::Approach, Step::Normal, Step::Clamp]);
+    j.begin_step(id, Step::Drill, &json!({})).unwrap();
+    j.fail_step(id, Step::Drill, "spindle stalled").unwrap();
+    assert_eq!(j.hole(id).unwrap().state, HoleState::NeedsInspection);
+}
+
+const BY: &str = "ana (operator, hmi)";
+
+#[test]
+fn an_inspected_hole_is_accepted_redone_or_scrapped_and_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut j = new_journal(&dir, 4);
+    for id in ["H00000", "H00001", "H00002"] {
+        drilled_and_failed(&mut j, id);
+    }
+
+    // Accept: done, the reason in the result, who and when recorded.
+    let to = j
+        .dispose("H00000", Disposition::Accept, "bore gauged: in tolerance", BY)
+        .unwrap();
+    assert_eq!(to, HoleState::Done);
+    let h = j.hole("H00000").unwrap();
+    assert_eq!(h.state, HoleState::Done);
+    assert_eq!(h.disposition, Some(Disposition::Accept));
+    assert_eq!(h.disposition_by.as_deref(), Some(BY));
+    assert_eq!(
+        h.disposition_reason.as_deref(),
+        Some("bore gauged: in tolerance")
+    );
+    assert!(h.disposition_at.is_some() && h.finished_at.is_some());
+    assert_eq!(
+        h.result.as_deref(),
+        Some("accepted at inspection: bore gauged: in tolerance")
+    );
+
+    // Scrap: a terminal state, never begun again.
+    assert_eq!(
+        j.dispose("H00001", Disposition::Scrap, "burr through the skin", BY)
+            .unwrap(),
+        HoleState::Scrapped
+    );
+    expect_illegal(
+        j.begin_step("H00001", Step::Approach, &json!({})),
+        "the hole is scrapped",
+    );
+    expect_illegal(j.skip_hole("H00001", "x"), "the hole is scrapped");
+
+    // Redo: planned again, the next hole to work, drilled once more from
+    // its first step; the earlier attempt stays in the log.
+    let before = j.steps("H00002").unwrap().len();
+    assert_eq!(
+        j.dispose("H00002", Disposition::Redo, "pilot only, drill again", BY)
+            .unwrap(),
+        HoleState::Planned
+    );
+    let h = j.hole("H00002").unwrap();
+    assert_eq!((h.state, h.drill_count), (HoleState::Planned, 0));
+    assert_eq!(h.result, None);
+    assert_eq!(h.redo_after_step, j.steps("H00002").unwrap().last().map(|s| s.seq));
+    assert_eq!(j.next_hole().unwrap().as_deref(), Some("H00002"));
+    run_steps(&mut j, "H00002", &Step::ALL);
+    j.complete_hole("H00002", "ok").unwrap();
+    let h = j.hole("H00002").unwrap();
+    assert_eq!((h.state, h.drill_count), (HoleState::Done, 1));
+    assert_eq!(j.steps("H00002").unwrap().len(), before + 2 * Step::ALL.len());
+
+    // Each disposition is an event: what, from and to which state, who, why.
+    let events: Vec<serde_json::Value> = j
+        .events()
+        .unwrap()
+        .into_iter()
+        .filter(|(_, kind, _)| kind == "disposition")
+        .map(|(_, _, d)| serde_json::from_str(&d).unwrap())
+        .collect();
+    assert_eq!(events.len(), 3);
+    assert_eq!(
+        events[1],
+        json!({"hole": "H00001", "disposition": "scrap", "from": "needs_inspection",
+               "to": "scrapped", "by": BY, "reason": "burr through the skin"})
+    );
+    // Sealed like every commit: it opens again, the state kept.
+    drop(j);
+    let j = Journal::open(&dir.path().join("journal.sqlite")).unwrap();
+    assert_eq!(j.hole("H00001").unwrap().state, HoleState::Scrapped);
+    assert!(to_csv(&j.holes().unwrap()).contains(",scrapped,"));
+}
+
+#[test]
+fn a_disposition_is_refused_for_another_state_or_without_a_good_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut j = new_journal(&dir, 3);
+    drilled_and_failed(&mut j, "H00000");
+    run_steps(&mut j, "H00001", &Step::ALL);
+    j.complete_hole("H00001", "ok").unwrap();
+    let events = j.events().unwrap().len();
+    for (id, d, reason, needle) in [
+        ("H00001", Disposition::Scrap, "why", "the hole is done, not needs_inspection"),
+        ("H00002", Disposition::Accept, "why", "the hole is planned, not needs_inspection"),
+        ("H00000", Disposition::Accept, "  \n ", "the reason is empty"),
+        ("H00000", Disposition::Redo, "bad\u{7}bell", "control character"),
+        ("H09999", Disposition::Accept, "why", "not in the plan"),
+    ] {
+        let e = j.dispose(id, d, reason, BY).unwrap_err();
+        assert!(e.to_string().contains(needle), "{id} {d}: {e}");
+    }
+    let long = "x".repeat(journal::REASON_MAX_CHARS + 1);
+    let e = j.dispose("H00000", Disposition::Accept, &long, BY).unwrap_err();
+    assert!(e.to_string().contains("more than the 500"), "{e}");
+    let e = j.dispose("H00000", Disposition::Accept, "why", " ").unwrap_err();
+    assert!(e.to_string().contains("who made it"), "{e}");
+    // Nothing was written by any refusal.
+    assert_eq!(j.events().unwrap().len(), events);
+    let h = j.hole("H00000").unwrap();
+    assert_eq!((h.state, h.disposition), (HoleState::NeedsInspection, None));
+    // A reason of exactly the limit, in any script, is taken.
+    let limit = "é".repeat(journal::REASON_MAX_CHARS);
+    j.dispose("H00000", Disposition::Accept, &limit, BY).unwrap();
 }

@@ -456,6 +456,7 @@ mod tests {
             done: 7,
             needs_inspection: 1,
             skipped: 2,
+            scrapped: 0,
         };
         s.current_hole = Some("H08".into());
         s.program = "panel-a".into();
