@@ -133,6 +133,25 @@ fn seconds_between(from: &str, to: &str) -> Option<f64> {
     Some(b.duration_since(a).ok()?.as_secs_f64())
 }
 
+/// Rail travel shorter than this is not shown as a phase (mm).
+const RAIL_TRAVEL_SHOWN_MM: f64 = 1.0;
+
+/// The phase text of `moves` when they take a robot along its rail from
+/// where it was last `commanded` (or from an unknown position): "rail
+/// travel: robot 1 to E1 = 1234 mm", each robot that travels named; `None`
+/// when none does.
+fn rail_travel(moves: &[Move], commanded: &[Option<Move>; 2]) -> Option<String> {
+    let travels: Vec<String> = moves
+        .iter()
+        .filter(|m| {
+            commanded[m.robot.index()]
+                .is_none_or(|c| (c.e1_mm - m.e1_mm).abs() >= RAIL_TRAVEL_SHOWN_MM)
+        })
+        .map(|m| format!("robot {} to E1 = {:.0} mm", m.robot.number(), m.e1_mm))
+        .collect();
+    (!travels.is_empty()).then(|| format!("rail travel: {}", travels.join(", ")))
+}
+
 /// The hole cycle on a connected cell.
 pub struct Runner<'a, B: Backend, W: World<B>> {
     cell: &'a Cell,
@@ -285,6 +304,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         if !self.tracker_guided || self.registered.is_some() {
             return Ok(Vec::new());
         }
+        self.set_phase("registering the panel with the trackers");
         let holes: Vec<Hole> = program.reference_holes().cloned().collect();
         let ids: Vec<String> = holes.iter().map(|h| h.id.clone()).collect();
         let limits = self.referencing_limits();
@@ -313,6 +333,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             .try_into()
             .map_err(|_| RunnerError::World("two tracker registrations".into()))?;
         self.registered = Some([a, b]);
+        self.set_phase("");
         Ok(found)
     }
 
@@ -504,8 +525,17 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         self.hub.publish(|s| {
             s.current_hole = Some(id.to_string());
             s.current_step = Some(step);
+            s.phase.clear();
         });
         Ok(())
+    }
+
+    /// Shows what the cell does outside a journal step (`""` clears it).
+    fn set_phase(&self, text: &str) {
+        self.hub.publish(|s| {
+            s.phase.clear();
+            s.phase.push_str(text);
+        });
     }
 
     /// Finishes the open journal step.
@@ -561,11 +591,15 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 ..*m
             });
         }
+        let travel = rail_travel(moves, &self.commanded);
         self.hub.publish(|s| {
             for m in moves {
                 if let Some(r) = s.robots.get_mut(m.robot.index()) {
                     r.moving = true;
                 }
+            }
+            if let Some(text) = &travel {
+                s.phase.clone_from(text);
             }
         });
         let r = self
@@ -620,6 +654,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 }
             }
             s.push_responses(acks);
+            if travel.is_some() {
+                s.phase.clear();
+            }
         });
         self.modelled_s += modelled;
         self.world.elapsed(modelled);
@@ -1309,8 +1346,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         self.unclamp(journal, hole).await?;
         journal.complete_hole(&hole.id, "ok")?;
         let steps = journal.steps(&hole.id)?;
-        // From the approach: a batch's referencing is journaled on its first hole.
-        let first = steps.iter().find(|r| r.step == Step::Approach);
+        // From the approach: a batch's referencing is journaled on its first
+        // hole; a redone hole's last attempt is the one that finished.
+        let first = steps.iter().rfind(|r| r.step == Step::Approach);
         let journal_s = match (first, steps.last()) {
             (Some(a), Some(b)) => seconds_between(&a.at, &b.at).map(|s| s * self.pace.factor()),
             _ => None,
@@ -1331,6 +1369,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         journal: &mut Journal,
         why: &str,
     ) -> (Option<Step>, Vec<String>) {
+        self.set_phase("going to the safe state: robots stopping, outputs off");
         let mut trouble = Vec::new();
         let stop: Vec<Section> = self
             .cell
@@ -1385,13 +1424,15 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                     HoleState::Done => HoleStatus::Done,
                     HoleState::NeedsInspection => HoleStatus::NeedsInspection,
                     HoleState::Skipped => HoleStatus::Skipped,
-                    _ => HoleStatus::Planned,
+                    HoleState::Scrapped => HoleStatus::Scrapped,
+                    HoleState::Planned | HoleState::InProgress => HoleStatus::Planned,
                 };
                 counts.total += 1;
                 match status {
                     HoleStatus::Done => counts.done += 1,
                     HoleStatus::NeedsInspection => counts.needs_inspection += 1,
                     HoleStatus::Skipped => counts.skipped += 1,
+                    HoleStatus::Scrapped => counts.scrapped += 1,
                     _ => {}
                 }
                 s.set_hole(&r.id, status);
@@ -1734,6 +1775,39 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
 mod tests {
     use super::*;
     use geom::Point3;
+
+    fn at_e1(robot: RobotId, e1_mm: f64) -> Move {
+        Move {
+            robot,
+            flange_in_world: Isometry3::identity(),
+            e1_mm,
+            motion: MotionType::Ptp,
+            joints_deg: [0.0; 6],
+            config: ArmConfig::new(2, 0).unwrap_or_else(|e| panic!("{e}")),
+        }
+    }
+
+    #[test]
+    fn rail_travel_is_a_phase_and_a_move_on_the_spot_is_not() {
+        let r1 = RobotId::ALL[0];
+        let r2 = RobotId::ALL[1];
+        let unknown = [None, None];
+        assert_eq!(
+            rail_travel(&[at_e1(r1, 1234.4)], &unknown).as_deref(),
+            Some("rail travel: robot 1 to E1 = 1234 mm"),
+            "from an unknown position"
+        );
+        let there = [Some(at_e1(r1, 1234.4)), Some(at_e1(r2, 500.0))];
+        assert_eq!(rail_travel(&[at_e1(r1, 1234.9)], &there), None);
+        assert_eq!(
+            rail_travel(&[at_e1(r1, 1234.4), at_e1(r2, 3500.0)], &there).as_deref(),
+            Some("rail travel: robot 2 to E1 = 3500 mm")
+        );
+        assert_eq!(
+            rail_travel(&[at_e1(r1, 0.0), at_e1(r2, 3500.0)], &there).as_deref(),
+            Some("rail travel: robot 1 to E1 = 0 mm, robot 2 to E1 = 3500 mm")
+        );
+    }
 
     #[test]
     fn journal_timestamps_give_seconds() {
