@@ -193,12 +193,64 @@ pub fn nominal_rail(model: &RobotModel) -> RailGeometry {
     }
 }
 
+/// The convex hull of `points`, counter-clockwise, without collinear points
+/// (Andrew's monotone chain); non-finite points are left out.
+fn convex_hull(mut points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    points.retain(|p| p[0].is_finite() && p[1].is_finite());
+    points.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    points.dedup();
+    if points.len() < 3 {
+        return points;
+    }
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * points.len());
+    for pass in [points.clone(), points.into_iter().rev().collect()] {
+        let floor = hull.len();
+        for p in pass {
+            while hull.len() >= floor + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    hull
+}
+
 fn isometry_finite(iso: &Isometry3<f64>) -> bool {
     iso.translation.vector.iter().all(|v| v.is_finite())
         && iso.rotation.coords.iter().all(|v| v.is_finite())
 }
 
 impl CellGeometry {
+    /// The panel's outline seen from above: the convex hull of its skin
+    /// (outer and inner surface, at its nominal placement) projected on the
+    /// world's x y plane, counter-clockwise (mm). A section of a cylinder
+    /// under 180 degrees is the union of its straight lines along the axis,
+    /// so the hull of their ends, sampled every degree or finer around the
+    /// arc, is its true outline to within the sampling's chord error.
+    pub fn panel_outline_mm(&self) -> Vec<[f64; 2]> {
+        let p = &self.panel;
+        let half = p.arc_deg.to_radians() / 2.0;
+        let steps = (p.arc_deg.ceil().max(1.0) as usize).min(360);
+        let mut points = Vec::with_capacity(4 * (steps + 1));
+        for i in 0..=steps {
+            let phi = -half + 2.0 * half * i as f64 / steps as f64;
+            for r in [p.radius_mm, p.radius_mm - p.thickness_mm] {
+                for y in [-p.length_mm / 2.0, p.length_mm / 2.0] {
+                    let on_skin =
+                        Point3::new(-p.radius_mm + r * phi.cos(), y, r * phi.sin());
+                    let w = self.world_from_panel * on_skin;
+                    points.push([w.x, w.y]);
+                }
+            }
+        }
+        convex_hull(points)
+    }
+
     /// Checks every number: finite frames, positive lengths, a unit rail
     /// direction within 5 degrees of the model's axis, lasers not collinear.
     ///

@@ -172,3 +172,39 @@ fn an_identified_model_is_commanded_pre_compensated_for_the_nominal_one() {
     g.identified_models[1] = Some(other);
     assert!(g.validate().unwrap_err().field == "identified_models[1]");
 }
+
+#[test]
+fn the_panel_outline_from_above_is_the_skin_at_its_true_size() {
+    let g = twin();
+    let p = g.panel;
+    let outline = g.panel_outline_mm();
+    assert!(outline.len() >= 4, "{outline:?}");
+    // The twin's panel stands upright (its arc in world z), turned 180 deg
+    // about z: from above it is a strip as long as the panel along world
+    // y, as deep as the arc's sagitta and the skin along world x.
+    let xs: Vec<f64> = outline.iter().map(|q| q[0]).collect();
+    let ys: Vec<f64> = outline.iter().map(|q| q[1]).collect();
+    let span = |v: &[f64]| {
+        v.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+            - v.iter().copied().fold(f64::INFINITY, f64::min)
+    };
+    assert!((span(&ys) - p.length_mm).abs() < 1e-6, "{}", span(&ys));
+    let sagitta = p.radius_mm * (1.0 - (p.arc_deg.to_radians() / 2.0).cos());
+    let depth = sagitta + p.thickness_mm * (p.arc_deg.to_radians() / 2.0).cos();
+    assert!((span(&xs) - depth).abs() < 1e-6, "{} vs {depth}", span(&xs));
+    let origin = g.world_from_panel.translation.vector;
+    let max_x = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let min_x = xs.iter().copied().fold(f64::INFINITY, f64::min);
+    // Panel +X (the outer skin's normal at the origin) is world -x here.
+    assert!((min_x - origin.x).abs() < 1e-6, "the skin's crest at the origin");
+    assert!((max_x - (origin.x + depth)).abs() < 1e-6);
+    // Counter-clockwise: a positive area, the strip's.
+    let area: f64 = (0..outline.len())
+        .map(|i| {
+            let (a, b) = (outline[i], outline[(i + 1) % outline.len()]);
+            a[0] * b[1] - b[0] * a[1]
+        })
+        .sum::<f64>()
+        / 2.0;
+    assert!(area > 0.0 && area <= depth * p.length_mm + 1e-6, "{area}");
+}

@@ -95,7 +95,8 @@ pub struct Reserved {
 }
 
 /// The snapshot a cell starts from: the program's holes, the rails, the
-/// robots not yet connected, the calibration.
+/// panel's outline from above, the robots not yet connected, the
+/// calibration.
 pub fn initial_snapshot(
     program: &Program,
     layout: &CellGeometry,
@@ -139,6 +140,7 @@ pub fn initial_snapshot(
         .collect();
     let p = layout.world_from_panel.translation.vector;
     s.panel_origin_mm = [p.x, p.y];
+    s.panel_outline_mm = layout.panel_outline_mm();
     s.calibration = calibration;
     s
 }
