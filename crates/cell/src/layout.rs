@@ -209,7 +209,8 @@ fn convex_hull(mut points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
     for pass in [points.clone(), points.into_iter().rev().collect()] {
         let floor = hull.len();
         for p in pass {
-            while hull.len() >= floor + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
+            while hull.len() >= floor + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
             {
                 hull.pop();
             }
@@ -241,8 +242,7 @@ impl CellGeometry {
             let phi = -half + 2.0 * half * i as f64 / steps as f64;
             for r in [p.radius_mm, p.radius_mm - p.thickness_mm] {
                 for y in [-p.length_mm / 2.0, p.length_mm / 2.0] {
-                    let on_skin =
-                        Point3::new(-p.radius_mm + r * phi.cos(), y, r * phi.sin());
+                    let on_skin = Point3::new(-p.radius_mm + r * phi.cos(), y, r * phi.sin());
                     let w = self.world_from_panel * on_skin;
                     points.push([w.x, w.y]);
                 }

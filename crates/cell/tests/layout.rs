@@ -196,7 +196,10 @@ fn the_panel_outline_from_above_is_the_skin_at_its_true_size() {
     let max_x = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let min_x = xs.iter().copied().fold(f64::INFINITY, f64::min);
     // Panel +X (the outer skin's normal at the origin) is world -x here.
-    assert!((min_x - origin.x).abs() < 1e-6, "the skin's crest at the origin");
+    assert!(
+        (min_x - origin.x).abs() < 1e-6,
+        "the skin's crest at the origin"
+    );
     assert!((max_x - (origin.x + depth)).abs() < 1e-6);
     // Counter-clockwise: a positive area, the strip's.
     let area: f64 = (0..outline.len())

@@ -8,7 +8,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
-use crate::state::{AlarmState, CellState, Snapshot};
+use crate::state::{AlarmState, CellState, HoleStatus, Snapshot};
 use crate::users::Role;
 
 /// An operator command.
@@ -131,6 +131,58 @@ pub enum AckRefusal {
         id: u64,
         /// Who acknowledged it.
         by: String,
+    },
+}
+
+/// Why an operator's disposition of a hole was refused ([`Hub::dispose`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error, Serialize, Deserialize)]
+#[non_exhaustive]
+pub enum DisposeRefusal {
+    /// The user lacks the operator role.
+    #[error("disposition of hole {hole} refused: user \"{user}\" does not have the operator role")]
+    NotOperator {
+        /// The hole.
+        hole: String,
+        /// The user.
+        user: String,
+    },
+    /// The reason is missing, too long or holds control characters.
+    #[error("disposition of hole {hole} refused: {why}")]
+    BadReason {
+        /// The hole.
+        hole: String,
+        /// What is wrong with it.
+        why: String,
+    },
+    /// The cell has no journal to record it in (yet).
+    #[error("disposition of hole {hole} refused: {why}")]
+    NoJournal {
+        /// The hole.
+        hole: String,
+        /// Why there is none.
+        why: String,
+    },
+    /// The hole is not in the journal's plan.
+    #[error("disposition of hole {hole} refused: there is no hole {hole} in the plan")]
+    UnknownHole {
+        /// The hole.
+        hole: String,
+    },
+    /// The hole does not need inspection (only such a hole is disposed of).
+    #[error("disposition of hole {hole} refused: {why}")]
+    NotNeedsInspection {
+        /// The hole.
+        hole: String,
+        /// Its state, said in words.
+        why: String,
+    },
+    /// The journal could not be read or written.
+    #[error("disposition of hole {hole} refused: the journal: {why}")]
+    Journal {
+        /// The hole.
+        hole: String,
+        /// What the journal said.
+        why: String,
     },
 }
 
@@ -346,6 +398,95 @@ impl Hub {
             },
         });
         result
+    }
+
+    /// An operator's `disposition` of hole `hole` that needs inspection,
+    /// with a `reason`: checked for the operator role and the reason
+    /// ([`journal::check_reason`]) before `open` opens the journal for
+    /// writing, then recorded there ([`journal::Journal::dispose`]: the
+    /// hole's state, who, when, why, and an event of kind `disposition`)
+    /// and the hole's state published; in the audit trail either way
+    /// (command `disposition`). Returns the hole's new state.
+    pub fn dispose(
+        &self,
+        who: &Identity,
+        hole: &str,
+        disposition: journal::Disposition,
+        reason: &str,
+        open: impl FnOnce() -> Result<journal::Journal, DisposeRefusal>,
+    ) -> Result<journal::HoleState, DisposeRefusal> {
+        let result = self.record_disposition(who, hole, disposition, reason, open);
+        if let Ok(state) = result {
+            self.publish(|s| {
+                let status = match state {
+                    journal::HoleState::Done => HoleStatus::Done,
+                    journal::HoleState::Scrapped => HoleStatus::Scrapped,
+                    _ => HoleStatus::Planned,
+                };
+                s.set_hole(hole, status);
+                s.counts.needs_inspection = s.counts.needs_inspection.saturating_sub(1);
+                match status {
+                    HoleStatus::Done => s.counts.done += 1,
+                    HoleStatus::Scrapped => s.counts.scrapped += 1,
+                    _ => {}
+                }
+            });
+        }
+        self.audit().push(AuditEntry {
+            at_us: now_us(),
+            channel: who.channel.clone(),
+            user: who.user.clone(),
+            role: who.role,
+            command: "disposition".into(),
+            accepted: result.is_ok(),
+            outcome: match &result {
+                Ok(state) => format!("hole {hole} {disposition}: {state} (reason: {reason})"),
+                Err(r) => r.to_string(),
+            },
+        });
+        result
+    }
+
+    /// The checks and the journal record of [`Hub::dispose`].
+    fn record_disposition(
+        &self,
+        who: &Identity,
+        hole: &str,
+        disposition: journal::Disposition,
+        reason: &str,
+        open: impl FnOnce() -> Result<journal::Journal, DisposeRefusal>,
+    ) -> Result<journal::HoleState, DisposeRefusal> {
+        use journal::JournalError;
+        if who.role != Role::Operator {
+            return Err(DisposeRefusal::NotOperator {
+                hole: hole.into(),
+                user: who.user.clone(),
+            });
+        }
+        let bad_reason = |e: JournalError| DisposeRefusal::BadReason {
+            hole: hole.into(),
+            why: match e {
+                JournalError::InvalidValue(why) => why,
+                e => e.to_string(),
+            },
+        };
+        journal::check_reason(reason).map_err(bad_reason)?;
+        let mut journal = open()?;
+        let by = format!("{} ({}, {})", who.user, who.role.as_str(), who.channel);
+        journal
+            .dispose(hole, disposition, reason, &by)
+            .map_err(|e| match e {
+                JournalError::UnknownHole(_) => DisposeRefusal::UnknownHole { hole: hole.into() },
+                JournalError::IllegalTransition { why, .. } => DisposeRefusal::NotNeedsInspection {
+                    hole: hole.into(),
+                    why,
+                },
+                e @ JournalError::InvalidValue(_) => bad_reason(e),
+                e => DisposeRefusal::Journal {
+                    hole: hole.into(),
+                    why: e.to_string(),
+                },
+            })
     }
 
     /// Records an event that is not a command (a refused login, a lockout)
@@ -664,5 +805,109 @@ mod tests {
         assert_eq!(s.seq, 2);
         assert!(s.changed_at_us > 0);
         assert_eq!(s.current_hole.as_deref(), Some("H1"));
+    }
+
+    /// A journal of holes H1 (needs inspection) and H2 (planned), and a
+    /// hub showing them.
+    fn inspected(dir: &std::path::Path) -> (Hub, std::path::PathBuf) {
+        use journal::{Journal, PlannedRow, RobotId, Step};
+        let path = dir.join("journal.sqlite");
+        let mut j = Journal::open(&path).unwrap();
+        let row = |id: &str, seq| PlannedRow {
+            id: id.into(),
+            seq,
+            master: RobotId::One,
+            e1_mm: [0.0, 0.0],
+            fastener: String::new(),
+            stack_mm: 3.0,
+        };
+        j.plan_holes(&[row("H1", 0), row("H2", 1)]).unwrap();
+        j.begin_step("H1", Step::Drill, &serde_json::json!({}))
+            .unwrap();
+        j.fail_step("H1", Step::Drill, "stall").unwrap();
+        let mut s = Snapshot::new();
+        let hole = |id: &str| crate::state::HoleGeometry {
+            id: id.into(),
+            position_mm: [0.0; 3],
+            side: 1,
+            reference: false,
+        };
+        s.load_holes(vec![hole("H1"), hole("H2")]);
+        s.set_hole("H1", HoleStatus::NeedsInspection);
+        s.counts.needs_inspection = 1;
+        (Hub::new(s), path)
+    }
+
+    #[test]
+    fn an_operator_disposes_of_a_hole_a_viewer_cannot_and_both_are_audited() {
+        use journal::{Disposition, HoleState, Journal};
+        let dir = tempfile::tempdir().unwrap();
+        let (hub, path) = inspected(dir.path());
+        let open = || {
+            Journal::open(&path).map_err(|e| DisposeRefusal::Journal {
+                hole: "H1".into(),
+                why: e.to_string(),
+            })
+        };
+        let never = || -> Result<Journal, DisposeRefusal> { panic!("the journal was opened") };
+        let seq = hub.snapshot().seq;
+        assert_eq!(
+            hub.dispose(&viewer(), "H1", Disposition::Scrap, "burr", never),
+            Err(DisposeRefusal::NotOperator {
+                hole: "H1".into(),
+                user: "vic".into()
+            })
+        );
+        let r = hub.dispose(&operator(), "H1", Disposition::Scrap, " ", never);
+        assert!(matches!(r, Err(DisposeRefusal::BadReason { .. })), "{r:?}");
+        let r = hub.dispose(&operator(), "H2", Disposition::Accept, "looks fine", open);
+        assert!(
+            matches!(&r, Err(DisposeRefusal::NotNeedsInspection { why, .. })
+                if why.contains("the hole is planned")),
+            "{r:?}"
+        );
+        let r = hub.dispose(&operator(), "H9", Disposition::Accept, "looks fine", open);
+        assert!(
+            matches!(r, Err(DisposeRefusal::UnknownHole { .. })),
+            "{r:?}"
+        );
+        assert_eq!(hub.snapshot().seq, seq, "a refusal publishes nothing");
+
+        assert_eq!(
+            hub.dispose(
+                &operator(),
+                "H1",
+                Disposition::Scrap,
+                "burr on the far side",
+                open
+            ),
+            Ok(HoleState::Scrapped)
+        );
+        let s = hub.snapshot();
+        assert_eq!(s.hole_status[0], HoleStatus::Scrapped);
+        assert_eq!((s.counts.needs_inspection, s.counts.scrapped), (0, 1));
+        let h = open().unwrap().hole("H1").unwrap();
+        assert_eq!(h.disposition_by.as_deref(), Some("ana (operator, hmi)"));
+        assert_eq!(
+            h.disposition_reason.as_deref(),
+            Some("burr on the far side")
+        );
+
+        let audited = hub.take_unjournaled();
+        assert_eq!(audited.len(), 5, "{audited:?}");
+        assert!(audited.iter().all(|e| e.command == "disposition"));
+        assert_eq!(
+            audited.iter().map(|e| e.accepted).collect::<Vec<_>>(),
+            [false, false, false, false, true]
+        );
+        assert!(
+            audited[0].outcome.contains("operator role"),
+            "{}",
+            audited[0].outcome
+        );
+        assert_eq!(
+            audited[4].outcome,
+            "hole H1 scrap: scrapped (reason: burr on the far side)"
+        );
     }
 }

@@ -10,7 +10,9 @@
 //! limited by one [`login::LoginLimiter`] rule set and audited the same way,
 //! and both accept loops share [`slots::ConnectionSlots`].
 //!
-//! No I/O here beyond reading and writing the users file; no sockets.
+//! No I/O here beyond reading and writing the users file, and recording an
+//! operator's disposition of a hole in the journal the caller opens
+//! ([`hub::Hub::dispose`]); no sockets.
 
 pub mod hub;
 pub mod login;
@@ -18,7 +20,9 @@ pub mod slots;
 pub mod state;
 pub mod users;
 
-pub use hub::{AckRefusal, AuditEntry, Checkpoint, Command, Hub, Identity, Refusal};
+pub use hub::{
+    AckRefusal, AuditEntry, Checkpoint, Command, DisposeRefusal, Hub, Identity, Refusal,
+};
 pub use login::{Lockout, LoginLimiter, LoginLimits};
 pub use slots::{ConnectionSlot, ConnectionSlots};
 pub use state::{

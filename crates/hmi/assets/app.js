@@ -4,10 +4,10 @@
 'use strict';
 
 const SVG = 'http://www.w3.org/2000/svg';
-const STATUSES = ['planned', 'active', 'done', 'needs_inspection', 'skipped', 'reference'];
+const STATUSES = ['planned', 'active', 'done', 'needs_inspection', 'skipped', 'scrapped', 'reference'];
 const STATUS_TEXT = {
   planned: 'planned', active: 'active', done: 'done',
-  needs_inspection: 'needs inspection', skipped: 'skipped', reference: 'reference',
+  needs_inspection: 'needs inspection', skipped: 'skipped', scrapped: 'scrapped', reference: 'reference',
 };
 // What each journal step is, for the header; referencing and the
 // pressure-foot change are journaled on the hole they come before.
@@ -52,6 +52,7 @@ const hmi = {
   journalRows: [],
   journalTimer: null,
   journalError: '',
+  holeRecord: null, // the journal row of the hole whose details are open
 };
 
 function $(id) { return document.getElementById(id); }
@@ -173,7 +174,7 @@ function renderHeader() {
   }
   hmi.shownState = s.state;
   const c = s.counts || {};
-  $('counts').textContent = `${c.done || 0} / ${c.total || 0} done · ${c.needs_inspection || 0} to inspect · ${c.skipped || 0} skipped`;
+  $('counts').textContent = `${c.done || 0} / ${c.total || 0} done · ${c.needs_inspection || 0} to inspect · ${c.skipped || 0} skipped${c.scrapped ? ` · ${c.scrapped} scrapped` : ''}`;
   safetyLamp('estop', s.emergency_stop, 'emergency stop', 'pressed', 'released');
   safetyLamp('guard', s.guard_open, 'safety door or light curtain', 'open', 'closed');
   lamp('pstop', s.protective_stop === true, 'warn');
@@ -862,6 +863,11 @@ function renderJournal() {
 // Opens the details of hole `id`: its journal row and its step history,
 // from GET /api/hole/{id} (read again while it stays open and the hole changes).
 async function showHole(id) {
+  if (hmi.holeShown !== id) {
+    hmi.holeRecord = null;
+    $('disposition-result').textContent = '';
+    renderDisposition();
+  }
   hmi.holeShown = id;
   $('view-hole').hidden = false;
   $('hole-title').textContent = id;
@@ -878,6 +884,8 @@ async function loadHole() {
     body = await res.json();
     if (!res.ok) {
       status.textContent = body.error || `HTTP ${res.status}`;
+      hmi.holeRecord = null;
+      renderDisposition();
       clear($('hole-record'));
       clear($('hole-steps').tBodies[0]);
       return;
@@ -887,6 +895,8 @@ async function loadHole() {
     return;
   }
   if (hmi.holeShown !== id) return;
+  hmi.holeRecord = body.hole;
+  renderDisposition();
   status.textContent = `${body.steps.length} step records`;
   const dl = $('hole-record');
   clear(dl);
@@ -904,8 +914,61 @@ async function loadHole() {
     tr.appendChild(el('td', {}, st.phase));
     tr.appendChild(el('td', {}, st.at));
     tr.appendChild(el('td', { class: 'status-text' }, detailText(st.detail)));
+    tr.appendChild(el('td', { class: 'truth' }, truthText(st.detail)));
     tbody.appendChild(tr);
   }
+  const scored = [...new Set(body.steps.filter((st) => truthText(st.detail)).map((st) => st.step))];
+  $('hole-truth').textContent = scored.length
+    ? `scored against the twin's truth at: ${scored.join(', ')} (the tools clamped while the master drilled)`
+    : 'no step scored against a truth (only the twin knows it)';
+}
+
+// The twin's truth a step was scored against (journaled with the drill
+// step): each tool's position and axis error and the tools' coaxiality.
+const TRUTH = [
+  ['truth_position_mm', 'master', ' mm'], ['truth_normal_deg', 'axis', '°'],
+  ['truth_slave_position_mm', 'slave', ' mm'], ['truth_slave_normal_deg', 'axis', '°'],
+  ['truth_coaxiality_mm', 'coaxiality', ' mm'], ['truth_coaxiality_deg', 'axes apart', '°'],
+];
+
+function truthText(d) {
+  if (!d || typeof d !== 'object') return '';
+  return TRUTH.filter(([k]) => typeof d[k] === 'number')
+    .map(([k, name, unit]) => `${name} ${fmt(d[k], 3)}${unit}`)
+    .join(' · ');
+}
+
+// The inspection's disposition of the hole shown, when it needs
+// inspection: Accept, Redo or Scrap with a reason, enabled for an operator.
+function renderDisposition() {
+  const h = hmi.holeRecord;
+  const box = $('hole-disposition');
+  box.hidden = !h || h.state !== 'needs_inspection';
+  if (box.hidden) return;
+  const operator = hmi.me && hmi.me.role === 'operator';
+  for (const b of box.querySelectorAll('button[data-disposition]')) {
+    b.disabled = !operator;
+    b.title = operator ? '' : 'log in as an operator to dispose of the hole';
+  }
+  $('disposition-reason').disabled = !operator;
+}
+
+async function dispose(disposition) {
+  const id = hmi.holeShown;
+  const out = $('disposition-result');
+  if (!id) return;
+  try {
+    const reason = $('disposition-reason').value;
+    const r = await postJson('/api/hole/' + encodeURIComponent(id) + '/disposition', { disposition, reason });
+    out.textContent = r.ok ? `hole ${id}: ${disposition}, now ${r.data.state}` : (r.data.error || `HTTP ${r.status}`);
+    out.className = r.ok ? 'ok' : 'refused';
+    if (r.ok) $('disposition-reason').value = '';
+  } catch (e) {
+    out.textContent = `not sent: ${e}`;
+    out.className = 'refused';
+  }
+  loadHole();
+  loadAudit();
 }
 
 // A step's detail (measurements, the begin detail or the failure's reason)
@@ -914,7 +977,7 @@ function detailText(d) {
   if (d === null || d === undefined) return '';
   if (typeof d !== 'object') return String(d);
   return Object.entries(d)
-    .filter(([, v]) => v !== null && v !== undefined)
+    .filter(([k, v]) => v !== null && v !== undefined && !k.startsWith('truth_'))
     .map(([k, v]) => `${k} ${typeof v === 'object' ? JSON.stringify(v) : fmt(v, 4)}`)
     .join(' · ');
 }
@@ -1019,6 +1082,7 @@ function setMe(me) {
   $('who').textContent = me ? `${me.user} · ${me.role}` : '';
   renderButtons();
   if (hmi.snap) renderAlarms();
+  renderDisposition();
 }
 
 async function login(ev) {
@@ -1088,6 +1152,9 @@ function init() {
   window.addEventListener('resize', () => { if (hmi.snap) renderCell(); });
   initMapControls();
   $('hole-close').addEventListener('click', () => { hmi.holeShown = null; $('view-hole').hidden = true; });
+  for (const b of document.querySelectorAll('#hole-disposition button[data-disposition]')) {
+    b.addEventListener('click', () => dispose(b.dataset.disposition));
+  }
   connect();
 }
 

@@ -18,7 +18,9 @@ use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, Uri, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use control::{AckRefusal, Command, Hub, Identity, Lockout, LoginLimiter, Refusal, Role, Users};
+use control::{
+    AckRefusal, Command, DisposeRefusal, Hub, Identity, Lockout, LoginLimiter, Refusal, Role, Users,
+};
 use serde::Deserialize;
 use serde_json::json;
 use tokio::sync::Semaphore;
@@ -136,6 +138,7 @@ pub fn router(config: HmiConfig) -> Router {
         .route("/api/journal", get(journal_json))
         .route("/api/journal.csv", get(journal_csv))
         .route("/api/hole/{id}", get(hole_json))
+        .route("/api/hole/{id}/disposition", post(dispose))
         .route("/api/me", get(me))
         .route("/api/login", post(login))
         .route("/api/logout", post(logout))
@@ -665,6 +668,98 @@ async fn hole_json(
     }
     let (hole, steps) = read_journal(&app, move |j| Ok((j.hole(&id)?, j.steps(&id)?))).await?;
     Ok(axum::Json(json!({ "hole": hole, "steps": steps })).into_response())
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DispositionBody {
+    disposition: String,
+    reason: String,
+}
+
+/// An operator's disposition of a hole that needs inspection, through the
+/// hub (which checks the role and the reason, records it in the journal,
+/// publishes the hole's state and audits it).
+async fn dispose(
+    State(app): State<Arc<App>>,
+    axum::extract::Path(id): axum::extract::Path<String>,
+    headers: HeaderMap,
+    JsonBody(body): JsonBody<DispositionBody>,
+) -> Result<Response, ApiError> {
+    let Some(disposition) = journal::Disposition::parse(&body.disposition) else {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            format!(
+                "disposition: unknown disposition \"{}\": use accept, redo or scrap",
+                body.disposition
+            ),
+        ));
+    };
+    if id.is_empty() || id.len() > MAX_HOLE_ID {
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            format!("hole id: give 1 to {MAX_HOLE_ID} bytes"),
+        ));
+    }
+    let who = app.session(&headers);
+    let identity = identity(who.as_ref());
+    let (hub, path, hole) = (app.hub.clone(), app.journal.clone(), id.clone());
+    let result = tokio::task::spawn_blocking(move || {
+        let open = || {
+            let no_journal = |why: &str| DisposeRefusal::NoJournal {
+                hole: hole.clone(),
+                why: why.into(),
+            };
+            let path = path.ok_or_else(|| no_journal("this cell serves no hole journal"))?;
+            // Opening a missing file would create a journal.
+            if !path.exists() {
+                return Err(no_journal(
+                    "the hole journal does not exist yet (no program planned)",
+                ));
+            }
+            journal::Journal::open(&path).map_err(|e| DisposeRefusal::Journal {
+                hole: hole.clone(),
+                why: e.to_string(),
+            })
+        };
+        hub.dispose(&identity, &hole, disposition, &body.reason, open)
+    })
+    .await
+    .map_err(|e| {
+        ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("recording the disposition failed: {e}"),
+        )
+    })?;
+    match result {
+        Ok(state) => Ok(axum::Json(json!({
+            "hole": id,
+            "disposition": disposition,
+            "state": state,
+        }))
+        .into_response()),
+        Err(_) if who.is_none() => Err(ApiError::new(
+            StatusCode::UNAUTHORIZED,
+            "disposition refused: not logged in",
+        )),
+        Err(r @ DisposeRefusal::NotOperator { .. }) => {
+            Err(ApiError::new(StatusCode::FORBIDDEN, r.to_string()))
+        }
+        Err(r @ DisposeRefusal::BadReason { .. }) => Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            r.to_string(),
+        )),
+        Err(r @ (DisposeRefusal::NoJournal { .. } | DisposeRefusal::UnknownHole { .. })) => {
+            Err(ApiError::new(StatusCode::NOT_FOUND, r.to_string()))
+        }
+        Err(r @ DisposeRefusal::NotNeedsInspection { .. }) => {
+            Err(ApiError::new(StatusCode::CONFLICT, r.to_string()))
+        }
+        Err(r) => Err(ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            r.to_string(),
+        )),
+    }
 }
 
 async fn journal_json(State(app): State<Arc<App>>) -> Result<Response, ApiError> {

@@ -714,7 +714,7 @@ async fn the_hole_map_and_cell_view_can_be_read() {
                  .map((s) => getComputedStyle(s).backgroundColor.match(/\\d+/g).slice(0, 3).map(Number));")
             .await;
         let colours = colours.as_array().unwrap();
-        assert_eq!(colours.len(), 6);
+        assert_eq!(colours.len(), 7);
         for c in colours {
             let c: Vec<f64> = c.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
             for robot in [[31.0, 111.0, 209.0], [217.0, 115.0, 13.0]] {
@@ -752,6 +752,123 @@ async fn the_hole_map_and_cell_view_can_be_read() {
             px / mm
         };
         assert!(near(width, 1350.0 * per_mm_now, 0.03), "outline {width} px");
+
+        let errors: Value = b.js("return hmi.errors").await;
+        assert_eq!(errors, Value::Array(Vec::new()));
+        b.close().await;
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_operator_disposes_of_a_hole_needing_inspection_a_viewer_cannot() {
+    if skipped() {
+        return;
+    }
+    bounded(async {
+        let dir = tempfile::tempdir().unwrap();
+        let path = support::sample_journal(dir.path());
+        let mut s = snapshot();
+        s.set_hole("H01", control::HoleStatus::Done);
+        s.set_hole("H03", control::HoleStatus::NeedsInspection);
+        s.counts.needs_inspection = 1;
+        let hub = Hub::new(s);
+        let addr = serve(&hub, Some(path)).await;
+        let b = Browser::launch(1280, 800).await;
+        b.client.goto(&format!("http://{addr}/")).await.unwrap();
+        wait_hole(&b, "H03", "needs_inspection").await;
+        let open = |id: &str| {
+            format!(
+                "document.querySelector('#hole-map g.hole[data-id=\"{id}\"] .mark')\n\
+                 .dispatchEvent(new MouseEvent('click', {{bubbles: true}}));"
+            )
+        };
+
+        // A done hole offers no disposition; its drill step shows the
+        // twin's truth it was scored against, and no other step does.
+        b.js(&open("H01")).await;
+        b.wait_text("#hole-record dd[data-key=\"state\"]", "done").await;
+        let hidden: Value = b
+            .js("return document.getElementById('hole-disposition').hidden")
+            .await;
+        assert_eq!(hidden, true);
+        let truth: Value = b
+            .js("return [...document.querySelectorAll('#hole-steps tbody tr')]\n\
+                 .filter((r) => r.lastChild.textContent).map((r) => [r.dataset.step, r.lastChild.textContent])")
+            .await;
+        assert_eq!(
+            truth,
+            serde_json::json!([["drill", "master 0.110 mm · axis 0.021° · slave 0.135 mm · axis 0.032° · coaxiality 0.047 mm · axes apart 0.026°"]])
+        );
+        assert_eq!(
+            b.text("#hole-truth").await,
+            "scored against the twin's truth at: drill (the tools clamped while the master drilled)"
+        );
+        assert!(!b.text("#hole-steps tbody").await.contains("truth_"), "the detail repeats the truth");
+
+        // A viewer sees the choice for H03, disabled; the server refuses it too.
+        b.log_in(VIEWER).await;
+        b.wait_text("#who", "viewer").await;
+        b.js(&open("H03")).await;
+        b.wait_text("#hole-record dd[data-key=\"state\"]", "needs_inspection")
+            .await;
+        assert_eq!(
+            b.text("#hole-truth").await,
+            "no step scored against a truth (only the twin knows it)"
+        );
+        b.wait("the disposition shown", |c| async move {
+            let v = c
+                .execute("return document.getElementById('hole-disposition').hidden", Vec::new())
+                .await
+                .ok()?;
+            (v == Value::Bool(false)).then_some(())
+        })
+        .await;
+        for id in ["dispose-accept", "dispose-redo", "dispose-scrap", "disposition-reason"] {
+            assert!(!enabled(&b, id).await, "{id} enabled for a viewer");
+        }
+        let refused: Value = b
+            .js("return fetch('/api/hole/H03/disposition', {method: 'POST', credentials: 'same-origin',\n\
+                   headers: {'Content-Type': 'application/json'},\n\
+                   body: JSON.stringify({disposition: 'scrap', reason: 'I say so'})}).then((r) => r.status)")
+            .await;
+        assert_eq!(refused, 403);
+        b.click("logout-button").await;
+
+        // The operator: no reason is refused, with the server's words; a
+        // reason and Scrap scrap it, on the map and in the details.
+        b.log_in(OPERATOR).await;
+        b.wait_text("#who", "operator").await;
+        b.wait("the disposition enabled", |c| async move {
+            let e = c.find(Locator::Id("dispose-scrap")).await.ok()?;
+            e.is_enabled().await.ok()?.then_some(())
+        })
+        .await;
+        b.click("dispose-scrap").await;
+        b.wait_text("#disposition-result", "the reason is empty").await;
+        assert_eq!(hole_status(&b, "H03").await, "needs_inspection");
+        let reason = b.client.find(Locator::Id("disposition-reason")).await.unwrap();
+        reason.send_keys("burr through the skin").await.unwrap();
+        b.click("dispose-scrap").await;
+        b.wait_text("#disposition-result", "now scrapped").await;
+        wait_hole(&b, "H03", "scrapped").await;
+        b.wait_text("#hole-record dd[data-key=\"state\"]", "scrapped").await;
+        assert_eq!(
+            b.text("#hole-record dd[data-key=\"disposition_reason\"]").await,
+            "burr through the skin"
+        );
+        assert_eq!(
+            b.text("#hole-record dd[data-key=\"disposition_by\"]").await,
+            "ana (operator, hmi)"
+        );
+        let hidden: Value = b
+            .js("return document.getElementById('hole-disposition').hidden")
+            .await;
+        assert_eq!(hidden, true, "a scrapped hole needs no disposition");
+        let scrapped = hole_fill(&b, "H03").await;
+        assert_ne!(scrapped, hole_fill(&b, "H01").await);
+        assert!(b.text("#counts").await.contains("1 scrapped"));
+        assert!(b.text("#hole-legend").await.contains("scrapped"));
 
         let errors: Value = b.js("return hmi.errors").await;
         assert_eq!(errors, Value::Array(Vec::new()));

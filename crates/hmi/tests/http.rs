@@ -1297,3 +1297,131 @@ async fn over_native_tls_the_hmi_logs_in_with_a_secure_cookie_and_plain_http_get
     })
     .await;
 }
+
+#[tokio::test]
+async fn an_operator_disposes_of_a_hole_needing_inspection_others_are_refused_and_audited() {
+    bounded(async {
+        let dir = tempfile::tempdir().unwrap();
+        let path = sample_journal(dir.path());
+        let mut s = snapshot();
+        s.set_hole("H03", HoleStatus::NeedsInspection);
+        s.counts.needs_inspection = 1;
+        let hub = Hub::new(s);
+        let addr = serve(&hub, Some(path.clone())).await;
+        let dispose = |cookie: Option<String>, id: &'static str, body: Value| async move {
+            post(
+                addr,
+                &format!("/api/hole/{id}/disposition"),
+                cookie.as_deref(),
+                body,
+            )
+            .await
+        };
+        let scrap = json!({"disposition": "scrap", "reason": "burr through the skin"});
+
+        let (status, msg) = error_of(dispose(None, "H03", scrap.clone()).await).await;
+        assert_eq!(
+            (status, msg.as_str()),
+            (
+                StatusCode::UNAUTHORIZED,
+                "disposition refused: not logged in"
+            )
+        );
+        let viewer = login(addr, VIEWER).await;
+        let (status, msg) = error_of(dispose(Some(viewer), "H03", scrap.clone()).await).await;
+        assert_eq!(status, StatusCode::FORBIDDEN);
+        assert!(msg.contains("operator role"), "{msg}");
+
+        let operator = login(addr, OPERATOR).await;
+        let op = || Some(operator.clone());
+        for (id, body, want, needle) in [
+            (
+                "H03",
+                json!({"disposition": "keep", "reason": "x"}),
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "use accept, redo or scrap",
+            ),
+            (
+                "H03",
+                json!({"disposition": "accept", "reason": "  "}),
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "the reason is empty",
+            ),
+            (
+                "H03",
+                json!({"disposition": "accept", "reason": "x".repeat(501)}),
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "more than the 500",
+            ),
+            (
+                "H03",
+                json!({"disposition": "accept"}),
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "reason",
+            ),
+            (
+                "H01",
+                scrap.clone(),
+                StatusCode::CONFLICT,
+                "the hole is done, not needs_inspection",
+            ),
+            (
+                "H99",
+                scrap.clone(),
+                StatusCode::NOT_FOUND,
+                "there is no hole H99",
+            ),
+        ] {
+            let (status, msg) = error_of(dispose(op(), id, body.clone()).await).await;
+            assert_eq!(status, want, "{id} {body}: {msg}");
+            assert!(msg.contains(needle), "{id} {body}: {msg}");
+        }
+        assert_eq!(hub.snapshot().counts.needs_inspection, 1, "nothing changed");
+
+        let res = dispose(op(), "H03", scrap.clone()).await;
+        assert_eq!(res.status(), StatusCode::OK);
+        let v: Value = res.json().await.unwrap();
+        assert_eq!(
+            v,
+            json!({"hole": "H03", "disposition": "scrap", "state": "scrapped"})
+        );
+        let s = hub.snapshot();
+        let i = s.holes.iter().position(|h| h.id == "H03").unwrap();
+        assert_eq!(s.hole_status[i], HoleStatus::Scrapped);
+        assert_eq!((s.counts.needs_inspection, s.counts.scrapped), (0, 1));
+        let v: Value = get(addr, "/api/hole/H03", None).await.json().await.unwrap();
+        assert_eq!(v["hole"]["state"], "scrapped");
+        assert_eq!(v["hole"]["disposition"], "scrap");
+        assert_eq!(v["hole"]["disposition_by"], "ana (operator, hmi)");
+        assert_eq!(v["hole"]["disposition_reason"], "burr through the skin");
+        // Once disposed of, the hole needs no inspection any more.
+        let (status, _) = error_of(dispose(op(), "H03", scrap.clone()).await).await;
+        assert_eq!(status, StatusCode::CONFLICT);
+
+        let audited: Vec<_> = hub
+            .audit_log()
+            .into_iter()
+            .filter(|e| e.command == "disposition")
+            .map(|e| (e.user, e.accepted))
+            .collect();
+        // The unknown disposition and the missing field never reach the hub.
+        let mut want = vec![(String::new(), false), ("vic".to_string(), false)];
+        want.extend(std::iter::repeat_n(("ana".to_string(), false), 4));
+        want.push(("ana".into(), true));
+        want.push(("ana".into(), false));
+        assert_eq!(audited, want);
+
+        // Without a journal there is nothing to record it in.
+        let hub = Hub::new(snapshot());
+        let addr = serve(&hub, Some(dir.path().join("none.sqlite"))).await;
+        let operator = login(addr, OPERATOR).await;
+        let res = post(addr, "/api/hole/H03/disposition", Some(&operator), scrap).await;
+        let (status, msg) = error_of(res).await;
+        assert_eq!(status, StatusCode::NOT_FOUND, "{msg}");
+        assert!(
+            !dir.path().join("none.sqlite").exists(),
+            "a journal was created"
+        );
+    })
+    .await;
+}

@@ -1631,7 +1631,9 @@ impl Journal {
                     "reason": reason,
                 });
                 tx.execute(
-                    &format!("INSERT INTO events (at, kind, detail) VALUES ({NOW}, 'disposition', ?1)"),
+                    &format!(
+                        "INSERT INTO events (at, kind, detail) VALUES ({NOW}, 'disposition', ?1)"
+                    ),
                     params![detail.to_string()],
                 )?;
                 Ok(to)
@@ -2671,15 +2673,27 @@ mod tests {
             .unwrap();
         assert_eq!(fk, 1, "foreign keys enforced again after the upgrade");
         // The new state and columns work on the upgraded journal.
-        j.dispose("H2", Disposition::Scrap, "cracked at the edge", "ana (operator, hmi)")
-            .unwrap();
+        j.dispose(
+            "H2",
+            Disposition::Scrap,
+            "cracked at the edge",
+            "ana (operator, hmi)",
+        )
+        .unwrap();
         assert_eq!(j.hole("H2").unwrap().state, HoleState::Scrapped);
         drop(j);
         // Sealed again: it opens, for writing and for reading.
         let j = Journal::open(&path).unwrap();
         assert_eq!(j.hole("H2").unwrap().disposition, Some(Disposition::Scrap));
         drop(j);
-        assert_eq!(Journal::open_for_reading(&path).unwrap().holes().unwrap().len(), 3);
+        assert_eq!(
+            Journal::open_for_reading(&path)
+                .unwrap()
+                .holes()
+                .unwrap()
+                .len(),
+            3
+        );
     }
 
     #[test]
@@ -2713,5 +2727,4 @@ mod tests {
         }
         assert_eq!(Disposition::parse("keep"), None);
     }
-
 }

@@ -11,8 +11,8 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use journal::{
-    Disposition, HOLE_COLUMNS, HoleState, Journal, JournalError, Measurements, Phase, PlannedRow, RobotId, Step,
-    to_csv,
+    Disposition, HOLE_COLUMNS, HoleState, Journal, JournalError, Measurements, Phase, PlannedRow,
+    RobotId, Step, to_csv,
 };
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -1043,7 +1043,12 @@ fn an_inspected_hole_is_accepted_redone_or_scrapped_and_recorded() {
 
     // Accept: done, the reason in the result, who and when recorded.
     let to = j
-        .dispose("H00000", Disposition::Accept, "bore gauged: in tolerance", BY)
+        .dispose(
+            "H00000",
+            Disposition::Accept,
+            "bore gauged: in tolerance",
+            BY,
+        )
         .unwrap();
     assert_eq!(to, HoleState::Done);
     let h = j.hole("H00000").unwrap();
@@ -1083,13 +1088,19 @@ fn an_inspected_hole_is_accepted_redone_or_scrapped_and_recorded() {
     let h = j.hole("H00002").unwrap();
     assert_eq!((h.state, h.drill_count), (HoleState::Planned, 0));
     assert_eq!(h.result, None);
-    assert_eq!(h.redo_after_step, j.steps("H00002").unwrap().last().map(|s| s.seq));
+    assert_eq!(
+        h.redo_after_step,
+        j.steps("H00002").unwrap().last().map(|s| s.seq)
+    );
     assert_eq!(j.next_hole().unwrap().as_deref(), Some("H00002"));
     run_steps(&mut j, "H00002", &Step::ALL);
     j.complete_hole("H00002", "ok").unwrap();
     let h = j.hole("H00002").unwrap();
     assert_eq!((h.state, h.drill_count), (HoleState::Done, 1));
-    assert_eq!(j.steps("H00002").unwrap().len(), before + 2 * Step::ALL.len());
+    assert_eq!(
+        j.steps("H00002").unwrap().len(),
+        before + 2 * Step::ALL.len()
+    );
 
     // Each disposition is an event: what, from and to which state, who, why.
     let events: Vec<serde_json::Value> = j
@@ -1121,19 +1132,43 @@ fn a_disposition_is_refused_for_another_state_or_without_a_good_reason() {
     j.complete_hole("H00001", "ok").unwrap();
     let events = j.events().unwrap().len();
     for (id, d, reason, needle) in [
-        ("H00001", Disposition::Scrap, "why", "the hole is done, not needs_inspection"),
-        ("H00002", Disposition::Accept, "why", "the hole is planned, not needs_inspection"),
-        ("H00000", Disposition::Accept, "  \n ", "the reason is empty"),
-        ("H00000", Disposition::Redo, "bad\u{7}bell", "control character"),
+        (
+            "H00001",
+            Disposition::Scrap,
+            "why",
+            "the hole is done, not needs_inspection",
+        ),
+        (
+            "H00002",
+            Disposition::Accept,
+            "why",
+            "the hole is planned, not needs_inspection",
+        ),
+        (
+            "H00000",
+            Disposition::Accept,
+            "  \n ",
+            "the reason is empty",
+        ),
+        (
+            "H00000",
+            Disposition::Redo,
+            "bad\u{7}bell",
+            "control character",
+        ),
         ("H09999", Disposition::Accept, "why", "not in the plan"),
     ] {
         let e = j.dispose(id, d, reason, BY).unwrap_err();
         assert!(e.to_string().contains(needle), "{id} {d}: {e}");
     }
     let long = "x".repeat(journal::REASON_MAX_CHARS + 1);
-    let e = j.dispose("H00000", Disposition::Accept, &long, BY).unwrap_err();
+    let e = j
+        .dispose("H00000", Disposition::Accept, &long, BY)
+        .unwrap_err();
     assert!(e.to_string().contains("more than the 500"), "{e}");
-    let e = j.dispose("H00000", Disposition::Accept, "why", " ").unwrap_err();
+    let e = j
+        .dispose("H00000", Disposition::Accept, "why", " ")
+        .unwrap_err();
     assert!(e.to_string().contains("who made it"), "{e}");
     // Nothing was written by any refusal.
     assert_eq!(j.events().unwrap().len(), events);
@@ -1141,5 +1176,6 @@ fn a_disposition_is_refused_for_another_state_or_without_a_good_reason() {
     assert_eq!((h.state, h.disposition), (HoleState::NeedsInspection, None));
     // A reason of exactly the limit, in any script, is taken.
     let limit = "é".repeat(journal::REASON_MAX_CHARS);
-    j.dispose("H00000", Disposition::Accept, &limit, BY).unwrap();
+    j.dispose("H00000", Disposition::Accept, &limit, BY)
+        .unwrap();
 }

@@ -29,9 +29,10 @@ pub struct JournalArgs {
     /// start, end, result (with a failure's cause) and what was measured.
     #[arg(long, conflicts_with = "events")]
     steps: bool,
-    /// Print the event log (operator commands, accepted and refused) instead
-    /// of the holes, one line per event: time, who, what, outcome (with
-    /// --json an array of {at, kind, detail}).
+    /// Print the event log (operator commands, accepted and refused, and
+    /// dispositions of holes after inspection) instead of the holes, one
+    /// line per event: time, who, what, outcome (with --json an array of
+    /// {at, kind, detail}).
     #[arg(long, conflicts_with = "csv")]
     events: bool,
 }
@@ -144,7 +145,9 @@ fn rounded_record(h: &HoleRecord) -> HoleRecord {
 
 /// Columns of the journal left out of the text table of holes (the JSON and
 /// CSV have them): the sequence, the corrected position's and the normal's
-/// components, the serials, the slave's own alignment and the twin's truth.
+/// components, the serials, the slave's own alignment, the twin's truth,
+/// and of a disposition its time, its reason (an accepted or scrapped
+/// hole's result has it) and where a redo's new attempt starts.
 fn left_out_of_text(column: &str) -> bool {
     [
         "seq",
@@ -155,7 +158,8 @@ fn left_out_of_text(column: &str) -> bool {
         "tool_serial",
     ]
     .iter()
-    .chain(&["head_serial", "slave_", "truth_"])
+    .chain(&["head_serial", "slave_", "truth_", "disposition_at"])
+    .chain(&["disposition_reason", "redo_after_step"])
     .any(|p| column.starts_with(p))
 }
 
@@ -328,8 +332,10 @@ fn steps_csv(rows: &[StepRow]) -> String {
     out
 }
 
-/// One event as a line: time, who, what, outcome (an operator command), or
-/// time, kind and detail (any other event).
+/// One event as a line: time, who, what, outcome (an operator command);
+/// time, who, the hole, the disposition, the states and the reason (an
+/// operator's disposition of a hole); or time, kind and detail (any other
+/// event).
 fn event_line(at: &str, kind: &str, detail: &str) -> String {
     let v: Value = serde_json::from_str(detail).unwrap_or(Value::Null);
     let text = |k: &str| v.get(k).and_then(Value::as_str);
@@ -346,6 +352,15 @@ fn event_line(at: &str, kind: &str, detail: &str) -> String {
             let outcome = text("outcome").unwrap_or("");
             format!("{at}  {user} ({role}, {channel})  {command}  {verdict}: {outcome}")
         }
+        ("disposition", ..) => format!(
+            "{at}  {}  disposition  hole {} {}: {} -> {} (reason: {})",
+            text("by").unwrap_or("?"),
+            text("hole").unwrap_or("?"),
+            text("disposition").unwrap_or("?"),
+            text("from").unwrap_or("?"),
+            text("to").unwrap_or("?"),
+            text("reason").unwrap_or(""),
+        ),
         _ => format!("{at}  {kind}  {detail}"),
     }
 }

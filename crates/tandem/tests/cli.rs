@@ -1611,6 +1611,47 @@ fn journal_steps_keep_a_failures_cause_and_the_measurements() {
 }
 
 #[test]
+fn journal_shows_a_scrapped_hole_and_its_disposition() {
+    use journal::{Disposition, Step};
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("journal.sqlite");
+    {
+        let mut j = journal_of_two_holes(&db);
+        j.begin_step("H1", Step::Drill, &Value::Null).unwrap();
+        j.fail_step("H1", Step::Drill, "spindle stalled").unwrap();
+        j.dispose(
+            "H1",
+            Disposition::Scrap,
+            "burr through the skin",
+            "ana (operator, hmi)",
+        )
+        .unwrap();
+    }
+    let db = path_str(&db);
+    let text = ok(&["journal", "--db", &db]);
+    let header: Vec<&str> = text.lines().next().unwrap().split('\t').collect();
+    let h1: Vec<&str> = text.lines().nth(1).unwrap().split('\t').collect();
+    let cell = |name: &str| h1[header.iter().position(|c| *c == name).unwrap()];
+    assert_eq!(cell("state"), "scrapped");
+    assert_eq!(cell("disposition"), "scrap");
+    assert_eq!(cell("disposition_by"), "ana (operator, hmi)");
+    assert_eq!(
+        cell("result"),
+        "scrapped at inspection: burr through the skin"
+    );
+    let events = ok(&["journal", "--db", &db, "--events"]);
+    assert!(
+        events.contains(
+            "ana (operator, hmi)  disposition  hole H1 scrap: needs_inspection -> scrapped \
+             (reason: burr through the skin)"
+        ),
+        "{events}"
+    );
+    let v = ok_json(&["journal", "--db", &db, "--json"]);
+    assert_eq!(key(&v[0], "disposition_reason"), "burr through the skin");
+}
+
+#[test]
 fn journal_text_shows_the_documented_columns_and_csv_rounds_to_the_units() {
     let dir = tempfile::tempdir().unwrap();
     let db = journal_with_a_failure(dir.path());

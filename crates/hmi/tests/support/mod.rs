@@ -184,9 +184,17 @@ pub fn journal_hole_done(j: &mut Journal, id: &str, n: usize) {
     for (step, m) in [
         (
             Step::Drill,
+            // The twin scores both tools against its truth while the
+            // master drills: the drill step carries the scores.
             Measurements {
                 drill_depth_mm: Some(6.9),
                 tool_serial: Some("T-0042".into()),
+                truth_position_mm: Some(0.11 + 0.001 * x),
+                truth_normal_deg: Some(0.021),
+                truth_slave_position_mm: Some(0.135),
+                truth_slave_normal_deg: Some(0.032),
+                truth_coaxiality_mm: Some(0.047),
+                truth_coaxiality_deg: Some(0.026),
                 ..Measurements::default()
             },
         ),
