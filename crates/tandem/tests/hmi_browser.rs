@@ -321,6 +321,14 @@ async fn drive(url: &str) {
         .js("return document.querySelectorAll('#cell-map line.rail').length")
         .await;
     assert_eq!(rails, 2);
+    // The panel's outline from the cell geometry, not the holes' extent.
+    let outline = state["panel_outline_mm"].as_array().map_or(0, |o| o.len());
+    assert!(outline >= 4, "the demo publishes the panel's outline: {outline} points");
+    let drawn = b
+        .js("return document.querySelectorAll('#cell-map polygon[data-outline]').length")
+        .await;
+    assert_eq!(drawn, 1);
+    assert!(!b.text("#cell-map").await.contains("extent of its holes"));
     let robots = b.text("#robots tbody").await;
     assert!(
         robots.contains("master") && robots.contains("slave"),
