@@ -415,14 +415,48 @@ impl Hub {
         reason: &str,
         open: impl FnOnce() -> Result<journal::Journal, DisposeRefusal>,
     ) -> Result<journal::HoleState, DisposeRefusal> {
-        let result = self.record_disposition(who, hole, disposition, reason, open);
+        // The checks, then the journal's record.
+        let record = || -> Result<journal::HoleState, DisposeRefusal> {
+            use journal::JournalError;
+            if who.role != Role::Operator {
+                return Err(DisposeRefusal::NotOperator {
+                    hole: hole.into(),
+                    user: who.user.clone(),
+                });
+            }
+            let bad_reason = |e: JournalError| DisposeRefusal::BadReason {
+                hole: hole.into(),
+                why: match e {
+                    JournalError::InvalidValue(why) => why,
+                    e => e.to_string(),
+                },
+            };
+            journal::check_reason(reason).map_err(bad_reason)?;
+            let mut journal = open()?;
+            let by = format!("{} ({}, {})", who.user, who.role.as_str(), who.channel);
+            journal
+                .dispose(hole, disposition, reason, &by)
+                .map_err(|e| match e {
+                    JournalError::UnknownHole(_) => {
+                        DisposeRefusal::UnknownHole { hole: hole.into() }
+                    }
+                    JournalError::IllegalTransition { why, .. } => {
+                        DisposeRefusal::NotNeedsInspection {
+                            hole: hole.into(),
+                            why,
+                        }
+                    }
+                    e @ JournalError::InvalidValue(_) => bad_reason(e),
+                    e => DisposeRefusal::Journal {
+                        hole: hole.into(),
+                        why: e.to_string(),
+                    },
+                })
+        };
+        let result = record();
         if let Ok(state) = result {
             self.publish(|s| {
-                let status = match state {
-                    journal::HoleState::Done => HoleStatus::Done,
-                    journal::HoleState::Scrapped => HoleStatus::Scrapped,
-                    _ => HoleStatus::Planned,
-                };
+                let status = HoleStatus::from(state);
                 s.set_hole(hole, status);
                 s.counts.needs_inspection = s.counts.needs_inspection.saturating_sub(1);
                 match status {
@@ -445,48 +479,6 @@ impl Hub {
             },
         });
         result
-    }
-
-    /// The checks and the journal record of [`Hub::dispose`].
-    fn record_disposition(
-        &self,
-        who: &Identity,
-        hole: &str,
-        disposition: journal::Disposition,
-        reason: &str,
-        open: impl FnOnce() -> Result<journal::Journal, DisposeRefusal>,
-    ) -> Result<journal::HoleState, DisposeRefusal> {
-        use journal::JournalError;
-        if who.role != Role::Operator {
-            return Err(DisposeRefusal::NotOperator {
-                hole: hole.into(),
-                user: who.user.clone(),
-            });
-        }
-        let bad_reason = |e: JournalError| DisposeRefusal::BadReason {
-            hole: hole.into(),
-            why: match e {
-                JournalError::InvalidValue(why) => why,
-                e => e.to_string(),
-            },
-        };
-        journal::check_reason(reason).map_err(bad_reason)?;
-        let mut journal = open()?;
-        let by = format!("{} ({}, {})", who.user, who.role.as_str(), who.channel);
-        journal
-            .dispose(hole, disposition, reason, &by)
-            .map_err(|e| match e {
-                JournalError::UnknownHole(_) => DisposeRefusal::UnknownHole { hole: hole.into() },
-                JournalError::IllegalTransition { why, .. } => DisposeRefusal::NotNeedsInspection {
-                    hole: hole.into(),
-                    why,
-                },
-                e @ JournalError::InvalidValue(_) => bad_reason(e),
-                e => DisposeRefusal::Journal {
-                    hole: hole.into(),
-                    why: e.to_string(),
-                },
-            })
     }
 
     /// Records an event that is not a command (a refused login, a lockout)

@@ -90,6 +90,21 @@ pub enum HoleStatus {
     Reference,
 }
 
+impl From<journal::HoleState> for HoleStatus {
+    /// A journal state on the map: `in_progress` shows as planned (the
+    /// runner marks the hole it works [`HoleStatus::Active`] itself).
+    fn from(state: journal::HoleState) -> HoleStatus {
+        use journal::HoleState;
+        match state {
+            HoleState::Planned | HoleState::InProgress => HoleStatus::Planned,
+            HoleState::Done => HoleStatus::Done,
+            HoleState::NeedsInspection => HoleStatus::NeedsInspection,
+            HoleState::Skipped => HoleStatus::Skipped,
+            HoleState::Scrapped => HoleStatus::Scrapped,
+        }
+    }
+}
+
 /// Counters of the program.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Counts {

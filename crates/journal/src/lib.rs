@@ -194,52 +194,19 @@ const V3_COLUMNS: [&str; 7] = [
     "truth_coaxiality_deg",
 ];
 
-/// Version 5: the operator's disposition of a hole that needs inspection
-/// (`scrapped` a new state; SQLite cannot change a CHECK, so `holes` is
-/// rebuilt with its rows, the new columns last and empty).
-const SCHEMA_V5: &str = "
-CREATE TABLE holes_v5 (
-    id TEXT PRIMARY KEY NOT NULL,
-    seq INTEGER NOT NULL UNIQUE,
-    state TEXT NOT NULL DEFAULT 'planned'
-        CHECK (state IN ('planned','in_progress','done','needs_inspection','skipped','scrapped')),
-    master INTEGER NOT NULL CHECK (master IN (1, 2)),
-    e1_robot1_mm REAL,
-    e1_robot2_mm REAL,
-    corrected_x REAL,
-    corrected_y REAL,
-    corrected_z REAL,
-    normal_x REAL,
-    normal_y REAL,
-    normal_z REAL,
-    normal_deviation_deg REAL,
-    clamp_force_robot1_n REAL,
-    clamp_force_robot2_n REAL,
-    stack_mm REAL,
-    drill_depth_mm REAL,
-    countersink_depth_mm REAL,
-    fastener TEXT,
-    rivet_energy_j REAL,
-    result TEXT,
-    drill_count INTEGER NOT NULL DEFAULT 0 CHECK (drill_count >= 0),
-    started_at TEXT,
-    finished_at TEXT,
-    tool_serial TEXT,
-    head_serial TEXT,
-    slave_normal_deviation_deg REAL,
-    truth_position_mm REAL,
-    truth_normal_deg REAL,
-    truth_slave_position_mm REAL,
-    truth_slave_normal_deg REAL,
-    truth_coaxiality_mm REAL,
-    truth_coaxiality_deg REAL,
-    disposition TEXT CHECK (disposition IS NULL OR disposition IN ('accept','redo','scrap')),
-    disposition_by TEXT,
-    disposition_at TEXT,
-    disposition_reason TEXT,
-    redo_after_step INTEGER
-);
-";
+/// Version 5: the operator's disposition of a hole that needs inspection,
+/// and `scrapped` a new state. SQLite cannot change a CHECK, so `holes` is
+/// rebuilt with its rows ([`upgrade_to_v5`]) from the table as the journal
+/// created it, the state's CHECK widened and these columns added last.
+const V4_STATES: &str =
+    "CHECK (state IN ('planned','in_progress','done','needs_inspection','skipped'))";
+/// The state's CHECK from version 5.
+const V5_STATES: &str =
+    "CHECK (state IN ('planned','in_progress','done','needs_inspection','skipped','scrapped'))";
+/// The definitions of the columns version 5 adds (the names of [`V5_COLUMNS`]).
+const V5_DEFINITIONS: &str = "disposition TEXT \
+    CHECK (disposition IS NULL OR disposition IN ('accept','redo','scrap')), \
+    disposition_by TEXT, disposition_at TEXT, disposition_reason TEXT, redo_after_step INTEGER";
 
 /// The columns of `holes` version 5 added.
 const V5_COLUMNS: [&str; 5] = [
@@ -1949,17 +1916,38 @@ fn content_difference(recorded: &seal::Content, found: &seal::Content) -> String
     }
 }
 
-/// Rebuilds a version 3 or 4 `holes` as version 5 ([`SCHEMA_V5`]), every
-/// row and column kept, in the caller's transaction; foreign keys must be
-/// off (they are while a journal is opened), and are checked after.
+/// Rebuilds a version 3 or 4 `holes` as version 5 ([`V5_STATES`],
+/// [`V5_DEFINITIONS`]), every row and column kept, in the caller's
+/// transaction; foreign keys must be off (they are while a journal is
+/// opened), and are checked after.
 fn upgrade_to_v5(tx: &Transaction<'_>) -> Result<(), JournalError> {
+    const HEAD: &str = "CREATE TABLE holes (";
+    // The table as this journal created it (SQLite keeps the statement,
+    // version 3's columns appended to it).
+    let sql: String = tx.query_row(
+        "SELECT sql FROM sqlite_schema WHERE type = 'table' AND name = 'holes'",
+        [],
+        |r| r.get(0),
+    )?;
+    let columns = sql
+        .strip_prefix(HEAD)
+        .and_then(|c| c.strip_suffix(')'))
+        .filter(|c| c.matches(V4_STATES).count() == 1)
+        .ok_or_else(|| {
+            JournalError::Corrupt(format!(
+                "the holes table is not one a Tandem journal made: {sql}"
+            ))
+        })?;
+    let columns = columns.replacen(V4_STATES, V5_STATES, 1);
     let kept: Vec<&str> = HOLE_COLUMNS
         .iter()
         .copied()
         .filter(|c| !V5_COLUMNS.contains(c))
         .collect();
     let kept = kept.join(", ");
-    tx.execute_batch(SCHEMA_V5)?;
+    tx.execute_batch(&format!(
+        "CREATE TABLE holes_v5 ({columns}, {V5_DEFINITIONS});"
+    ))?;
     tx.execute_batch(&format!(
         "INSERT INTO holes_v5 ({kept}) SELECT {kept} FROM holes ORDER BY seq;
          DROP TABLE holes;

@@ -1420,13 +1420,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         self.hub.publish(|s| {
             let mut counts = control::Counts::default();
             for r in &records {
-                let status = match r.state {
-                    HoleState::Done => HoleStatus::Done,
-                    HoleState::NeedsInspection => HoleStatus::NeedsInspection,
-                    HoleState::Skipped => HoleStatus::Skipped,
-                    HoleState::Scrapped => HoleStatus::Scrapped,
-                    HoleState::Planned | HoleState::InProgress => HoleStatus::Planned,
-                };
+                let status = HoleStatus::from(r.state);
                 counts.total += 1;
                 match status {
                     HoleStatus::Done => counts.done += 1,

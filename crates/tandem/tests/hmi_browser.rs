@@ -323,7 +323,10 @@ async fn drive(url: &str) {
     assert_eq!(rails, 2);
     // The panel's outline from the cell geometry, not the holes' extent.
     let outline = state["panel_outline_mm"].as_array().map_or(0, |o| o.len());
-    assert!(outline >= 4, "the demo publishes the panel's outline: {outline} points");
+    assert!(
+        outline >= 4,
+        "the demo publishes the panel's outline: {outline} points"
+    );
     let drawn = b
         .js("return document.querySelectorAll('#cell-map polygon[data-outline]').length")
         .await;

@@ -24,7 +24,7 @@ use devices_sim::{SimBus, SimConfig};
 use journal::Journal;
 use proto::auth::Psk;
 use proto::msg::{MotionType, MoveCommand, RobotState, Status};
-use runner::{HoleResult, Pace, Runner};
+use runner::{HoleResult, Pace, Runner, RunnerError, World};
 use sim::robot::{ErrorModel, SimRobot};
 use sim::twin::{Twin, TwinSpec};
 
@@ -85,6 +85,54 @@ pub struct TrialOutcome {
     pub references: Vec<serde_json::Value>,
     /// Why the cell held, if it did.
     pub held: Option<String>,
+    /// The phase the operator hub showed at the end of each move, in
+    /// order, while the runner still showed it ("" when none): rail travel
+    /// is shown until the move that travels ends.
+    pub phases: Vec<String>,
+}
+
+/// The trial's world: the twin, and the hub's phase noted at each move's
+/// end ([`TrialOutcome::phases`]).
+struct Observed {
+    twin: TwinWorld,
+    hub: control::Hub,
+    phases: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+}
+
+impl World<SimBus> for Observed {
+    fn moved(
+        &mut self,
+        m: &runner::Move,
+        devices: &mut Devices<SimBus>,
+    ) -> Result<f64, RunnerError> {
+        let phase = self.hub.snapshot().phase.clone();
+        self.phases
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(phase);
+        self.twin.moved(m, devices)
+    }
+
+    fn elapsed(&mut self, modelled_s: f64) {
+        self.twin.elapsed(modelled_s);
+    }
+
+    fn tracker(&mut self) -> Option<&mut dyn runner::Tracker> {
+        self.twin.tracker()
+    }
+
+    fn before_hole(&mut self, n: usize, devices: &mut Devices<SimBus>) {
+        self.twin.before_hole(n, devices);
+    }
+
+    fn score(
+        &mut self,
+        master: cell::hole::RobotId,
+        hole: &cell::hole::Hole,
+        devices: &mut Devices<SimBus>,
+    ) -> Result<Option<runner::Score>, RunnerError> {
+        self.twin.score(master, hole, devices)
+    }
 }
 
 /// A robot controller standing in for a KUKA: it reaches what it is told
@@ -218,6 +266,12 @@ pub async fn run_trial(
     if config.tracker_guided {
         world = world.with_trackers();
     }
+    let phases = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let world = Observed {
+        twin: world,
+        hub: hub.clone(),
+        phases: phases.clone(),
+    };
     let run = Runner::new(
         &cell,
         devices,
@@ -240,5 +294,6 @@ pub async fn run_trial(
         journal,
         references: outcome.references,
         held: outcome.held,
+        phases: std::mem::take(&mut *phases.lock().unwrap_or_else(|p| p.into_inner())),
     })
 }

@@ -99,6 +99,28 @@ fn check(outcome: &twin::trial::TrialOutcome, holes: usize) {
             ]
         );
     }
+    // Each move along a rail is shown as the phase until it ends; the arm's
+    // moves after it show none (a journal step says what the cell does).
+    let phases = &outcome.phases;
+    assert!(
+        phases[0].starts_with("rail travel: robot ") && phases[0].ends_with(" mm"),
+        "the first move travels from an unknown rail position: {:?}",
+        phases[0]
+    );
+    let travels = phases
+        .iter()
+        .filter(|p| p.starts_with("rail travel"))
+        .count();
+    assert!(travels >= 2, "both robots travel: {phases:?}");
+    assert!(
+        phases.iter().filter(|p| p.is_empty()).count() > travels,
+        "the phase is cleared after the travel: {phases:?}"
+    );
+    assert!(
+        phases
+            .iter()
+            .all(|p| p.is_empty() || p.starts_with("rail travel"))
+    );
     // Referencing is journaled on each batch's first hole, before its approach.
     let first = &records[0].id;
     let steps = journal.steps(first).unwrap();
