@@ -430,6 +430,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         "holes_done": count(journal::HoleState::Done),
         "holes_needing_inspection": count(journal::HoleState::NeedsInspection),
         "holes_skipped": count(journal::HoleState::Skipped),
+        "holes_scrapped": count(journal::HoleState::Scrapped),
         "position_error_mm": {"mean": mean(&pos), "max": max(&pos)},
         "normal_error_deg": {"mean": mean(&nrm), "max": max(&nrm)},
         "slave_position_error_mm": {"mean": mean(&slave_pos), "max": max(&slave_pos)},
@@ -598,15 +599,21 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
 }
 
 /// The line saying there is nothing to do when every hole of the journal
-/// at `db` is finished (done, skipped or needing inspection); `None` when a
-/// hole is left to drill (or the journal has no plan yet).
+/// at `db` is finished (done, skipped, scrapped or needing inspection);
+/// `None` when a hole is left to drill (or the journal has no plan yet).
 pub(crate) fn finished(db: &Path, holes: &[journal::HoleRecord]) -> Option<String> {
-    use journal::HoleState::{Done, NeedsInspection, Skipped};
+    use journal::HoleState::{Done, NeedsInspection, Scrapped, Skipped};
     let count = |s: journal::HoleState| holes.iter().filter(|h| h.state == s).count();
     let (done, skipped, inspect) = (count(Done), count(Skipped), count(NeedsInspection));
-    (!holes.is_empty() && done + skipped + inspect == holes.len()).then(|| {
+    let scrapped = count(Scrapped);
+    (!holes.is_empty() && done + skipped + inspect + scrapped == holes.len()).then(|| {
+        let scrapped = if scrapped > 0 {
+            format!(", {scrapped} scrapped")
+        } else {
+            String::new()
+        };
         format!(
-            "{}: every hole is finished ({done} done, {inspect} needing inspection, {skipped} skipped); nothing to do",
+            "{}: every hole is finished ({done} done, {inspect} needing inspection, {skipped} skipped{scrapped}); nothing to do",
             db.display()
         )
     })
@@ -615,4 +622,39 @@ pub(crate) fn finished(db: &Path, holes: &[journal::HoleRecord]) -> Option<Strin
 fn twin_calibration(out: &Path) -> Result<serde_json::Value, Failure> {
     let cal = calib::calfile::CalibrationFile::read(&out.join("calibration.json"))?;
     Ok(serde_json::to_value(cal.pair).unwrap_or_default())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn a_scrapped_hole_is_finished() {
+        use journal::{Disposition, Journal, PlannedRow, RobotId, Step};
+        let dir = tempfile::tempdir().unwrap();
+        let db = dir.path().join("journal.sqlite");
+        let mut j = Journal::open(&db).unwrap();
+        let row = |id: &str, seq| PlannedRow {
+            id: id.into(),
+            seq,
+            master: RobotId::One,
+            e1_mm: [0.0, 0.0],
+            fastener: String::new(),
+            stack_mm: 3.0,
+        };
+        j.plan_holes(&[row("H1", 0), row("H2", 1)]).unwrap();
+        j.begin_step("H1", Step::Drill, &serde_json::json!({}))
+            .unwrap();
+        j.fail_step("H1", Step::Drill, "stall").unwrap();
+        j.dispose("H1", Disposition::Scrap, "cracked", "ana (operator, hmi)")
+            .unwrap();
+        assert_eq!(finished(&db, &j.holes().unwrap()), None, "H2 is planned");
+        j.skip_hole("H2", "normal out of tolerance").unwrap();
+        let line = finished(&db, &j.holes().unwrap()).unwrap();
+        assert!(
+            line.contains("(0 done, 0 needing inspection, 1 skipped, 1 scrapped); nothing to do"),
+            "{line}"
+        );
+    }
 }

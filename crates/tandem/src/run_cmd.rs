@@ -296,6 +296,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
             "holes_done": count(journal::HoleState::Done),
             "holes_needing_inspection": count(journal::HoleState::NeedsInspection),
             "holes_skipped": count(journal::HoleState::Skipped),
+            "holes_scrapped": count(journal::HoleState::Scrapped),
             "response_ms": {"mean": resp.mean, "p50": resp.p50, "p99": resp.p99, "max": resp.max, "count": resp.count},
             "holds": outcome.holds,
             "journal": db.display().to_string(),
