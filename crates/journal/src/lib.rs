@@ -898,7 +898,9 @@ pub struct HoleRecord {
     pub rivet_energy_j: Option<f64>,
     /// Result text (from [`Journal::complete_hole`] or the skip reason).
     pub result: Option<String>,
-    /// How many times the drill step has begun (never more than 1).
+    /// How many times the drill step has begun in the hole's current attempt
+    /// (never more than 1; a redo starts a new attempt at 0, the earlier
+    /// drills stay in the step log).
     pub drill_count: u32,
     /// When the first step began (UTC, ISO 8601).
     pub started_at: Option<String>,
@@ -1358,11 +1360,13 @@ impl Journal {
     /// commands it. [`Step::Drill`] increments `drill_count`; any step puts
     /// the hole `in_progress`.
     ///
-    /// Refused: a hole not in the plan; a hole `done`, `needs_inspection` or
-    /// `skipped`; a step while another is still open; a second drill; a step
-    /// before the drill once drilling began; countersink or insert before the
-    /// drill is done; rivet before the insert is done; an irreversible step
-    /// twice or out of order; any step after the unclamp of a drilled hole.
+    /// Refused: a hole not in the plan; a hole `done`, `needs_inspection`,
+    /// `skipped` or `scrapped`; a step while another is still open; a second
+    /// drill; a step before the drill once drilling began; countersink or
+    /// insert before the drill is done; rivet before the insert is done; an
+    /// irreversible step twice or out of order; any step after the unclamp
+    /// of a drilled hole. The rules look at the hole's current attempt: the
+    /// steps after its last redo ([`Journal::dispose`]).
     pub fn begin_step(&mut self, id: &str, step: Step, detail: &Value) -> Result<(), JournalError> {
         self.write(
             |_| Ok(vec![RowKey::Hole(id.to_owned())]),
