@@ -390,6 +390,66 @@ fn a_robot_process_killed_mid_hole_holds_the_cell() {
 }
 
 #[test]
+fn a_hole_redone_after_inspection_is_drilled_again_on_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(BIN)
+        .args([
+            "demo",
+            "--holes",
+            "8",
+            "--seed",
+            "7",
+            "--inject",
+            "spindle-jam@2",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let db = out.join("journal.sqlite");
+    let id = {
+        let mut j = journal::Journal::open(&db).unwrap();
+        let id = j
+            .holes()
+            .unwrap()
+            .into_iter()
+            .find(|h| h.state == journal::HoleState::NeedsInspection)
+            .unwrap()
+            .id;
+        let to = j
+            .dispose(
+                &id,
+                journal::Disposition::Redo,
+                "pilot hole only: drill it again",
+                "ana (operator, hmi)",
+            )
+            .unwrap();
+        assert_eq!(to, journal::HoleState::Planned);
+        id
+    };
+    let holes = resume(&out);
+    assert!(holes.iter().all(|h| h["state"] == "done"), "{holes:?}");
+    let h = holes.iter().find(|h| h["id"] == id.as_str()).unwrap();
+    assert_eq!(h["drill_count"], 1, "{h}");
+    assert_eq!(h["disposition"], "redo");
+    let j = journal::Journal::open_for_reading(&db).unwrap();
+    let drills = j
+        .steps(&id)
+        .unwrap()
+        .into_iter()
+        .filter(|s| s.step == journal::Step::Drill && s.phase == journal::Phase::Begun)
+        .count();
+    assert_eq!(drills, 2, "the jammed drill and the one after the redo");
+}
+
+#[test]
 fn a_bad_fault_spec_is_a_usage_error() {
     let dir = tempfile::tempdir().unwrap();
     let o = Command::new(BIN)
