@@ -631,27 +631,17 @@ mod tests {
 
     #[test]
     fn a_scrapped_hole_is_finished() {
-        use journal::{Disposition, Journal, PlannedRow, RobotId, Step};
-        let dir = tempfile::tempdir().unwrap();
-        let db = dir.path().join("journal.sqlite");
-        let mut j = Journal::open(&db).unwrap();
-        let row = |id: &str, seq| PlannedRow {
-            id: id.into(),
-            seq,
-            master: RobotId::One,
-            e1_mm: [0.0, 0.0],
-            fastener: String::new(),
-            stack_mm: 3.0,
+        let hole = |id: &str, state: &str| -> journal::HoleRecord {
+            serde_json::from_value(serde_json::json!({
+                "id": id, "seq": 0, "state": state, "master": 1, "drill_count": 0,
+            }))
+            .unwrap()
         };
-        j.plan_holes(&[row("H1", 0), row("H2", 1)]).unwrap();
-        j.begin_step("H1", Step::Drill, &serde_json::json!({}))
-            .unwrap();
-        j.fail_step("H1", Step::Drill, "stall").unwrap();
-        j.dispose("H1", Disposition::Scrap, "cracked", "ana (operator, hmi)")
-            .unwrap();
-        assert_eq!(finished(&db, &j.holes().unwrap()), None, "H2 is planned");
-        j.skip_hole("H2", "normal out of tolerance").unwrap();
-        let line = finished(&db, &j.holes().unwrap()).unwrap();
+        let db = Path::new("journal.sqlite");
+        let holes = [hole("H1", "scrapped"), hole("H2", "planned")];
+        assert_eq!(finished(db, &holes), None, "H2 is planned");
+        let holes = [hole("H1", "scrapped"), hole("H2", "skipped")];
+        let line = finished(db, &holes).unwrap();
         assert!(
             line.contains("(0 done, 0 needing inspection, 1 skipped, 1 scrapped); nothing to do"),
             "{line}"

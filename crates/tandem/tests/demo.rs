@@ -312,8 +312,8 @@ fn killed_at_random_moments_and_resumed_no_hole_is_drilled_twice_or_lost() {
 }
 
 /// Runs a demo with an injected fault: it must hold (exit 1, one line naming
-/// the hole and the cause), and a resume must finish the job.
-fn fault_then_resume(fault: &str, cause: &str) -> Vec<Value> {
+/// the hole and the cause). Returns its folder (in the temporary one).
+fn held_by(fault: &str, cause: &str) -> (tempfile::TempDir, std::path::PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
     let o = Command::new(BIN)
@@ -338,6 +338,12 @@ fn fault_then_resume(fault: &str, cause: &str) -> Vec<Value> {
     let report: Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert!(report["held"].as_str().unwrap().contains(cause));
+    (dir, out)
+}
+
+/// [`held_by`], and a resume must finish the job.
+fn fault_then_resume(fault: &str, cause: &str) -> Vec<Value> {
+    let (_dir, out) = held_by(fault, cause);
     let o = Command::new(BIN)
         .args(["demo", "--resume"])
         .arg(&out)
@@ -391,28 +397,7 @@ fn a_robot_process_killed_mid_hole_holds_the_cell() {
 
 #[test]
 fn a_hole_redone_after_inspection_is_drilled_again_on_resume() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("run");
-    let o = Command::new(BIN)
-        .args([
-            "demo",
-            "--holes",
-            "8",
-            "--seed",
-            "7",
-            "--inject",
-            "spindle-jam@2",
-            "--out",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert_eq!(
-        o.status.code(),
-        Some(1),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let (_dir, out) = held_by("spindle-jam@2", "spindle");
     let db = out.join("journal.sqlite");
     let id = {
         let mut j = journal::Journal::open(&db).unwrap();
