@@ -84,8 +84,25 @@ pub enum HoleStatus {
     NeedsInspection,
     /// Skipped (out of tolerance before drilling).
     Skipped,
+    /// Inspected and scrapped by an operator: never drilled again.
+    Scrapped,
     /// A datum hole (measured, never drilled).
     Reference,
+}
+
+impl From<journal::HoleState> for HoleStatus {
+    /// A journal state on the map: `in_progress` shows as planned (the
+    /// runner marks the hole it works [`HoleStatus::Active`] itself).
+    fn from(state: journal::HoleState) -> HoleStatus {
+        use journal::HoleState;
+        match state {
+            HoleState::Planned | HoleState::InProgress => HoleStatus::Planned,
+            HoleState::Done => HoleStatus::Done,
+            HoleState::NeedsInspection => HoleStatus::NeedsInspection,
+            HoleState::Skipped => HoleStatus::Skipped,
+            HoleState::Scrapped => HoleStatus::Scrapped,
+        }
+    }
 }
 
 /// Counters of the program.
@@ -99,6 +116,9 @@ pub struct Counts {
     pub needs_inspection: u32,
     /// Skipped.
     pub skipped: u32,
+    /// Scrapped at inspection.
+    #[serde(default)]
+    pub scrapped: u32,
 }
 
 /// What a robot does in the current batch.

@@ -312,8 +312,8 @@ fn killed_at_random_moments_and_resumed_no_hole_is_drilled_twice_or_lost() {
 }
 
 /// Runs a demo with an injected fault: it must hold (exit 1, one line naming
-/// the hole and the cause), and a resume must finish the job.
-fn fault_then_resume(fault: &str, cause: &str) -> Vec<Value> {
+/// the hole and the cause). Returns its folder (in the temporary one).
+fn held_by(fault: &str, cause: &str) -> (tempfile::TempDir, std::path::PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
     let o = Command::new(BIN)
@@ -338,6 +338,12 @@ fn fault_then_resume(fault: &str, cause: &str) -> Vec<Value> {
     let report: Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert!(report["held"].as_str().unwrap().contains(cause));
+    (dir, out)
+}
+
+/// [`held_by`], and a resume must finish the job.
+fn fault_then_resume(fault: &str, cause: &str) -> Vec<Value> {
+    let (_dir, out) = held_by(fault, cause);
     let o = Command::new(BIN)
         .args(["demo", "--resume"])
         .arg(&out)
@@ -387,6 +393,45 @@ fn a_lost_clamp_before_drilling_leaves_the_hole_to_be_drilled_on_resume() {
 fn a_robot_process_killed_mid_hole_holds_the_cell() {
     let holes = fault_then_resume("robot-lost@3", "lost");
     assert!(count(&holes, "done") >= 7);
+}
+
+#[test]
+fn a_hole_redone_after_inspection_is_drilled_again_on_resume() {
+    let (_dir, out) = held_by("spindle-jam@2", "spindle");
+    let db = out.join("journal.sqlite");
+    let id = {
+        let mut j = journal::Journal::open(&db).unwrap();
+        let id = j
+            .holes()
+            .unwrap()
+            .into_iter()
+            .find(|h| h.state == journal::HoleState::NeedsInspection)
+            .unwrap()
+            .id;
+        let to = j
+            .dispose(
+                &id,
+                journal::Disposition::Redo,
+                "pilot hole only: drill it again",
+                "ana (operator, hmi)",
+            )
+            .unwrap();
+        assert_eq!(to, journal::HoleState::Planned);
+        id
+    };
+    let holes = resume(&out);
+    assert!(holes.iter().all(|h| h["state"] == "done"), "{holes:?}");
+    let h = holes.iter().find(|h| h["id"] == id.as_str()).unwrap();
+    assert_eq!(h["drill_count"], 1, "{h}");
+    assert_eq!(h["disposition"], "redo");
+    let j = journal::Journal::open_for_reading(&db).unwrap();
+    let drills = j
+        .steps(&id)
+        .unwrap()
+        .into_iter()
+        .filter(|s| s.step == journal::Step::Drill && s.phase == journal::Phase::Begun)
+        .count();
+    assert_eq!(drills, 2, "the jammed drill and the one after the redo");
 }
 
 #[test]
