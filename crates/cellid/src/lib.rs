@@ -1,10 +1,11 @@
 //! The identity of the cell's two robots: [`RobotId`], one type for the
-//! journal, the planner, the devices, the runner and the link.
+//! journal, the planner, the devices, the runner and the link; and a
+//! robot's operating mode as its controller reports it ([`mode`]).
 //!
 //! Robot 1 and robot 2 are positions in the cell, not roles: either may be
 //! the drilling master of a hole. The crate owns the identity and its
 //! spellings (the number 1 or 2, the index 0 or 1 of a per-robot array, the
-//! cell protocol's address code); it owns no other type, so every crate,
+//! cell protocol's address code) and [`OperatingMode`]; it owns no other type, so every crate,
 //! down to the ones with no other dependency of ours (`journal`, `devices`),
 //! can use it without pulling anything in but serde.
 //!
@@ -21,6 +22,10 @@
 //! assert_eq!(serde_json::to_string(&r).unwrap(), "2");
 //! assert!(serde_json::from_str::<RobotId>("3").is_err());
 //! ```
+
+pub mod mode;
+
+pub use mode::OperatingMode;
 
 use std::fmt;
 

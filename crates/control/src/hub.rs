@@ -8,7 +8,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
-use crate::state::{AlarmState, CellState, Snapshot};
+use crate::state::{Alarm, AlarmState, CellState, OperatingMode, Snapshot};
 use crate::users::Role;
 
 /// An operator command.
@@ -106,6 +106,15 @@ pub enum Refusal {
         /// The state's name.
         state: String,
     },
+    /// Start or Resume while the cell may not move: an E-stop pressed, a
+    /// guard open, a robot in a manual mode ([`Snapshot::not_ready`]).
+    #[error("{command} refused: {why}")]
+    NotReady {
+        /// The command's name.
+        command: String,
+        /// What stands in the way and what to do about it.
+        why: String,
+    },
 }
 
 /// Why an alarm's acknowledgement was refused.
@@ -131,6 +140,40 @@ pub enum AckRefusal {
         id: u64,
         /// Who acknowledged it.
         by: String,
+    },
+}
+
+/// Why an alarm's reset was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error, Serialize, Deserialize)]
+#[non_exhaustive]
+pub enum ResetRefusal {
+    /// The user lacks the operator role.
+    #[error("reset refused: user \"{user}\" does not have the operator role")]
+    NotOperator {
+        /// The user.
+        user: String,
+    },
+    /// No such alarm (or it has left the list).
+    #[error("reset refused: there is no alarm {id}")]
+    Unknown {
+        /// The alarm asked for.
+        id: u64,
+    },
+    /// Reset before.
+    #[error("reset refused: alarm {id} was reset by {by}")]
+    Already {
+        /// The alarm.
+        id: u64,
+        /// Who reset it.
+        by: String,
+    },
+    /// Its cause is still there, or (an event) it is not acknowledged yet.
+    #[error("reset refused: alarm {id} {why}")]
+    NotYet {
+        /// The alarm.
+        id: u64,
+        /// What is missing.
+        why: String,
     },
 }
 
@@ -252,8 +295,16 @@ impl Hub {
                 command: command.as_str().to_string(),
                 state: String::new(),
             });
-            self.tx
-                .send_if_modified(|s| match command.transition(s.state) {
+            self.tx.send_if_modified(|s| {
+                let why = s.not_ready();
+                match command.transition(s.state) {
+                    Some(CellState::Running) if why.is_some() => {
+                        result = Err(Refusal::NotReady {
+                            command: command.as_str().to_string(),
+                            why: why.unwrap_or_default(),
+                        });
+                        false
+                    }
                     Some(next) => {
                         let s = Arc::make_mut(s);
                         s.state = next;
@@ -277,7 +328,8 @@ impl Hub {
                         });
                         false
                     }
-                });
+                }
+            });
             result
         };
         let entry = AuditEntry {
@@ -308,27 +360,89 @@ impl Hub {
     /// and that the alarm is active, then marked; recorded in the audit
     /// trail either way (command `acknowledge`).
     pub fn acknowledge(&self, id: u64, who: &Identity) -> Result<(), AckRefusal> {
+        self.alarm_action(
+            id,
+            who,
+            ("acknowledge", "acknowledged"),
+            |user| AckRefusal::NotOperator { user },
+            || AckRefusal::Unknown { id },
+            |a, by| match &a.acknowledged_by {
+                Some(earlier) => Err(AckRefusal::Already {
+                    id,
+                    by: earlier.clone(),
+                }),
+                None => {
+                    a.state = AlarmState::Acknowledged;
+                    a.acknowledged_by = Some(by);
+                    a.acknowledged_at_us = Some(now_us());
+                    Ok(())
+                }
+            },
+        )
+    }
+
+    /// An operator resets alarm `id`: checked for the operator role and
+    /// against the reset rule ([`Alarm::resettable`]: its cause has cleared,
+    /// or an event alarm has been acknowledged), then marked reset;
+    /// recorded in the audit trail either way (command `reset`).
+    pub fn reset(&self, id: u64, who: &Identity) -> Result<(), ResetRefusal> {
+        self.alarm_action(
+            id,
+            who,
+            ("reset", "reset"),
+            |user| ResetRefusal::NotOperator { user },
+            || ResetRefusal::Unknown { id },
+            |a, by| {
+                if let Some(earlier) = &a.reset_by {
+                    return Err(ResetRefusal::Already {
+                        id,
+                        by: earlier.clone(),
+                    });
+                }
+                if !a.resettable() {
+                    let why = match &a.cause {
+                        Some(_) => format!("cannot be reset while its cause lasts: {}", a.text),
+                        None => "must be acknowledged first".to_string(),
+                    };
+                    return Err(ResetRefusal::NotYet { id, why });
+                }
+                a.state = AlarmState::Reset;
+                a.reset_by = Some(by);
+                a.reset_at_us = Some(now_us());
+                Ok(())
+            },
+        )
+    }
+
+    /// An operator's action on alarm `id`: the role check, the lookup, `act`
+    /// on the alarm (with "user (channel)"), published on success; audited
+    /// as `command` (its name, and the word for it done) either way.
+    fn alarm_action<E: std::fmt::Display>(
+        &self,
+        id: u64,
+        who: &Identity,
+        (command, done): (&str, &str),
+        not_operator: impl FnOnce(String) -> E,
+        unknown: impl FnOnce() -> E,
+        act: impl FnOnce(&mut Alarm, String) -> Result<(), E>,
+    ) -> Result<(), E> {
         let mut audit = self.audit();
         let mut result = Ok(());
         if who.role != Role::Operator {
-            result = Err(AckRefusal::NotOperator {
-                user: who.user.clone(),
-            });
+            result = Err(not_operator(who.user.clone()));
         } else {
             self.tx.send_if_modified(|s| {
                 let Some(i) = s.alarms.iter().position(|a| a.id == id) else {
-                    result = Err(AckRefusal::Unknown { id });
+                    result = Err(unknown());
                     return false;
                 };
-                if let Some(by) = &s.alarms[i].acknowledged_by {
-                    result = Err(AckRefusal::Already { id, by: by.clone() });
+                let mut alarm = s.alarms[i].clone();
+                result = act(&mut alarm, format!("{} ({})", who.user, who.channel));
+                if result.is_err() {
                     return false;
                 }
                 let s = Arc::make_mut(s);
-                let a = &mut s.alarms[i];
-                a.state = AlarmState::Acknowledged;
-                a.acknowledged_by = Some(format!("{} ({})", who.user, who.channel));
-                a.acknowledged_at_us = Some(now_us());
+                s.alarms[i] = alarm;
                 stamp(s);
                 true
             });
@@ -338,14 +452,117 @@ impl Hub {
             channel: who.channel.clone(),
             user: who.user.clone(),
             role: who.role,
-            command: "acknowledge".into(),
+            command: command.into(),
             accepted: result.is_ok(),
             outcome: match &result {
-                Ok(()) => format!("alarm {id} acknowledged"),
+                Ok(()) => format!("alarm {id} {done}"),
                 Err(r) => r.to_string(),
             },
         });
         result
+    }
+
+    /// Raises an alarm for the lasting condition `cause` unless one is
+    /// still uncleared ([`Snapshot::raise_condition`]); returns its id.
+    pub fn raise_condition(&self, source: &str, cause: &str, text: &str) -> u64 {
+        let mut id = 0;
+        self.tx.send_if_modified(|s| {
+            if let Some(a) = s
+                .alarms
+                .iter()
+                .find(|a| a.cause.as_deref() == Some(cause) && a.cleared_at_us.is_none())
+            {
+                id = a.id;
+                return false;
+            }
+            let s = Arc::make_mut(s);
+            id = s.raise_condition(source, cause, text, now_us());
+            stamp(s);
+            true
+        });
+        id
+    }
+
+    /// The condition `cause` has ended: its alarm is marked cleared (and
+    /// may be reset).
+    pub fn clear_condition(&self, cause: &str) {
+        self.tx.send_if_modified(|s| {
+            if !s.alarms.iter().any(|a| a.cause.as_deref() == Some(cause) && a.cleared_at_us.is_none()) {
+                return false;
+            }
+            let s = Arc::make_mut(s);
+            s.clear_condition(cause, now_us());
+            stamp(s);
+            true
+        });
+    }
+
+    /// The safety PLC's state as the runner read it: published when it
+    /// changed, with an alarm raised for an E-stop pressed or a guard
+    /// opened and cleared when released or closed.
+    pub fn set_safety(&self, emergency_stop: bool, guard_open: bool) {
+        self.tx.send_if_modified(|s| {
+            if s.emergency_stop == Some(emergency_stop) && s.guard_open == Some(guard_open) {
+                return false;
+            }
+            let s = Arc::make_mut(s);
+            let now = now_us();
+            for (on, cause, text) in [
+                (
+                    emergency_stop,
+                    "emergency_stop",
+                    "emergency stop pressed: the safety circuit stopped the robots",
+                ),
+                (
+                    guard_open,
+                    "guard",
+                    "guard open (safety door or light curtain): the safety circuit stopped the robots",
+                ),
+            ] {
+                if on {
+                    s.raise_condition("safety", cause, text, now);
+                } else {
+                    s.clear_condition(cause, now);
+                }
+            }
+            s.emergency_stop = Some(emergency_stop);
+            s.guard_open = Some(guard_open);
+            stamp(s);
+            true
+        });
+    }
+
+    /// Robot `address` reported its operating mode (or none): published
+    /// when it changed.
+    pub fn set_mode(&self, address: u16, mode: Option<OperatingMode>) {
+        self.tx.send_if_modified(|s| {
+            if s.robots.iter().find(|r| r.address == address).is_none_or(|r| r.mode == mode) {
+                return false;
+            }
+            let s = Arc::make_mut(s);
+            s.set_mode(address, mode);
+            stamp(s);
+            true
+        });
+    }
+
+    /// The runner holds the cell in its safe state by itself (the safety
+    /// circuit opened during the job): Running or Holding becomes Held
+    /// with `message` (what happened and how to resume). Returns whether
+    /// it did (an Abort under way is left to go on).
+    pub fn hold_in_safe_state(&self, message: &str) -> bool {
+        self.tx.send_if_modified(|s| {
+            if !matches!(s.state, CellState::Running | CellState::Holding) {
+                return false;
+            }
+            let s = Arc::make_mut(s);
+            s.state = CellState::Held;
+            s.message = message.to_string();
+            s.current_step = None;
+            s.phase.clear();
+            stamp(s);
+            true
+        })
     }
 
     /// Records an event that is not a command (a refused login, a lockout)
@@ -652,6 +869,116 @@ mod tests {
         hub.finish(CellState::Finished, "every hole worked");
         assert!(hub.snapshot().alarms.is_empty(), "a normal end raises none");
         assert_eq!(hub.raise_alarm("robot 2", "lost"), 1);
+    }
+
+    #[test]
+    fn start_and_resume_are_refused_while_the_cell_may_not_move() {
+        let hub = Hub::new(Snapshot::new());
+        hub.set_safety(true, false);
+        let r = hub.command(Command::Start, &operator());
+        let Err(Refusal::NotReady { why, .. }) = &r else {
+            panic!("{r:?}");
+        };
+        assert!(why.contains("emergency stop is pressed: release it"), "{why}");
+        assert_eq!(hub.snapshot().state, CellState::Idle);
+        hub.set_safety(false, false);
+        hub.set_mode(2, Some(OperatingMode::ManualReducedSpeed));
+        let r = hub.command(Command::Start, &operator()).unwrap_err();
+        assert_eq!(
+            r.to_string(),
+            "start refused: robot 2 is in MANUAL_REDUCED_SPEED (T1): switch it to AUTOMATIC \
+             (AUT) or AUTOMATIC_EXTERNAL (EXT)"
+        );
+        hub.set_mode(2, Some(OperatingMode::AutomaticExternal));
+        hub.command(Command::Start, &operator()).unwrap();
+        // A safety hold, then Resume refused until the guard closes.
+        hub.set_safety(false, true);
+        assert!(hub.hold_in_safe_state("held at hole H1: guard open"));
+        assert_eq!(hub.snapshot().state, CellState::Held);
+        assert!(!hub.snapshot().protective_stop, "not a fault");
+        assert!(matches!(
+            hub.command(Command::Resume, &operator()),
+            Err(Refusal::NotReady { .. })
+        ));
+        assert!(hub.command(Command::Abort, &viewer()).is_err());
+        hub.set_safety(false, false);
+        assert_eq!(hub.command(Command::Resume, &operator()), Ok(CellState::Running));
+        let refused: Vec<AuditEntry> = hub
+            .take_unjournaled()
+            .into_iter()
+            .filter(|e| !e.accepted)
+            .collect();
+        assert_eq!(refused.len(), 4, "{refused:?}");
+    }
+
+    #[test]
+    fn the_safety_inputs_raise_and_clear_their_alarms_and_reset_follows_the_rule() {
+        let hub = Hub::new(Snapshot::new());
+        hub.set_safety(false, false);
+        assert!(hub.snapshot().alarms.is_empty());
+        let seq = hub.snapshot().seq;
+        hub.set_safety(false, false);
+        assert_eq!(hub.snapshot().seq, seq, "no change, no publication");
+        hub.set_safety(true, false);
+        hub.set_safety(true, false);
+        let s = hub.snapshot();
+        assert_eq!(s.emergency_stop, Some(true));
+        assert_eq!(s.alarms.len(), 1);
+        let estop = s.alarms[0].id;
+        assert_eq!(s.alarms[0].cause.as_deref(), Some("emergency_stop"));
+        let _ = hub.take_unjournaled();
+
+        let r = hub.reset(estop, &operator());
+        assert!(matches!(r, Err(ResetRefusal::NotYet { .. })), "{r:?}");
+        assert!(r.unwrap_err().to_string().contains("while its cause lasts"));
+        assert_eq!(
+            hub.reset(estop, &viewer()),
+            Err(ResetRefusal::NotOperator { user: "vic".into() })
+        );
+        assert_eq!(hub.reset(99, &operator()), Err(ResetRefusal::Unknown { id: 99 }));
+        hub.set_safety(false, false);
+        assert!(hub.snapshot().alarms[0].cleared_at_us.is_some());
+        hub.reset(estop, &operator()).unwrap();
+        let a = hub.snapshot().alarms[0].clone();
+        assert_eq!(a.state, AlarmState::Reset);
+        assert_eq!(a.reset_by.as_deref(), Some("ana (hmi)"));
+        assert!(matches!(
+            hub.reset(estop, &operator()),
+            Err(ResetRefusal::Already { .. })
+        ));
+
+        // An event alarm: acknowledged first, then reset.
+        let lost = hub.raise_alarm("spindle of robot 1", "jammed");
+        assert!(matches!(
+            hub.reset(lost, &operator()),
+            Err(ResetRefusal::NotYet { .. })
+        ));
+        hub.acknowledge(lost, &operator()).unwrap();
+        hub.reset(lost, &operator()).unwrap();
+        let audited = hub.take_unjournaled();
+        assert_eq!(
+            audited
+                .iter()
+                .map(|e| (e.command.as_str(), e.accepted))
+                .collect::<Vec<_>>(),
+            [
+                ("reset", false),
+                ("reset", false),
+                ("reset", false),
+                ("reset", true),
+                ("reset", false),
+                ("reset", false),
+                ("acknowledge", true),
+                ("reset", true),
+            ]
+        );
+        assert_eq!(audited[3].outcome, format!("alarm {estop} reset"));
+
+        // A condition raised and cleared through the hub.
+        let id = hub.raise_condition("robot 2", "robot 2 lost", "robot 2 lost: silent");
+        assert_eq!(hub.raise_condition("robot 2", "robot 2 lost", "again"), id);
+        hub.clear_condition("robot 2 lost");
+        hub.reset(id, &operator()).unwrap();
     }
 
     #[test]

@@ -18,11 +18,12 @@ pub mod slots;
 pub mod state;
 pub mod users;
 
-pub use hub::{AckRefusal, AuditEntry, Checkpoint, Command, Hub, Identity, Refusal};
+pub use hub::{AckRefusal, AuditEntry, Checkpoint, Command, Hub, Identity, Refusal, ResetRefusal};
 pub use login::{Lockout, LoginLimiter, LoginLimits};
 pub use slots::{ConnectionSlot, ConnectionSlots};
 pub use state::{
     ALARM_WINDOW, Alarm, AlarmState, CalibrationView, CellState, Counts, HoleGeometry, HoleStatus,
-    PointNoiseView, PredictedErrorView, RailView, ResidualView, RobotRole, RobotView, Snapshot,
+    OperatingMode, PointNoiseView, PredictedErrorView, RailView, ResidualView, RobotRole,
+    RobotView, Snapshot, mode_summary,
 };
 pub use users::{Role, Users, UsersError};

@@ -1,8 +1,10 @@
 //! What the cell shows: its state machine's state, the program and the holes,
-//! the robots, the link response times and the calibration report.
+//! the robots, the link response times, the calibration report, the alarms
+//! and the safety states.
 
 use std::sync::Arc;
 
+pub use cellid::OperatingMode;
 use serde::{Deserialize, Serialize};
 
 /// The cell's state, as the operator sees it.
@@ -144,6 +146,10 @@ pub struct RobotView {
     pub status: String,
     /// Program speed override (0..1).
     pub speed_override: f64,
+    /// Its operating mode as its last status reported it; `None` until
+    /// one does (or from a robot program that does not send it).
+    #[serde(default)]
+    pub mode: Option<OperatingMode>,
 }
 
 impl RobotView {
@@ -158,6 +164,7 @@ impl RobotView {
             moving: false,
             status: String::new(),
             speed_override: 1.0,
+            mode: None,
         }
     }
 }
@@ -170,10 +177,21 @@ pub enum AlarmState {
     Active,
     /// Acknowledged by an operator (kept in the list).
     Acknowledged,
+    /// Reset by an operator: dealt with (kept in the list, the first to
+    /// leave it).
+    Reset,
 }
 
 /// Something that stopped the job or needs an operator's attention, kept
-/// until acknowledged (and after, in the list).
+/// until acknowledged and reset (and after, in the list).
+///
+/// An alarm with a `cause` stands for a lasting condition (an E-stop
+/// pressed, a guard open, a robot lost): raised when it begins, cleared
+/// (`cleared_at_us`) when it ends; the same condition raises no second
+/// alarm while its alarm is not cleared. One without is an event (the
+/// cell's fault, a device fault). The reset rule ([`Alarm::resettable`]):
+/// an operator resets an alarm whose cause has cleared, or an event alarm
+/// once acknowledged.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Alarm {
     /// Number, rising from 1 in the order raised.
@@ -192,9 +210,40 @@ pub struct Alarm {
     pub acknowledged_by: Option<String>,
     /// When it was acknowledged (microseconds since the Unix epoch).
     pub acknowledged_at_us: Option<u64>,
+    /// The lasting condition it stands for (`emergency_stop`, `guard`,
+    /// `robot 2 lost`), `None` for an event.
+    #[serde(default)]
+    pub cause: Option<String>,
+    /// When its cause cleared (microseconds since the Unix epoch).
+    #[serde(default)]
+    pub cleared_at_us: Option<u64>,
+    /// Who reset it, and through what ("ana (hmi)").
+    #[serde(default)]
+    pub reset_by: Option<String>,
+    /// When it was reset (microseconds since the Unix epoch).
+    #[serde(default)]
+    pub reset_at_us: Option<u64>,
 }
 
-/// How many alarms a snapshot keeps (the oldest acknowledged ones go first).
+impl Alarm {
+    /// Whether its cause, if it has one, is still there.
+    pub fn cause_present(&self) -> bool {
+        self.cause.is_some() && self.cleared_at_us.is_none()
+    }
+
+    /// Whether an operator may reset it now: not reset yet, and its cause
+    /// has cleared, or (an event, with no cause) it has been acknowledged.
+    pub fn resettable(&self) -> bool {
+        self.state != AlarmState::Reset
+            && match self.cause {
+                Some(_) => self.cleared_at_us.is_some(),
+                None => self.state == AlarmState::Acknowledged,
+            }
+    }
+}
+
+/// How many alarms a snapshot keeps (the oldest reset ones go first, then
+/// the oldest acknowledged ones).
 pub const ALARM_WINDOW: usize = 100;
 
 /// A rail seen from above, world frame (mm), for the cell view.
@@ -255,19 +304,43 @@ pub struct Snapshot {
     pub calibration: Option<CalibrationView>,
     /// The alarms, oldest first (at most [`ALARM_WINDOW`]).
     pub alarms: Vec<Alarm>,
-    /// Safety: emergency stop pressed; `None` while no source publishes it
-    /// (no E-stop input is wired into the process image yet).
+    /// Safety: emergency stop pressed, as the safety PLC reports it through
+    /// the process image (`devices::SafetyCircuit`); `None` until the
+    /// runner has read it.
     pub emergency_stop: Option<bool>,
-    /// Safety: the safety door open or the light curtain interrupted;
-    /// `None` while no source publishes it (not wired yet).
+    /// Safety: a safety door open or a light curtain interrupted, from the
+    /// same inputs; `None` until read.
     pub guard_open: Option<bool>,
     /// Safety: the cell stopped itself on a fault, in its safe state
     /// (state Faulted); an operator's Hold or Abort is not one.
     pub protective_stop: bool,
     /// Operational mode, as the OPC UA Robotics specification names them
-    /// ("AUTOMATIC", "MANUAL_REDUCED_SPEED", ...); `None` while no robot
-    /// status reports it (not wired yet).
+    /// ("AUTOMATIC", "MANUAL_REDUCED_SPEED", ...): both robots' when they
+    /// report the same, else each robot's ("robots differ: robot 1
+    /// AUTOMATIC, robot 2 MANUAL_REDUCED_SPEED"); `None` while neither has
+    /// reported one ([`Snapshot::set_mode`]).
     pub operational_mode: Option<String>,
+}
+
+/// The text of [`Snapshot::operational_mode`] for these robots.
+pub fn mode_summary(robots: &[RobotView]) -> Option<String> {
+    let modes: Vec<Option<OperatingMode>> = robots.iter().map(|r| r.mode).collect();
+    if modes.iter().all(Option::is_none) {
+        return None;
+    }
+    if let Some(first) = modes[0]
+        && modes.iter().all(|m| *m == Some(first))
+    {
+        return Some(first.opcua_name().to_string());
+    }
+    let each: Vec<String> = robots
+        .iter()
+        .map(|r| {
+            let name = r.mode.map_or("unknown", OperatingMode::opcua_name);
+            format!("robot {} {name}", r.address)
+        })
+        .collect();
+    Some(format!("robots differ: {}", each.join(", ")))
 }
 
 /// Reads a number that JSON carries as `null` when it is NaN (serde_json
@@ -418,10 +491,43 @@ impl Snapshot {
         }
     }
 
-    /// Raises an alarm from `source` at the current hole; returns its id.
-    /// Beyond [`ALARM_WINDOW`] the oldest acknowledged alarm goes (else the
-    /// oldest).
+    /// Raises an event alarm from `source` at the current hole; returns
+    /// its id. Beyond [`ALARM_WINDOW`] the oldest reset alarm goes, else
+    /// the oldest acknowledged one, else the oldest.
     pub fn raise_alarm(&mut self, source: &str, text: &str, at_us: u64) -> u64 {
+        self.push_alarm(source, None, text, at_us)
+    }
+
+    /// Raises an alarm for the lasting condition `cause` (see [`Alarm`])
+    /// unless one for it is still uncleared; returns the id of the alarm
+    /// that stands for it.
+    pub fn raise_condition(&mut self, source: &str, cause: &str, text: &str, at_us: u64) -> u64 {
+        match self
+            .alarms
+            .iter()
+            .find(|a| a.cause.as_deref() == Some(cause) && a.cleared_at_us.is_none())
+        {
+            Some(a) => a.id,
+            None => self.push_alarm(source, Some(cause), text, at_us),
+        }
+    }
+
+    /// The condition `cause` has ended: its uncleared alarms are marked
+    /// cleared. Returns whether there was one.
+    pub fn clear_condition(&mut self, cause: &str, at_us: u64) -> bool {
+        let mut any = false;
+        for a in self
+            .alarms
+            .iter_mut()
+            .filter(|a| a.cause.as_deref() == Some(cause) && a.cleared_at_us.is_none())
+        {
+            a.cleared_at_us = Some(at_us);
+            any = true;
+        }
+        any
+    }
+
+    fn push_alarm(&mut self, source: &str, cause: Option<&str>, text: &str, at_us: u64) -> u64 {
         let id = self.alarms.iter().map(|a| a.id).max().unwrap_or(0) + 1;
         self.alarms.push(Alarm {
             id,
@@ -432,16 +538,61 @@ impl Snapshot {
             state: AlarmState::Active,
             acknowledged_by: None,
             acknowledged_at_us: None,
+            cause: cause.map(str::to_string),
+            cleared_at_us: None,
+            reset_by: None,
+            reset_at_us: None,
         });
         if self.alarms.len() > ALARM_WINDOW {
-            let drop = self
-                .alarms
-                .iter()
-                .position(|a| a.state == AlarmState::Acknowledged)
+            let first = |state| self.alarms.iter().position(|a| a.state == state);
+            let drop = first(AlarmState::Reset)
+                .or_else(|| first(AlarmState::Acknowledged))
                 .unwrap_or(0);
             self.alarms.remove(drop);
         }
         id
+    }
+
+    /// Robot `address` reported `mode` (or none): kept on the robot, and
+    /// [`Snapshot::operational_mode`] made again.
+    pub fn set_mode(&mut self, address: u16, mode: Option<OperatingMode>) {
+        if let Some(r) = self.robots.iter_mut().find(|r| r.address == address) {
+            r.mode = mode;
+        }
+        self.operational_mode = mode_summary(&self.robots);
+    }
+
+    /// Why the cell may not start or resume now, in words, when it may not:
+    /// an E-stop pressed, a guard open, a robot reporting a manual mode. A
+    /// state not yet known does not refuse (the runner checks the safety
+    /// inputs itself before every hole).
+    pub fn not_ready(&self) -> Option<String> {
+        let mut why = Vec::new();
+        if self.emergency_stop == Some(true) {
+            why.push("the emergency stop is pressed: release it and reset the safety circuit".into());
+        }
+        if self.guard_open == Some(true) {
+            why.push(
+                "a guard is open (safety door or light curtain): close it and reset the safety \
+                 circuit"
+                    .into(),
+            );
+        }
+        for r in &self.robots {
+            if let Some(m) = r.mode
+                && !m.is_automatic()
+            {
+                why.push(format!(
+                    "robot {} is in {m}: switch it to AUTOMATIC (AUT) or AUTOMATIC_EXTERNAL (EXT)",
+                    r.address
+                ));
+            }
+        }
+        if why.is_empty() {
+            None
+        } else {
+            Some(why.join("; "))
+        }
     }
 
     /// Appends response times, keeping the last [`RESPONSE_WINDOW`].
@@ -505,9 +656,77 @@ mod tests {
     }
 
     #[test]
+    fn a_condition_raises_one_alarm_until_cleared_and_the_reset_rule_holds() {
+        let mut s = Snapshot::new();
+        let a = s.raise_condition("safety", "emergency_stop", "E-stop pressed", 1);
+        assert_eq!(s.raise_condition("safety", "emergency_stop", "again", 2), a);
+        assert_eq!(s.alarms.len(), 1, "one alarm while the cause lasts");
+        assert!(s.alarms[0].cause_present() && !s.alarms[0].resettable());
+        s.alarms[0].state = AlarmState::Acknowledged;
+        assert!(!s.alarms[0].resettable(), "acknowledged, cause still there");
+        assert!(s.clear_condition("emergency_stop", 3));
+        assert!(!s.clear_condition("emergency_stop", 4), "cleared once");
+        assert_eq!(s.alarms[0].cleared_at_us, Some(3));
+        assert!(s.alarms[0].resettable());
+        let b = s.raise_condition("safety", "emergency_stop", "pressed again", 5);
+        assert_ne!(a, b, "a new occurrence is a new alarm");
+        let e = s.raise_alarm("cell", "faulted", 6);
+        let ev = s.alarms.iter().find(|x| x.id == e).unwrap();
+        assert!(!ev.resettable(), "an event needs its acknowledgement first");
+        assert!(!ev.cause_present());
+        s.alarms.iter_mut().for_each(|x| x.state = AlarmState::Reset);
+        assert!(s.alarms.iter().all(|x| !x.resettable()), "reset once");
+    }
+
+    #[test]
+    fn the_window_drops_reset_alarms_first() {
+        let mut s = Snapshot::new();
+        s.raise_alarm("cell", "acknowledged", 1);
+        s.alarms[0].state = AlarmState::Acknowledged;
+        s.raise_alarm("cell", "reset", 2);
+        s.alarms[1].state = AlarmState::Reset;
+        for i in 0..ALARM_WINDOW as u64 - 1 {
+            s.raise_alarm("robot 1", "lost", 3 + i);
+        }
+        assert_eq!(s.alarms.len(), ALARM_WINDOW);
+        assert_eq!(s.alarms[1].id, 3, "the reset one went first");
+        assert_eq!(s.alarms[0].id, 1);
+    }
+
+    #[test]
+    fn modes_are_summed_up_and_a_manual_one_or_an_open_circuit_is_not_ready() {
+        let mut s = Snapshot::new();
+        assert_eq!(s.operational_mode, None);
+        assert_eq!(s.not_ready(), None, "unknown states do not refuse");
+        s.set_mode(1, Some(OperatingMode::AutomaticExternal));
+        assert_eq!(
+            s.operational_mode.as_deref(),
+            Some("robots differ: robot 1 AUTOMATIC_EXTERNAL, robot 2 unknown")
+        );
+        s.set_mode(2, Some(OperatingMode::AutomaticExternal));
+        assert_eq!(s.operational_mode.as_deref(), Some("AUTOMATIC_EXTERNAL"));
+        assert_eq!(s.not_ready(), None);
+        s.set_mode(2, Some(OperatingMode::ManualReducedSpeed));
+        assert_eq!(
+            s.operational_mode.as_deref(),
+            Some("robots differ: robot 1 AUTOMATIC_EXTERNAL, robot 2 MANUAL_REDUCED_SPEED")
+        );
+        let why = s.not_ready().unwrap();
+        assert!(why.contains("robot 2 is in MANUAL_REDUCED_SPEED (T1)"), "{why}");
+        s.set_mode(2, Some(OperatingMode::Automatic));
+        s.emergency_stop = Some(true);
+        s.guard_open = Some(true);
+        let why = s.not_ready().unwrap();
+        assert!(why.contains("emergency stop is pressed") && why.contains("guard is open"), "{why}");
+        s.emergency_stop = Some(false);
+        s.guard_open = Some(false);
+        assert_eq!(s.not_ready(), None);
+    }
+
+    #[test]
     fn safety_states_and_positions_start_unknown_and_survive_json() {
         let s = Snapshot::new();
-        assert_eq!(s.emergency_stop, None, "no E-stop input is wired");
+        assert_eq!(s.emergency_stop, None, "not read yet");
         assert_eq!(s.guard_open, None);
         assert_eq!(s.operational_mode, None);
         assert!(!s.protective_stop);

@@ -41,9 +41,19 @@
 //!   count; a feed requested while empty latches
 //!   [`fault_code::FEEDER_EMPTY`] until refilled.
 //!
+//! - Safety circuit: closed (`estop_ok` and `guard_ok` true) unless an
+//!   emergency stop is pressed or a guard opened, by [`Fault::EmergencyStop`]
+//!   and [`Fault::GuardOpen`] until [`SimBus::clear`], or through the
+//!   [`SafetyPanel`] a test keeps after handing the bus to a controller.
+//!   The simulated devices do not stop by themselves when it opens (on a
+//!   cell the hardwired circuit stops them); the controller reads it.
+//!
 //! Out-of-range or non-finite setpoints latch [`fault_code::PARAM`] (cleared
 //! by the device's `reset`), as a real drive rejects a parameter; arbitrary
 //! output bytes never panic the simulator.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU8, Ordering};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -54,7 +64,7 @@ use devices::backend::{Backend, check_area_sizes};
 use devices::device::{
     CLAMP_FORCE_N, CSK_DEPTH_MM, DRILL_DEPTH_MM, DRILL_DIAMETER_MM, DRILL_FEED_MM_MIN,
     EMR_ENERGY_J, EmrGun, FASTENER_LENGTH_MM, FastenerFeeder, LaserSensors, LineScanner,
-    PressureFoot, RobotId, Spindle, ToolMagazine, fault_code,
+    PressureFoot, RobotId, SafetyCircuit, Spindle, ToolMagazine, fault_code,
 };
 use devices::{DeviceError, Layout, ProcessImage};
 
@@ -241,6 +251,54 @@ pub enum Fault {
         /// Sensor number, 1..=4.
         sensor: u8,
     },
+    /// An emergency stop is pressed: the safety PLC's `estop_ok` drops
+    /// until [`SimBus::clear`] (released and the circuit reset).
+    EmergencyStop,
+    /// A guard opens (a safety door, a light curtain): `guard_ok` drops
+    /// until [`SimBus::clear`].
+    GuardOpen,
+}
+
+/// The cell's E-stop buttons and guards on the simulated bus, shared with
+/// every clone of the [`SimBus`] it came from ([`SimBus::safety_panel`]):
+/// a test keeps it to press the E-stop or open a guard while a controller
+/// owns the bus.
+#[derive(Debug, Clone, Default)]
+pub struct SafetyPanel(Arc<AtomicU8>);
+
+/// [`SafetyPanel`]'s bit for a pressed E-stop.
+const PANEL_ESTOP: u8 = 1;
+/// [`SafetyPanel`]'s bit for an open guard.
+const PANEL_GUARD: u8 = 2;
+
+impl SafetyPanel {
+    fn set(&self, bit: u8, on: bool) {
+        if on {
+            self.0.fetch_or(bit, Ordering::SeqCst);
+        } else {
+            self.0.fetch_and(!bit, Ordering::SeqCst);
+        }
+    }
+
+    /// Presses (`true`) or releases and resets (`false`) the emergency stop.
+    pub fn set_emergency_stop(&self, pressed: bool) {
+        self.set(PANEL_ESTOP, pressed);
+    }
+
+    /// Opens (`true`) or closes (`false`) a guard.
+    pub fn set_guard_open(&self, open: bool) {
+        self.set(PANEL_GUARD, open);
+    }
+
+    /// An E-stop is pressed.
+    pub fn emergency_stop(&self) -> bool {
+        self.0.load(Ordering::SeqCst) & PANEL_ESTOP != 0
+    }
+
+    /// A guard is open.
+    pub fn guard_open(&self) -> bool {
+        self.0.load(Ordering::SeqCst) & PANEL_GUARD != 0
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -322,6 +380,7 @@ struct Names {
     emr: [EmrGun; 2],
     magazine: ToolMagazine,
     feeder: FastenerFeeder,
+    safety: SafetyCircuit,
 }
 
 /// The simulation backend: a [`Backend`] whose devices are models.
@@ -353,6 +412,7 @@ pub struct SimBus {
     emr: [EmrSim; 2],
     magazine: MagazineSim,
     feeder: FeederSim,
+    panel: SafetyPanel,
     now_s: f64,
     last_s: f64,
     external_clock: bool,
@@ -387,6 +447,7 @@ impl SimBus {
             ],
             magazine: ToolMagazine::bind(layout)?,
             feeder: FastenerFeeder::bind(layout)?,
+            safety: SafetyCircuit::bind(layout)?,
         };
         let foot = FootSim {
             force_n: 0.0,
@@ -450,6 +511,7 @@ impl SimBus {
                 latched: fault_code::NONE,
                 prev_feed: false,
             },
+            panel: SafetyPanel::default(),
             config,
             now_s: 0.0,
             last_s: 0.0,
@@ -498,12 +560,21 @@ impl SimBus {
                     *b = true;
                 }
             }
+            Fault::EmergencyStop => self.panel.set_emergency_stop(true),
+            Fault::GuardOpen => self.panel.set_guard_open(true),
         }
+    }
+
+    /// The E-stops and guards of this bus, for a test to press and open
+    /// while a controller owns the bus.
+    pub fn safety_panel(&self) -> SafetyPanel {
+        self.panel.clone()
     }
 
     /// Removes a lasting injected condition: the EMR charger works again, a
     /// laser sees the surface again, the feeder is refilled to
-    /// [`SimConfig::feeder_count`]. Latched faults (jam, clamp lost) stay
+    /// [`SimConfig::feeder_count`], the E-stop is released (and the safety
+    /// circuit reset), the guard closed. Latched faults (jam, clamp lost) stay
     /// until the device's `reset`.
     pub fn clear(&mut self, fault: Fault) {
         match fault {
@@ -522,6 +593,8 @@ impl SimBus {
                 }
             }
             Fault::FeederEmpty => self.refill(self.config.feeder_count),
+            Fault::EmergencyStop => self.panel.set_emergency_stop(false),
+            Fault::GuardOpen => self.panel.set_guard_open(false),
             Fault::SpindleJam(_) | Fault::ClampLost(_) => {}
         }
     }
@@ -653,6 +726,10 @@ impl SimBus {
         }
         self.step_magazine()?;
         self.step_feeder(dt)?;
+        let s = self.names.safety.signal_names();
+        self.image
+            .set_input(&s.estop_ok, !self.panel.emergency_stop())?;
+        self.image.set_input(&s.guard_ok, !self.panel.guard_open())?;
         Ok(())
     }
 

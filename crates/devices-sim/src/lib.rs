@@ -4,8 +4,9 @@
 //!
 //! - [`bus`]: [`SimBus`], every device of the cell's signal map (pressure
 //!   feet, spindles, lasers, line scanners, EMR guns, tool magazine, fastener
-//!   feeder) with plausible dynamics and noise under a seed, fault injection
-//!   ([`Fault`]) and the sensor feed ([`SimBus::set_laser_distances`],
+//!   feeder, the safety PLC's E-stop and guard inputs) with plausible
+//!   dynamics and noise under a seed, fault injection ([`Fault`], and a
+//!   [`SafetyPanel`] to press the E-stop and open a guard) and the sensor feed ([`SimBus::set_laser_distances`],
 //!   [`SimBus::set_scanner_reading`], [`Noise`]). It is a
 //!   [`devices::Backend`], so [`devices::Devices`] drives it like a bus.
 //! - [`modbus`]: [`modbus::ModbusSim`], a [`SimBus`] as a Modbus TCP server
@@ -46,4 +47,4 @@
 pub mod bus;
 pub mod modbus;
 
-pub use bus::{Fault, Noise, SimBus, SimConfig};
+pub use bus::{Fault, Noise, SafetyPanel, SimBus, SimConfig};

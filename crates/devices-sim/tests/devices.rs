@@ -589,6 +589,42 @@ fn clamp_lost_is_a_fault_state_and_a_typed_error_until_acknowledged() {
 }
 
 #[test]
+fn the_e_stop_and_the_guard_open_the_safety_circuit_until_cleared_or_released() {
+    let mut d = sim_devices(SimConfig::instant(), 17);
+    d.cycle().unwrap();
+    assert!(d.safety.status(&d.image).unwrap().is_closed(), "closed at start");
+    d.backend_mut().inject(Fault::EmergencyStop);
+    d.cycle().unwrap();
+    let st = d.safety.status(&d.image).unwrap();
+    assert!(st.emergency_stop && !st.guard_open, "{st:?}");
+    d.backend_mut().inject(Fault::GuardOpen);
+    d.backend_mut().clear(Fault::EmergencyStop);
+    d.cycle().unwrap();
+    let st = d.safety.status(&d.image).unwrap();
+    assert!(!st.emergency_stop && st.guard_open, "{st:?}");
+    d.backend_mut().clear(Fault::GuardOpen);
+    d.cycle().unwrap();
+    assert_eq!(d.safety.check(&d.image), Ok(()));
+    // The panel reaches the bus after the controller took it over.
+    let panel = d.backend().safety_panel();
+    let mut moved = d;
+    panel.set_emergency_stop(true);
+    let r = moved.cycle_while_safe(10, "anything", |_| Ok(true));
+    assert!(
+        matches!(
+            r,
+            Err(DeviceError::SafetyStop {
+                emergency_stop: true,
+                guard_open: false
+            })
+        ),
+        "{r:?}"
+    );
+    panel.set_emergency_stop(false);
+    assert_eq!(moved.cycle_while_safe(10, "anything", |_| Ok(true)), Ok(1));
+}
+
+#[test]
 fn emr_not_ready_is_a_fault_state_and_a_typed_error_until_cleared() {
     let mut d = sim_devices(SimConfig::instant(), 13);
     d.backend_mut().inject(Fault::EmrNotReady(RobotId::One));
@@ -821,6 +857,6 @@ proptest! {
         let mut bus = SimBus::new(&layout, SimConfig::default(), 2).unwrap();
         let mut inputs = vec![0u8; in_len];
         let r = bus.exchange(&vec![0xFF; out_len], &mut inputs);
-        prop_assert_eq!(r.is_ok(), out_len == 92 && in_len == 152);
+        prop_assert_eq!(r.is_ok(), out_len == 92 && in_len == 156);
     }
 }

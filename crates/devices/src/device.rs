@@ -94,11 +94,13 @@
 //! | | in +0.2 | `fault` | bool | |
 //! | | in +2 | `fault_code` | u16 | [`fault_code`] |
 //! | | in +4 | `remaining` | u16 | fasteners left |
+//! | [`SafetyCircuit`] `safety` (out 0 B, in 4 B) | in +0.0 | `estop_ok` | bool | no emergency stop pressed |
+//! | | in +0.1 | `guard_ok` | bool | safety doors closed, light curtains clear |
 //!
 //! [`cell_layout`] places the blocks one after another in the order foot1,
 //! foot2, spindle1, spindle2, lasers1, lasers2, scanner1, scanner2, emr1, emr2,
-//! magazine, feeder (little-endian), giving a 92-byte output area and a
-//! 152-byte input area:
+//! magazine, feeder, safety (little-endian), giving a 92-byte output area and a
+//! 156-byte input area:
 //!
 //! | Block | Out base | In base |
 //! |---|---|---|
@@ -109,6 +111,18 @@
 //! | emr1, emr2 | 64, 72 | 120, 128 |
 //! | magazine | 80 | 136 |
 //! | feeder | 84 | 144 |
+//! | safety | (none) | 152 |
+//!
+//! # Safety inputs
+//!
+//! The `safety` block is the safety PLC's status as the cell controller
+//! reads it; the controller does not implement the safety function. The
+//! hardwired safety circuit (emergency stops, door switches, light curtains,
+//! the robots' own safety controllers) stops the robots and the devices by
+//! itself; Tandem reads its state to show it to the operator, to hold the
+//! job in its safe state and to refuse Start while it is open. Both bits are
+//! true when all is well, so a bus that delivers zeros (an unmapped or
+//! unwired input) reads as an open circuit, never as a safe one.
 //!
 //! Every end effector (foot, spindle, sensors, EMR gun) exists once per robot,
 //! because the planner may make either robot the drilling master for a hole;
@@ -406,6 +420,14 @@ signal_map! {
         fault: Bool, Input, 0, 2;
         fault_code: U16, Input, 2, 0;
         remaining: U16, Input, 4, 0;
+    }
+}
+
+signal_map! {
+    /// Signal names of the safety PLC's status inputs.
+    SafetySignals, out 0, in 4 {
+        estop_ok: Bool, Input, 0, 0;
+        guard_ok: Bool, Input, 0, 1;
     }
 }
 
@@ -1148,6 +1170,70 @@ impl FastenerFeeder {
     }
 }
 
+// ------------------------------------------------------------ safety circuit
+
+/// The safety PLC's status inputs: whether an emergency stop is pressed and
+/// whether a guard (safety door, light curtain) is open. Read only: the
+/// hardwired safety circuit stops the cell; the controller reads its state
+/// (module docs, Safety inputs). Signal map: module docs.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SafetyCircuit {
+    s: SafetySignals,
+}
+
+device_block!(SafetyCircuit, SafetySignals, shared "safety");
+
+/// What the safety circuit reports.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct SafetyStatus {
+    /// An emergency stop is pressed (the E-stop circuit is open).
+    pub emergency_stop: bool,
+    /// A guard is open: a safety door open or a light curtain interrupted.
+    pub guard_open: bool,
+}
+
+impl SafetyStatus {
+    /// Whether the circuit is closed: no E-stop pressed, every guard closed.
+    pub fn is_closed(self) -> bool {
+        !self.emergency_stop && !self.guard_open
+    }
+}
+
+impl fmt::Display for SafetyStatus {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match (self.emergency_stop, self.guard_open) {
+            (false, false) => "closed",
+            (true, false) => "emergency stop pressed",
+            (false, true) => "guard open (safety door or light curtain)",
+            (true, true) => "emergency stop pressed and guard open (safety door or light curtain)",
+        })
+    }
+}
+
+impl SafetyCircuit {
+    /// The circuit's state as of the last bus cycle (a zero input reads as
+    /// pressed and open).
+    pub fn status(&self, img: &ProcessImage) -> Result<SafetyStatus, DeviceError> {
+        Ok(SafetyStatus {
+            emergency_stop: !img.get::<bool>(&self.s.estop_ok)?,
+            guard_open: !img.get::<bool>(&self.s.guard_ok)?,
+        })
+    }
+
+    /// `Err` with [`DeviceError::SafetyStop`] while the circuit is open.
+    pub fn check(&self, img: &ProcessImage) -> Result<(), DeviceError> {
+        let st = self.status(img)?;
+        if st.is_closed() {
+            Ok(())
+        } else {
+            Err(DeviceError::SafetyStop {
+                emergency_stop: st.emergency_stop,
+                guard_open: st.guard_open,
+            })
+        }
+    }
+}
+
 // ------------------------------------------------------------------- the cell
 
 /// The cell's default layout: every device's block one after another, as
@@ -1186,6 +1272,9 @@ pub fn cell_layout() -> Result<Layout, LayoutError> {
     signals.extend(FastenerFeeder::signals(out, inp));
     out += FastenerFeeder::OUT_BYTES;
     inp += FastenerFeeder::IN_BYTES;
+    signals.extend(SafetyCircuit::signals(out, inp));
+    out += SafetyCircuit::OUT_BYTES;
+    inp += SafetyCircuit::IN_BYTES;
     Layout::new(inp, out, signals)
 }
 
@@ -1237,6 +1326,8 @@ pub struct Devices<B: Backend = Box<dyn Backend>> {
     pub magazine: ToolMagazine,
     /// The fastener feeder.
     pub feeder: FastenerFeeder,
+    /// The safety PLC's status inputs.
+    pub safety: SafetyCircuit,
     /// The process image every device call reads and writes.
     pub image: ProcessImage,
     backend: B,
@@ -1279,6 +1370,7 @@ impl<B: Backend> Devices<B> {
             ],
             magazine: ToolMagazine::bind(layout)?,
             feeder: FastenerFeeder::bind(layout)?,
+            safety: SafetyCircuit::bind(layout)?,
             image: ProcessImage::new(layout),
             backend,
             cycles: 0,
@@ -1311,6 +1403,22 @@ impl<B: Backend> Devices<B> {
         Err(DeviceError::Timeout {
             cycles: max_cycles,
             waiting_for,
+        })
+    }
+
+    /// [`Devices::cycle_until`] that also stops with
+    /// [`DeviceError::SafetyStop`] as soon as a cycle's inputs show the
+    /// safety circuit open: a device the safety circuit has stopped will not
+    /// finish what it was waiting for.
+    pub fn cycle_while_safe(
+        &mut self,
+        max_cycles: u64,
+        waiting_for: &'static str,
+        mut done: impl FnMut(&Self) -> Result<bool, DeviceError>,
+    ) -> Result<u64, DeviceError> {
+        self.cycle_until(max_cycles, waiting_for, |d| {
+            d.safety.check(&d.image)?;
+            done(d)
         })
     }
 

@@ -190,6 +190,17 @@ pub enum DeviceError {
         /// The value given.
         value: f64,
     },
+    /// The safety PLC reports its circuit open: an emergency stop pressed, a
+    /// guard open (safety door, light curtain), or both. The hardwired
+    /// safety circuit has stopped the robots and the devices; the cell
+    /// reads it to hold the job ([`crate::device::SafetyCircuit`]).
+    #[error("safety circuit open: {}", crate::device::SafetyStatus { emergency_stop: *emergency_stop, guard_open: *guard_open })]
+    SafetyStop {
+        /// An emergency stop is pressed.
+        emergency_stop: bool,
+        /// A guard is open.
+        guard_open: bool,
+    },
     /// A wait for a device condition ran out of bus cycles.
     #[error("gave up after {cycles} bus cycles waiting for {waiting_for}")]
     Timeout {

@@ -10,7 +10,8 @@
 //! - [`backend`]: the [`Backend`] trait, one bus cycle (write outputs, read
 //!   inputs), and the area-size check every backend makes.
 //! - [`device`]: the devices ([`PressureFoot`], [`Spindle`], [`LaserSensors`],
-//!   [`LineScanner`], [`EmrGun`], [`ToolMagazine`], [`FastenerFeeder`]) with
+//!   [`LineScanner`], [`EmrGun`], [`ToolMagazine`], [`FastenerFeeder`]) and
+//!   the safety PLC's status inputs ([`SafetyCircuit`]) with
 //!   their signal maps, the cell's layout ([`cell_layout`]) and the
 //!   [`Devices`] aggregate over one image and one backend.
 //! - [`on_thread`]: [`on_thread::OnThread`], any backend on its own thread.
@@ -73,7 +74,8 @@ pub use backend::Backend;
 pub use device::{
     DeviceId, Devices, DrillParams, EmrGun, EmrStatus, Fastener, FastenerFeeder, FeederStatus,
     FootStatus, HoleCentre, LaserSensors, LaserStatus, LineScanner, MagazineStatus, PressureFoot,
-    RobotId, Spindle, SpindleStatus, ToolMagazine, cell_layout, fault_code,
+    RobotId, SafetyCircuit, SafetyStatus, Spindle, SpindleStatus, ToolMagazine, cell_layout,
+    fault_code,
 };
 pub use error::{BusSource, DeviceError};
 pub use process_image::{

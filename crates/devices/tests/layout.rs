@@ -159,7 +159,7 @@ fn layout_files_go_through_the_same_checks() {
 #[test]
 fn cell_layout_matches_the_documented_block_bases() {
     let layout = cell_layout().unwrap();
-    assert_eq!((layout.output_bytes(), layout.input_bytes()), (92, 152));
+    assert_eq!((layout.output_bytes(), layout.input_bytes()), (92, 156));
     let at = |name: &str| layout.signal(name).unwrap().offset_bytes;
     let expected = [
         ("foot1.clamp", 0),
@@ -185,10 +185,72 @@ fn cell_layout_matches_the_documented_block_bases() {
         ("magazine.busy", 136),
         ("feeder.fed", 144),
         ("feeder.remaining", 148),
+        ("safety.estop_ok", 152),
+        ("safety.guard_ok", 152),
     ];
     for (name, offset) in expected {
         assert_eq!(at(name), offset, "{name}");
     }
+}
+
+#[test]
+fn the_safety_inputs_read_open_until_the_plc_says_closed_and_stop_a_wait() {
+    use devices::{Backend, DeviceError, Devices, SafetyStatus};
+    /// A bus whose only device is the safety PLC, with these two bits.
+    struct Plc {
+        estop_ok: bool,
+        guard_ok: bool,
+    }
+    impl Backend for Plc {
+        fn exchange(&mut self, _out: &[u8], inputs: &mut [u8]) -> Result<(), DeviceError> {
+            inputs.fill(0);
+            inputs[152] = u8::from(self.estop_ok) | (u8::from(self.guard_ok) << 1);
+            Ok(())
+        }
+        fn name(&self) -> &str {
+            "plc"
+        }
+    }
+    let layout = cell_layout().unwrap();
+    let plc = Plc {
+        estop_ok: true,
+        guard_ok: true,
+    };
+    let mut d = Devices::new(&layout, plc).unwrap();
+    // A zeroed image (nothing exchanged yet) is an open circuit.
+    let before = d.safety.status(&d.image).unwrap();
+    assert_eq!(
+        before,
+        SafetyStatus {
+            emergency_stop: true,
+            guard_open: true
+        }
+    );
+    d.cycle().unwrap();
+    assert!(d.safety.status(&d.image).unwrap().is_closed());
+    assert_eq!(d.safety.check(&d.image), Ok(()));
+    // A wait on a device ends at once when the circuit opens.
+    d.backend_mut().guard_ok = false;
+    let r = d.cycle_while_safe(50, "nothing", |_| Ok(false));
+    assert_eq!(
+        r,
+        Err(DeviceError::SafetyStop {
+            emergency_stop: false,
+            guard_open: true
+        })
+    );
+    assert_eq!(d.cycles(), 2, "stopped on the first cycle that saw it");
+    let e = r.unwrap_err().to_string();
+    assert!(e.contains("guard open (safety door or light curtain)"), "{e}");
+    d.backend_mut().guard_ok = true;
+    d.backend_mut().estop_ok = false;
+    let e = d.cycle_while_safe(5, "nothing", |_| Ok(false)).unwrap_err();
+    assert_eq!(e.to_string(), "safety circuit open: emergency stop pressed");
+    d.backend_mut().estop_ok = true;
+    assert!(matches!(
+        d.cycle_while_safe(5, "nothing", |_| Ok(false)),
+        Err(DeviceError::Timeout { cycles: 5, .. })
+    ));
 }
 
 // ------------------------------------------------------------ signal access

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use devices::{
     Backend, EmrGun, FastenerFeeder, LaserSensors, Layout, LineScanner, PressureFoot, Spindle,
-    ToolMagazine, cell_layout,
+    SafetyCircuit, ToolMagazine, cell_layout,
 };
 use devices_ethercat::sim::{SimSegment, SimSubDevice};
 use devices_ethercat::{EthercatBackend, EthercatConfig, PdiRange, SubDeviceMap, TimingSummary};
@@ -146,6 +146,7 @@ fn main() {
                 FastenerFeeder::OUT_BYTES,
                 FastenerFeeder::IN_BYTES,
             ),
+            (None, Some("safety.estop_ok"), 0, SafetyCircuit::IN_BYTES),
         ],
     );
     sims.push(SimSubDevice::new(

@@ -649,7 +649,7 @@ fn area_registers(direction: Direction, start: u16, bytes: usize) -> Result<u16,
 /// let config = ModbusConfig::new("127.0.0.1:502".parse().unwrap());
 /// assert_eq!(block_registers(&layout, &config), Err(ModbusError::LittleEndian));
 /// let layout = layout.with_byte_order(ByteOrder::Big);
-/// assert_eq!(block_registers(&layout, &config), Ok((46, 76)));
+/// assert_eq!(block_registers(&layout, &config), Ok((46, 78)));
 /// # Ok::<(), devices::LayoutError>(())
 /// ```
 pub fn block_registers(layout: &Layout, config: &ModbusConfig) -> Result<(u16, u16), ModbusError> {

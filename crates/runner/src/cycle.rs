@@ -14,7 +14,7 @@ use cell::process::{
 use cell::tolerances::Tolerances;
 use comm::server::{Cell, CellEvent};
 use control::{CellState, Checkpoint, HoleStatus, Hub};
-use devices::{Backend, Devices, DrillParams, Fastener};
+use devices::{Backend, Devices, DrillParams, Fastener, SafetyStatus};
 use geom::Vector3;
 use geom::frame::Kuka;
 use journal::{HoleState, Journal, Measurements, PlannedRow, Step};
@@ -638,6 +638,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let what = || format!("robot {} lasers", k.number());
         let d = &mut self.devices;
         d.cycle().map_err(RunnerError::device(what()))?;
+        d.safety.check(&d.image).map_err(RunnerError::device(what()))?;
         let v = d.lasers[k.index()]
             .read(&d.image)
             .map_err(RunnerError::device(what()))?;
@@ -652,7 +653,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         d.scanner[k.index()]
             .trigger(&mut d.image)
             .map_err(RunnerError::device(what.clone()))?;
-        d.cycle_until(DEVICE_CYCLES, "line scanner", |d| {
+        d.cycle_while_safe(DEVICE_CYCLES, "line scanner", |d| {
             Ok(d.scanner[k.index()].readout(&d.image)?.is_some())
         })
         .map_err(RunnerError::device(what.clone()))?;
@@ -796,7 +797,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let op = || format!("robot {} {what}", m.number());
         let d = &mut self.devices;
         start(&d.spindle[m.index()], &mut d.image).map_err(RunnerError::device(op()))?;
-        d.cycle_until(DEVICE_CYCLES, what, |d| {
+        d.cycle_while_safe(DEVICE_CYCLES, what, |d| {
             d.spindle[m.index()].is_done(&d.image)
         })
         .map_err(RunnerError::device(op()))?;
@@ -1061,7 +1062,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 .clamp(&mut d.image, force as f32)
                 .map_err(RunnerError::device("clamp"))?;
         }
-        d.cycle_until(1000, "clamp", |d| {
+        d.cycle_while_safe(1000, "clamp", |d| {
             Ok(d.foot[0].clamped_within(&d.image, lo as f32, hi as f32)?
                 && d.foot[1].clamped_within(&d.image, lo as f32, hi as f32)?)
         })
@@ -1182,7 +1183,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 },
             )
             .map_err(RunnerError::device("fastener feed"))?;
-        d.cycle_until(DEVICE_CYCLES, "fastener", |d| d.feeder.is_fed(&d.image))
+        d.cycle_while_safe(DEVICE_CYCLES, "fastener", |d| d.feeder.is_fed(&d.image))
             .map_err(RunnerError::device("fastener feed"))?;
         d.feeder
             .finish(&mut d.image)
@@ -1209,12 +1210,12 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         self.begin(journal, &hole.id, Step::Rivet, &json!({"energy_j": 2000.0}))?;
         let d = &mut self.devices;
         let op = RunnerError::device;
-        d.cycle_until(DEVICE_CYCLES, "EMR ready", |d| {
+        d.cycle_while_safe(DEVICE_CYCLES, "EMR ready", |d| {
             Ok(d.emr[0].status(&d.image)?.ready && d.emr[1].status(&d.image)?.ready)
         })
         .map_err(op("EMR guns ready"))?;
         d.fire_both([2000.0, 2000.0]).map_err(op("EMR fire"))?;
-        d.cycle_until(DEVICE_CYCLES, "EMR fired", |d| {
+        d.cycle_while_safe(DEVICE_CYCLES, "EMR fired", |d| {
             Ok(d.emr[0].delivered_j(&d.image)?.is_some()
                 && d.emr[1].delivered_j(&d.image)?.is_some())
         })
@@ -1322,6 +1323,73 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         }))
     }
 
+    /// One bus cycle to read the safety PLC's inputs, published to the hub
+    /// (the HMI's and OPC UA's E-stop and guard states, their alarms).
+    /// `None` when the bus or the image failed (the next device operation
+    /// reports it).
+    fn poll_safety(&mut self) -> Option<SafetyStatus> {
+        self.devices.cycle().ok()?;
+        self.publish_safety()
+    }
+
+    /// Publishes the safety inputs of the last bus cycle to the hub.
+    fn publish_safety(&self) -> Option<SafetyStatus> {
+        let st = self.devices.safety.status(&self.devices.image).ok()?;
+        self.hub.set_safety(st.emergency_stop, st.guard_open);
+        Some(st)
+    }
+
+    /// The safety check before a hole: a bus cycle, the safety inputs
+    /// published; [`devices::DeviceError::SafetyStop`] while the circuit is open.
+    fn check_safety(&mut self) -> Result<(), RunnerError> {
+        let what = || "the safety circuit".to_string();
+        self.devices.cycle().map_err(RunnerError::device(what()))?;
+        self.publish_safety();
+        self.devices
+            .safety
+            .check(&self.devices.image)
+            .map_err(RunnerError::device(what()))
+    }
+
+    /// The safety circuit opened during the job (`error`, a
+    /// [`devices::DeviceError::SafetyStop`]): the cell goes to its safe state and is
+    /// Held, not Faulted, with a message saying what happened and how to
+    /// resume. After Resume the hole is worked again from its approach,
+    /// unless its drilling had begun (it then needs inspection). Returns the
+    /// message.
+    async fn safety_hold(
+        &mut self,
+        journal: &mut Journal,
+        context: &str,
+        hole: &str,
+        error: &RunnerError,
+        st: SafetyStatus,
+    ) -> String {
+        let stopped = self.hold(journal, context, error).await;
+        let mut todo = Vec::new();
+        if st.emergency_stop {
+            todo.push("release the emergency stop");
+        }
+        if st.guard_open {
+            todo.push("close the guard (safety door, light curtain)");
+        }
+        let inspect = match journal.hole(hole).map(|r| r.state) {
+            Ok(HoleState::NeedsInspection) => {
+                format!("; hole {hole} had begun drilling: it needs inspection and is not drilled again")
+            }
+            _ => format!("; hole {hole} is worked again from its approach"),
+        };
+        let msg = format!(
+            "{stopped}. The safety circuit stopped the robots and the cell is in its safe \
+             state. To resume: {}, reset the safety circuit, move the robots clear if needed, \
+             then Resume{inspect}",
+            todo.join(" and ")
+        );
+        self.publish_safety();
+        self.hub.hold_in_safe_state(&msg);
+        msg
+    }
+
     /// The defined safe state: robots stopped, every device output off, the
     /// step that was running marked failed in the journal (a hole whose
     /// drilling had begun becomes needs_inspection). Returns the step, and
@@ -1423,6 +1491,8 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             if let Some(c) = c {
                 return Ok(c);
             }
+            // While the cell waits, its safety states stay live.
+            self.poll_safety();
         }
     }
 
@@ -1437,6 +1507,25 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             msg.push_str(&format!(" (and in the safe state: {})", trouble.join("; ")));
         }
         msg
+    }
+
+    /// Stops the cell in its safe state after `error` at `hole`: a safety
+    /// stop holds it ([`Runner::safety_hold`]; the caller tries the hole
+    /// again once resumed), anything else ends the run (`held` set).
+    async fn stop_for(
+        &mut self,
+        journal: &mut Journal,
+        context: &str,
+        hole: &str,
+        error: &RunnerError,
+        held: &mut Option<String>,
+    ) {
+        match error.safety_stop() {
+            Some(st) => {
+                self.safety_hold(journal, context, hole, error, st).await;
+            }
+            None => *held = Some(self.hold(journal, context, error).await),
+        }
     }
 
     /// Runs the planned, not yet worked holes of the program. Waits for Start
@@ -1463,6 +1552,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         self.devices
             .cycle()
             .map_err(RunnerError::device("the first bus cycle"))?;
+        self.publish_safety();
         let loop_started = Instant::now();
         if self.wait(journal, true).await? == Checkpoint::Abort {
             held = Some(format!(
@@ -1471,95 +1561,103 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             ));
         }
         for (i, st) in plan.steps.iter().enumerate() {
+            // A hole is tried again after a hold the safety circuit caused.
+            while held.is_none() {
+                if journal.hole(&st.id)?.state != HoleState::Planned {
+                    break;
+                }
+                let before = self.hub.snapshot();
+                let holding = matches!(before.state, CellState::Holding | CellState::Held);
+                if self.wait(journal, false).await? == Checkpoint::Abort {
+                    held = Some(format!(
+                        "held by the operator: {}",
+                        self.hub.snapshot().message
+                    ));
+                    break;
+                }
+                if holding {
+                    holds.push(json!({"before_hole": st.id, "hold": before.message}));
+                }
+                let before_hole = format!("held before hole {}", st.id);
+                if let Err(e) = self.check_safety() {
+                    self.stop_for(journal, &before_hole, &st.id, &e, &mut held)
+                        .await;
+                    continue;
+                }
+                let k = st.master;
+                let batch_e1 = batch_rail_position(plan, i, k);
+                if current_master != Some(st.master) {
+                    let master = st.master;
+                    self.hub.publish(|s| {
+                        for r in s.robots.iter_mut() {
+                            r.role = Some(if r.address == master.address() {
+                                control::RobotRole::Master
+                            } else {
+                                control::RobotRole::Slave
+                            });
+                        }
+                    });
+                    if current_master.is_some()
+                        && let Err(e) = self.change_feet(journal, &st.id, st.master).await
+                    {
+                        self.stop_for(journal, &before_hole, &st.id, &e, &mut held)
+                            .await;
+                        continue;
+                    }
+                    match self.reference_batch(journal, plan, i, program).await {
+                        Ok((b, found)) => {
+                            references.extend(found);
+                            batch = Some(b);
+                            current_master = Some(st.master);
+                        }
+                        Err(e) => {
+                            self.stop_for(journal, &before_hole, &st.id, &e, &mut held)
+                                .await;
+                            continue;
+                        }
+                    }
+                }
+                let Some(mut c) = batch.clone() else {
+                    break;
+                };
+                match self
+                    .rereference_if_needed(journal, plan, i, program, &mut c)
+                    .await
+                {
+                    Ok(found) => {
+                        references.extend(found);
+                        batch = Some(c.clone());
+                    }
+                    Err(e) => {
+                        self.stop_for(journal, &before_hole, &st.id, &e, &mut held)
+                            .await;
+                        continue;
+                    }
+                }
+                self.world.before_hole(run_index, &mut self.devices);
+                run_index += 1;
+                match self.run_hole(journal, plan, i, program, &c, batch_e1).await {
+                    Ok(Some(r)) => {
+                        progress(&st.id, Some(&r));
+                        results.push(r);
+                    }
+                    Ok(None) => {
+                        journal.skip_hole(&st.id, "normal out of tolerance")?;
+                        progress(&st.id, None);
+                    }
+                    Err(e) => {
+                        let at = format!("held at hole {}", st.id);
+                        self.stop_for(journal, &at, &st.id, &e, &mut held).await;
+                        self.publish_journal(journal)?;
+                        continue;
+                    }
+                }
+                self.publish_journal(journal)?;
+                break;
+            }
             if held.is_some() {
                 break;
             }
-            if journal.hole(&st.id)?.state != HoleState::Planned {
-                continue;
-            }
-            let before = self.hub.snapshot();
-            let holding = matches!(before.state, CellState::Holding | CellState::Held);
-            if self.wait(journal, false).await? == Checkpoint::Abort {
-                held = Some(format!(
-                    "held by the operator: {}",
-                    self.hub.snapshot().message
-                ));
-                break;
-            }
-            if holding {
-                holds.push(json!({"before_hole": st.id, "hold": before.message}));
-            }
-            let k = st.master;
-            let batch_e1 = batch_rail_position(plan, i, k);
-            if current_master != Some(st.master) {
-                let master = st.master;
-                self.hub.publish(|s| {
-                    for r in s.robots.iter_mut() {
-                        r.role = Some(if r.address == master.address() {
-                            control::RobotRole::Master
-                        } else {
-                            control::RobotRole::Slave
-                        });
-                    }
-                });
-                if current_master.is_some()
-                    && let Err(e) = self.change_feet(journal, &st.id, st.master).await
-                {
-                    held = Some(
-                        self.hold(journal, &format!("held before hole {}", st.id), &e)
-                            .await,
-                    );
-                    break;
-                }
-                match self.reference_batch(journal, plan, i, program).await {
-                    Ok((b, found)) => {
-                        references.extend(found);
-                        batch = Some(b);
-                        current_master = Some(st.master);
-                    }
-                    Err(e) => {
-                        let context = format!("held before hole {}", st.id);
-                        held = Some(self.hold(journal, &context, &e).await);
-                        break;
-                    }
-                }
-            }
-            let Some(mut c) = batch.clone() else {
-                break;
-            };
-            match self
-                .rereference_if_needed(journal, plan, i, program, &mut c)
-                .await
-            {
-                Ok(found) => {
-                    references.extend(found);
-                    batch = Some(c.clone());
-                }
-                Err(e) => {
-                    let context = format!("held before hole {}", st.id);
-                    held = Some(self.hold(journal, &context, &e).await);
-                    break;
-                }
-            }
-            self.world.before_hole(run_index, &mut self.devices);
-            run_index += 1;
-            match self.run_hole(journal, plan, i, program, &c, batch_e1).await {
-                Ok(Some(r)) => {
-                    progress(&st.id, Some(&r));
-                    results.push(r);
-                }
-                Ok(None) => {
-                    journal.skip_hole(&st.id, "normal out of tolerance")?;
-                    progress(&st.id, None);
-                }
-                Err(e) => {
-                    held = Some(
-                        self.hold(journal, &format!("held at hole {}", st.id), &e)
-                            .await,
-                    );
-                }
-            }
-            self.publish_journal(journal)?;
         }
         self.journal_audit(journal)?;
         self.publish_journal(journal)?;
@@ -1713,7 +1811,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let d = &mut self.devices;
         (|| {
             d.magazine.request(&mut d.image, tool)?;
-            d.cycle_until(DEVICE_CYCLES, "pressure-foot change", |d| {
+            d.cycle_while_safe(DEVICE_CYCLES, "pressure-foot change", |d| {
                 d.magazine.is_done(&d.image)
             })?;
             d.magazine.finish(&mut d.image)?;

@@ -84,6 +84,25 @@ pub enum RunnerError {
 }
 
 impl RunnerError {
+    /// The safety circuit's state when this error is a safety stop
+    /// ([`DeviceError::SafetyStop`] during a device operation).
+    pub fn safety_stop(&self) -> Option<devices::SafetyStatus> {
+        match self {
+            RunnerError::Device {
+                source:
+                    DeviceError::SafetyStop {
+                        emergency_stop,
+                        guard_open,
+                    },
+                ..
+            } => Some(devices::SafetyStatus {
+                emergency_stop: *emergency_stop,
+                guard_open: *guard_open,
+            }),
+            _ => None,
+        }
+    }
+
     /// A device error during `operation`.
     pub fn device(operation: impl Into<String>) -> impl FnOnce(DeviceError) -> RunnerError {
         let operation = operation.into();
