@@ -78,6 +78,7 @@
       <ELEMENT Tag="Robot/Msg/@E1"/>
       <ELEMENT Tag="Robot/Msg/@State"/>
       <ELEMENT Tag="Robot/Msg/@Err"/>
+      <ELEMENT Tag="Robot/Msg/@Mode"/>
       <ELEMENT Tag="Robot/Msg/@Code"/>
       <ELEMENT Tag="Robot/Msg/@Text"/>
       <ELEMENT Tag="Robot/Msg/@T0"/>

@@ -31,6 +31,7 @@ impl Robot for Dummy {
             e1_mm: 0.0,
             state: RobotState::Idle,
             error_code: 0,
+            mode: Some(proto::msg::OperatingMode::AutomaticExternal),
         }
     }
     fn stop(&mut self) {}

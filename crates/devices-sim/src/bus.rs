@@ -571,6 +571,13 @@ impl SimBus {
         self.panel.clone()
     }
 
+    /// The bus with `panel` as its E-stops and guards (one a caller made
+    /// before the bus, to keep).
+    pub fn with_safety_panel(mut self, panel: SafetyPanel) -> Self {
+        self.panel = panel;
+        self
+    }
+
     /// Removes a lasting injected condition: the EMR charger works again, a
     /// laser sees the surface again, the feeder is refilled to
     /// [`SimConfig::feeder_count`], the E-stop is released (and the safety

@@ -183,9 +183,9 @@ function renderHeader() {
     mode.className = 'lamp mode';
     mode.title = 'operational mode';
   } else {
-    mode.textContent = 'mode: not wired';
+    mode.textContent = 'mode: unknown';
     mode.className = 'lamp unknown';
-    mode.title = 'operational mode: unknown (no robot status reports it yet)';
+    mode.title = 'operational mode: unknown (no robot status has reported it yet)';
   }
   $('seq').textContent = `seq ${s.seq} · changed ${timeText(s.changed_at_us)}`;
   renderButtons();
@@ -225,8 +225,8 @@ function lamp(id, on, cls) {
   $(id).className = 'lamp ' + (on ? cls : 'off');
 }
 
-// A safety input: lit when active, dark when known inactive, grey "not
-// wired" when no source publishes it (null): never shown as healthy then.
+// A safety input: lit when active, dark when known inactive, grey
+// "unknown" before the cell has read it (null): never shown as healthy then.
 function safetyLamp(id, value, what, onText, offText) {
   const l = $(id);
   const label = l.dataset.label;
@@ -235,9 +235,9 @@ function safetyLamp(id, value, what, onText, offText) {
     l.className = 'lamp ' + (value ? 'alarm' : 'ok');
     l.title = `${what}: ${value ? onText : offText}`;
   } else {
-    l.textContent = `${label}: not wired`;
+    l.textContent = `${label}: unknown`;
     l.className = 'lamp unknown';
-    l.title = `${what}: unknown (no input is wired for it yet)`;
+    l.title = `${what}: unknown (the safety PLC's input has not been read yet)`;
   }
 }
 
@@ -933,14 +933,24 @@ function renderAlarms() {
     tr.appendChild(el('td', {}, timeText(a.at_us)));
     tr.appendChild(el('td', {}, a.hole ? `${a.source}, hole ${a.hole}` : a.source));
     tr.appendChild(el('td', { class: 'status-text alarm-text' }, a.text));
-    tr.appendChild(el('td', {}, a.state === 'active' ? 'active'
-      : `acknowledged by ${a.acknowledged_by} at ${timeText(a.acknowledged_at_us)}`));
+    tr.appendChild(el('td', {}, alarmStateText(a)));
     const td = el('td');
     if (a.state === 'active') {
       const b = el('button', { type: 'button', class: 'ack', 'data-id': a.id }, 'Acknowledge');
       b.disabled = !operator;
       b.title = operator ? '' : 'log in as an operator to acknowledge';
-      b.addEventListener('click', () => acknowledge(a.id));
+      b.addEventListener('click', () => alarmAction('ack', a.id, 'acknowledged'));
+      td.appendChild(b);
+    }
+    if (a.state !== 'reset') {
+      // The reset rule (control::Alarm::resettable): its cause has cleared,
+      // or an alarm without a lasting cause has been acknowledged.
+      const ready = a.cause ? a.cleared_at_us != null : a.state === 'acknowledged';
+      const b = el('button', { type: 'button', class: 'reset', 'data-id': a.id }, 'Reset');
+      b.disabled = !operator || !ready;
+      b.title = !operator ? 'log in as an operator to reset'
+        : ready ? '' : (a.cause ? 'its cause is still present' : 'acknowledge it first');
+      b.addEventListener('click', () => alarmAction('reset', a.id, 'reset'));
       td.appendChild(b);
     }
     tr.appendChild(td);
@@ -948,11 +958,21 @@ function renderAlarms() {
   }
 }
 
-async function acknowledge(id) {
+// An alarm's state in words, with its cause's when it has one.
+function alarmStateText(a) {
+  let text = a.state === 'active' ? 'active'
+    : a.state === 'reset' ? `reset by ${a.reset_by} at ${timeText(a.reset_at_us)}`
+      : `acknowledged by ${a.acknowledged_by} at ${timeText(a.acknowledged_at_us)}`;
+  if (a.cause) text += a.cleared_at_us != null ? ` · cleared ${timeText(a.cleared_at_us)}` : ' · cause present';
+  return text;
+}
+
+// Acknowledge or reset an alarm (`/api/alarm/ack`, `/api/alarm/reset`).
+async function alarmAction(what, id, done) {
   const out = $('alarm-result');
   try {
-    const r = await postJson('/api/alarm/ack', { id });
-    out.textContent = r.ok ? `alarm ${id} acknowledged` : (r.data.error || `HTTP ${r.status}`);
+    const r = await postJson(`/api/alarm/${what}`, { id });
+    out.textContent = r.ok ? `alarm ${id} ${done}` : (r.data.error || `HTTP ${r.status}`);
     out.className = r.ok ? 'ok' : 'refused';
   } catch (e) {
     out.textContent = `not sent: ${e}`;

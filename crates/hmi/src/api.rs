@@ -18,7 +18,9 @@ use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, Uri, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use control::{AckRefusal, Command, Hub, Identity, Lockout, LoginLimiter, Refusal, Role, Users};
+use control::{
+    AckRefusal, Command, Hub, Identity, Lockout, LoginLimiter, Refusal, ResetRefusal, Role, Users,
+};
 use serde::Deserialize;
 use serde_json::json;
 use tokio::sync::Semaphore;
@@ -141,6 +143,7 @@ pub fn router(config: HmiConfig) -> Router {
         .route("/api/logout", post(logout))
         .route("/api/command", post(command))
         .route("/api/alarm/ack", post(acknowledge))
+        .route("/api/alarm/reset", post(reset_alarm))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn(check_post))
@@ -573,7 +576,9 @@ async fn command(
         Err(r @ Refusal::NotOperator { .. }) => {
             Err(ApiError::new(StatusCode::FORBIDDEN, r.to_string()))
         }
-        Err(r @ Refusal::NotNow { .. }) => Err(ApiError::new(StatusCode::CONFLICT, r.to_string())),
+        Err(r @ (Refusal::NotNow { .. } | Refusal::NotReady { .. })) => {
+            Err(ApiError::new(StatusCode::CONFLICT, r.to_string()))
+        }
     }
 }
 
@@ -590,19 +595,55 @@ async fn acknowledge(
     JsonBody(body): JsonBody<AckBody>,
 ) -> Result<Response, ApiError> {
     let who = app.session(&headers);
-    match app.hub.acknowledge(body.id, &identity(who.as_ref())) {
-        Ok(()) => Ok(axum::Json(json!({ "id": body.id, "state": "acknowledged" })).into_response()),
-        Err(_) if who.is_none() => Err(ApiError::new(
+    let result = app
+        .hub
+        .acknowledge(body.id, &identity(who.as_ref()))
+        .map_err(|r| {
+            let code = match r {
+                AckRefusal::NotOperator { .. } => StatusCode::FORBIDDEN,
+                AckRefusal::Unknown { .. } => StatusCode::NOT_FOUND,
+                _ => StatusCode::CONFLICT,
+            };
+            ApiError::new(code, r.to_string())
+        });
+    alarm_answer(body.id, ("acknowledge", "acknowledged"), who.is_none(), result)
+}
+
+/// An operator resets an alarm (its cause cleared, or acknowledged when it
+/// has none: `control::Alarm::resettable`), through the hub (which audits
+/// it).
+async fn reset_alarm(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    JsonBody(body): JsonBody<AckBody>,
+) -> Result<Response, ApiError> {
+    let who = app.session(&headers);
+    let result = app.hub.reset(body.id, &identity(who.as_ref())).map_err(|r| {
+        let code = match r {
+            ResetRefusal::NotOperator { .. } => StatusCode::FORBIDDEN,
+            ResetRefusal::Unknown { .. } => StatusCode::NOT_FOUND,
+            _ => StatusCode::CONFLICT,
+        };
+        ApiError::new(code, r.to_string())
+    });
+    alarm_answer(body.id, ("reset", "reset"), who.is_none(), result)
+}
+
+/// The answer to an alarm action: `{id, state}` when done, 401 for a
+/// refusal without a login, else the refusal.
+fn alarm_answer(
+    id: u64,
+    (action, done): (&str, &str),
+    anonymous: bool,
+    result: Result<(), ApiError>,
+) -> Result<Response, ApiError> {
+    match result {
+        Ok(()) => Ok(axum::Json(json!({ "id": id, "state": done })).into_response()),
+        Err(_) if anonymous => Err(ApiError::new(
             StatusCode::UNAUTHORIZED,
-            "acknowledge refused: not logged in",
+            format!("{action} refused: not logged in"),
         )),
-        Err(r @ AckRefusal::NotOperator { .. }) => {
-            Err(ApiError::new(StatusCode::FORBIDDEN, r.to_string()))
-        }
-        Err(r @ AckRefusal::Unknown { .. }) => {
-            Err(ApiError::new(StatusCode::NOT_FOUND, r.to_string()))
-        }
-        Err(r) => Err(ApiError::new(StatusCode::CONFLICT, r.to_string())),
+        Err(e) => Err(e),
     }
 }
 

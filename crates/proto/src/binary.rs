@@ -14,7 +14,9 @@
 //! pose is `x y z a b c`; an optional arm configuration is a `u8` 0 (none) or
 //! 1 followed by Status and Turn as `u8`s (at most 7 and 63). A section is
 //! its address (`u16`), a command tag (`u8`: 1 move, 2 stop, 3 hold, 4
-//! resume, 5 ping) and, for a move:
+//! resume, 5 ping) and, for a move (a status ends with its state `u8`, its
+//! error code `u16` and its operating mode `u8`: 0 none, 1 T1, 2 T2, 3 AUT,
+//! 4 EXT):
 //!
 //! ```text
 //! move_id u32 | x y z a b c f64 | config 0 / 1 S u8 T u8 | e1_mm f64 | motion u8 (1 PTP, 2 LIN)
@@ -38,8 +40,8 @@ use sha2::{Digest, Sha256};
 use subtle::ConstantTimeEq;
 
 use crate::msg::{
-    Address, ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, RobotState,
-    Section, Status, VERSION,
+    Address, ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, OperatingMode,
+    RobotState, Section, Status, VERSION,
 };
 
 /// The two bytes every frame starts with.
@@ -522,6 +524,17 @@ fn motion_code(m: MotionType) -> u8 {
     }
 }
 
+/// A status's operating mode on the wire: 0 none, 1 T1, 2 T2, 3 AUT, 4 EXT.
+fn mode_code(m: Option<OperatingMode>) -> u8 {
+    match m {
+        None => 0,
+        Some(OperatingMode::ManualReducedSpeed) => 1,
+        Some(OperatingMode::ManualHighSpeed) => 2,
+        Some(OperatingMode::Automatic) => 3,
+        Some(OperatingMode::AutomaticExternal) => 4,
+    }
+}
+
 fn state_code(s: RobotState) -> u8 {
     match s {
         RobotState::Idle => 0,
@@ -610,6 +623,7 @@ fn write_payload(message: &Message, out: &mut Vec<u8>) -> Result<(), EncodeError
             put_f64(out, "status.e1_mm", s.e1_mm)?;
             out.push(state_code(s.state));
             out.extend_from_slice(&s.error_code.to_be_bytes());
+            out.push(mode_code(s.mode));
         }
         Message::Error {
             move_id,
@@ -850,12 +864,26 @@ fn read_payload(type_code: u8, r: &mut Reader<'_>) -> Result<Message, DecodeErro
                 }
             };
             let error_code = r.u16("status.error_code")?;
+            let mode = match r.u8("status.mode")? {
+                0 => None,
+                1 => Some(OperatingMode::ManualReducedSpeed),
+                2 => Some(OperatingMode::ManualHighSpeed),
+                3 => Some(OperatingMode::Automatic),
+                4 => Some(OperatingMode::AutomaticExternal),
+                other => {
+                    return Err(DecodeError::BadField {
+                        field: "status.mode",
+                        problem: format!("unknown operating mode {other}"),
+                    });
+                }
+            };
             Message::Status(Status {
                 joints_deg,
                 pose: pose_from(pose),
                 e1_mm,
                 state,
                 error_code,
+                mode,
             })
         }
         11 => Message::Error {

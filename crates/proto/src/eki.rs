@@ -66,8 +66,8 @@
 //! `robot/kuka/`).
 
 use crate::msg::{
-    Address, ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, RobotState, SERVER,
-    Section, Status, VERSION,
+    Address, ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, OperatingMode,
+    RobotState, SERVER, Section, Status, VERSION,
 };
 use quick_xml::Reader;
 use quick_xml::events::{BytesStart, Event};
@@ -215,7 +215,10 @@ const S_B: &str = "Robot/Msg/@B";
 const S_C: &str = "Robot/Msg/@C";
 const S_E1: &str = "Robot/Msg/@E1";
 const S_STATE: &str = "Robot/Msg/@State";
+/// A status's `Mode` when the controller reports none it knows.
+const MODE_NONE: &str = "INVALID";
 const S_ERR: &str = "Robot/Msg/@Err";
+const S_MODE: &str = "Robot/Msg/@Mode";
 const S_CODE: &str = "Robot/Msg/@Code";
 const S_TEXT: &str = "Robot/Msg/@Text";
 const S_T0: &str = "Robot/Msg/@T0";
@@ -247,6 +250,7 @@ pub const SEND_TAGS: &[&str] = &[
     S_E1,
     S_STATE,
     S_ERR,
+    S_MODE,
     S_CODE,
     S_TEXT,
     S_T0,
@@ -635,7 +639,8 @@ pub fn encode_to_robot(frame: &Frame, address: Address, out: &mut Vec<u8>) -> Re
 /// [`SEQ_MODULUS`]) and `Time` (the frame's timestamp, robot ms). Per kind:
 /// `Hello` (the nonce is not sent), `Heartbeat`; `Ack`: `AckSeq` (modulo
 /// [`SEQ_MODULUS`]), `Id`; `Done`: `Id`, `Started`, `Duration` (ms); `Status`:
-/// `A1`..`A6`, `X Y Z A B C`, `E1`, `State` (`Idle|Moving|Held|Fault`), `Err`;
+/// `A1`..`A6`, `X Y Z A B C`, `E1`, `State` (`Idle|Moving|Held|Fault`), `Err`,
+/// `Mode` (`$MODE_OP`: `T1|T2|AUT|EXT`, `INVALID` for none);
 /// `Error`: `Id`, `Code`, `Text`; `TimeReply`: `T0 T1 T2` (ms). Other kinds
 /// are [`EkiError::NotFromRobot`].
 pub fn encode_from_robot(frame: &Frame, out: &mut Vec<u8>) -> Result<(), EkiError> {
@@ -693,6 +698,7 @@ pub fn encode_from_robot(frame: &Frame, out: &mut Vec<u8>) -> Result<(), EkiErro
                 },
             );
             w.int(S_ERR, u64::from(st.error_code))?;
+            w.raw(S_MODE, st.mode.map_or(MODE_NONE, OperatingMode::kuka_name));
         }
         Message::Error {
             move_id,
@@ -1405,12 +1411,22 @@ fn build_from_robot(a: &Attrs) -> Result<Frame, EkiError> {
                     });
                 }
             };
+            let mode = match a.kind(S_MODE)?.as_str() {
+                MODE_NONE => None,
+                name => Some(OperatingMode::from_kuka(name).ok_or_else(|| {
+                    EkiError::UnknownValue {
+                        tag: S_MODE,
+                        value: quoted(name),
+                    }
+                })?),
+            };
             Message::Status(Status {
                 joints_deg,
                 pose,
                 e1_mm,
                 state,
                 error_code: a.u16(S_ERR)?,
+                mode,
             })
         }
         "Error" => Message::Error {

@@ -16,6 +16,7 @@
 //! [`geom::frame`] and re-exported here. This module owns the message set;
 //! encodings are in [`crate::binary`] and [`crate::eki`].
 
+pub use cellid::OperatingMode;
 pub use geom::frame::{ArmConfig, Kuka};
 
 /// A robot's address code (1..=65534). 0 is the server.
@@ -25,8 +26,8 @@ pub type Address = u16;
 pub const SERVER: Address = 0;
 
 /// Protocol version carried in every frame (2: a move carries the arm
-/// configuration).
-pub const VERSION: u8 = 2;
+/// configuration; 3: a status carries the operating mode).
+pub const VERSION: u8 = 3;
 
 /// How the robot moves to the target.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -116,6 +117,9 @@ pub struct Status {
     pub state: RobotState,
     /// 0 when all is well.
     pub error_code: u16,
+    /// The controller's operating mode (KUKA `$MODE_OP`); `None` when it
+    /// reports none it knows (`#INVALID`).
+    pub mode: Option<OperatingMode>,
 }
 
 /// Every message of the protocol.

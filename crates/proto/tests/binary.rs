@@ -10,7 +10,7 @@ use proto::binary::{
     self, DecodeError, Decoded, EncodeError, HEADER_LEN, MAX_PAYLOAD, MAX_SECTIONS, MAX_STRING,
     TAG_LEN,
 };
-use proto::msg::{SERVER, VERSION};
+use proto::msg::{OperatingMode, SERVER, VERSION};
 use proto::{
     ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, RobotState, Section, Status,
 };
@@ -102,8 +102,9 @@ fn status() -> impl Strategy<Value = Status> {
         finite(),
         0u8..4,
         any::<u16>(),
+        proptest::option::of(proptest::sample::select(OperatingMode::ALL.to_vec())),
     )
-        .prop_map(|(joints_deg, pose, e1_mm, s, error_code)| Status {
+        .prop_map(|(joints_deg, pose, e1_mm, s, error_code, mode)| Status {
             joints_deg,
             pose,
             e1_mm,
@@ -114,6 +115,7 @@ fn status() -> impl Strategy<Value = Status> {
                 RobotState::Fault,
             ][usize::from(s)],
             error_code,
+            mode,
         })
 }
 
@@ -440,8 +442,9 @@ fn bad_magic_version_type() {
         binary::decode(b"GET / HTTP/1.1\r\n", None),
         Err(DecodeError::BadMagic)
     );
-    // Version 1 (moves without a configuration) is refused, as is any other.
-    for version in [1u8, 3] {
+    // Version 1 (moves without a configuration) and 2 (statuses without
+    // the operating mode) are refused, as is any other.
+    for version in [1u8, 2, 4] {
         let mut b = good.clone();
         b[2] = version;
         assert_eq!(
@@ -529,6 +532,7 @@ fn non_finite_values_are_refused_on_encode() {
         e1_mm: 0.0,
         state: RobotState::Idle,
         error_code: 0,
+        mode: None,
     };
     s.joints_deg[4] = f64::NAN;
     let err = binary::encode(&frame(Message::Status(s)), Some(&KEY), &mut Vec::new()).unwrap_err();
@@ -570,6 +574,7 @@ fn non_finite_values_are_refused_on_decode_even_with_a_good_tag() {
         e1_mm: 0.0,
         state: RobotState::Idle,
         error_code: 0,
+        mode: None,
     };
     let mut bytes = enc(&frame(Message::Status(s)));
     let e1 = HEADER_LEN + 12 * 8;
@@ -756,6 +761,7 @@ fn field_domains_are_checked() {
         e1_mm: 0.0,
         state: RobotState::Idle,
         error_code: 0,
+        mode: None,
     };
     let mut bytes = enc(&frame(Message::Status(s)));
     bytes[HEADER_LEN + 13 * 8] = 4;

@@ -9,7 +9,7 @@ use proto::eki::{
     self, EkiDecoded, EkiError, MAX_MESSAGE, SEQ_MODULUS, decode_from_robot, decode_to_robot,
     encode_from_robot, encode_to_robot,
 };
-use proto::msg::{SERVER, VERSION};
+use proto::msg::{OperatingMode, SERVER, VERSION};
 use proto::{
     Address, ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, RobotState,
     Section, Status,
@@ -159,15 +159,17 @@ fn from_robot_message() -> impl Strategy<Value = Message> {
             pose(),
             finite(),
             state(),
-            any::<u16>()
+            any::<u16>(),
+            prop::option::of(prop::sample::select(OperatingMode::ALL.to_vec()))
         )
             .prop_map(
-                |(joints_deg, pose, e1_mm, state, error_code)| Message::Status(Status {
+                |(joints_deg, pose, e1_mm, state, error_code, mode)| Message::Status(Status {
                     joints_deg,
                     pose,
                     e1_mm,
                     state,
                     error_code,
+                    mode,
                 })
             ),
         (krl_int(), any::<u16>(), text()).prop_map(|(move_id, code, text)| Message::Error {
@@ -623,6 +625,7 @@ fn unrepresentable_values_are_refused_when_encoding() {
             e1_mm: 0.0,
             state: RobotState::Idle,
             error_code: 0,
+            mode: None,
         }),
     };
     assert!(matches!(
@@ -685,6 +688,7 @@ fn status_with(name: &str, value: Option<&str>) -> Vec<u8> {
         ("E1", "70"),
         ("State", "Moving"),
         ("Err", "0"),
+        ("Mode", "EXT"),
     ];
     attrs.retain(|(n, _)| *n != name);
     if let Some(v) = value {
@@ -703,9 +707,33 @@ fn the_status_helper_is_valid() {
 }
 
 #[test]
+fn the_status_carries_the_kuka_operating_mode() {
+    for (kuka, mode) in [
+        ("T1", Some(OperatingMode::ManualReducedSpeed)),
+        ("T2", Some(OperatingMode::ManualHighSpeed)),
+        ("AUT", Some(OperatingMode::Automatic)),
+        ("EXT", Some(OperatingMode::AutomaticExternal)),
+        ("INVALID", None),
+    ] {
+        let (frame, _) = decoded(decode_from_robot(&status_with("Mode", Some(kuka))));
+        let Message::Status(s) = frame.message else {
+            panic!("{kuka}: not a status");
+        };
+        assert_eq!(s.mode, mode, "{kuka}");
+    }
+    assert!(matches!(
+        decode_from_robot(&status_with("Mode", Some("AUTOMATIC"))),
+        Err(EkiError::UnknownValue {
+            tag: "Robot/Msg/@Mode",
+            ..
+        })
+    ));
+}
+
+#[test]
 fn missing_attributes_are_named() {
     for name in [
-        "Type", "Addr", "Seq", "Time", "A1", "A6", "X", "C", "E1", "State", "Err",
+        "Type", "Addr", "Seq", "Time", "A1", "A6", "X", "C", "E1", "State", "Err", "Mode",
     ] {
         let tag = format!("Robot/Msg/@{name}");
         match decode_from_robot(&status_with(name, None)) {

@@ -13,7 +13,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 
 use proto::eki::{self, EkiType, MAX_MESSAGE, RECEIVE_TAGS, SEND_TAGS};
-use proto::msg::{SERVER, VERSION};
+use proto::msg::{OperatingMode, SERVER, VERSION};
 use proto::{
     ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, RobotState, Section, Status,
 };
@@ -362,6 +362,7 @@ fn every_attribute_the_encoders_write_is_declared() {
             e1_mm: 0.0,
             state: RobotState::Held,
             error_code: 0,
+            mode: Some(OperatingMode::AutomaticExternal),
         }),
         Message::Error {
             move_id: 3,

@@ -15,7 +15,12 @@
 //! Hold, Resume and Abort through the [`control::Hub`] at the checkpoints
 //! between holes. A lost robot, a device fault or an Abort stop the cell in
 //! its safe state: robots stopped, device outputs off, the running step
-//! failed in the journal.
+//! failed in the journal. The safety PLC's E-stop and guard inputs
+//! (`devices::SafetyCircuit`) are read before every hole and in every wait
+//! on a device: when the circuit opens the cell goes to its safe state and
+//! is Held (not Faulted), and after Resume works the hole again from its
+//! approach (unless its drilling had begun). [`watch`] keeps the robots'
+//! connection, status text and operating mode in the hub.
 //!
 //! The poses, rail positions and arm configurations the planner chose and
 //! checked are the ones commanded. Sensor readings come through the device
@@ -34,10 +39,12 @@ mod cycle;
 mod error;
 pub mod pace;
 pub mod tracker;
+pub mod watch;
 pub mod world;
 
 pub use cycle::{HoleResult, Move, Outcome, Runner, batch_rail_position, planned_rows};
 pub use error::RunnerError;
 pub use pace::Pace;
 pub use tracker::Tracker;
+pub use watch::watch_robots;
 pub use world::{RealCell, Score, ToolScore, World};

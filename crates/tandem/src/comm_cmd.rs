@@ -66,6 +66,10 @@ pub struct RobotSimArgs {
     /// Seed of the simulated robot's errors.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The operating mode the simulated controller reports (KUKA `T1`,
+    /// `T2`, `AUT` or `EXT`); the cell starts only in AUT or EXT.
+    #[arg(long, default_value = "EXT", value_parser = parse_mode)]
+    mode: proto::msg::OperatingMode,
     /// Raw TCP echo instead of a robot (the physical floor for `bench comm`).
     #[arg(long, hide = true)]
     echo: bool,
@@ -81,6 +85,13 @@ pub struct RobotSimArgs {
 struct TwinRobot {
     robot: SimRobot,
     instant: bool,
+    mode: proto::msg::OperatingMode,
+}
+
+/// A KUKA operating mode's name (`--mode`).
+fn parse_mode(name: &str) -> Result<proto::msg::OperatingMode, String> {
+    proto::msg::OperatingMode::from_kuka(name)
+        .ok_or_else(|| format!("`{name}` is not a KUKA operating mode: T1, T2, AUT or EXT"))
 }
 
 impl Robot for TwinRobot {
@@ -106,6 +117,7 @@ impl Robot for TwinRobot {
             e1_mm: self.robot.e1_mm(),
             state: RobotState::Idle,
             error_code: 0,
+            mode: Some(self.mode),
         }
     }
 
@@ -160,7 +172,11 @@ pub fn robot_sim(args: RobotSimArgs) -> Result<(), Failure> {
         args.seed,
     );
     robot.speed_factor = factor;
-    let mut twin = TwinRobot { robot, instant };
+    let mut twin = TwinRobot {
+        robot,
+        instant,
+        mode: args.mode,
+    };
     let config = ClientConfig {
         server,
         address,

@@ -276,17 +276,14 @@ pub async fn start(
     Ok(servers)
 }
 
-/// Keeps the robots' connection state in the hub from the cell's events,
-/// and reports every refused robot connection on standard error and in the
-/// hub's audit trail (journaled with the operator commands while a job runs).
+/// Keeps the robots' states in the hub from the cell's events
+/// (`runner::watch_robots`: connection, status text, operating mode, an
+/// alarm while one is lost), and reports every refused robot connection on
+/// standard error and in the hub's audit trail (journaled with the operator
+/// commands while a job runs).
 pub fn watch_robots(cell: &Cell, hub: &Hub) {
+    runner::watch_robots(cell, hub);
     let mut events = cell.events();
-    let connected = cell.robots();
-    hub.publish(|s| {
-        for r in s.robots.iter_mut() {
-            r.connected = connected.contains(&r.address);
-        }
-    });
     let hub = hub.clone();
     tokio::spawn(async move {
         loop {
@@ -295,40 +292,21 @@ pub fn watch_robots(cell: &Cell, hub: &Hub) {
                 Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
                 Err(_) => break,
             };
-            let (address, connected, text) = match &e {
-                CellEvent::Joined { address, .. } => (*address, Some(true), "joined".to_string()),
-                CellEvent::Lost { address, reason } => {
-                    (*address, Some(false), format!("lost: {reason}"))
-                }
-                CellEvent::RobotError { address, text, .. } => {
-                    (*address, None, format!("error: {text}"))
-                }
-                CellEvent::Refused { peer, reason } => {
-                    // A refused connection is someone at the robot port who
-                    // is not a configured robot with its key: on standard
-                    // error and in the journal's events.
-                    eprintln!("tandem: robot link: refused a connection from {peer}: {reason}");
-                    hub.record(control::AuditEntry {
-                        at_us: control::hub::now_us(),
-                        channel: format!("robot link {peer}"),
-                        user: String::new(),
-                        role: control::Role::Viewer,
-                        command: "connect".into(),
-                        accepted: false,
-                        outcome: reason.clone(),
-                    });
-                    continue;
-                }
-                _ => continue,
-            };
-            hub.publish(|s| {
-                if let Some(r) = s.robots.iter_mut().find(|r| r.address == address) {
-                    if let Some(c) = connected {
-                        r.connected = c;
-                    }
-                    r.status = text;
-                }
-            });
+            if let CellEvent::Refused { peer, reason } = &e {
+                // A refused connection is someone at the robot port who is
+                // not a configured robot with its key: on standard error
+                // and in the journal's events.
+                eprintln!("tandem: robot link: refused a connection from {peer}: {reason}");
+                hub.record(control::AuditEntry {
+                    at_us: control::hub::now_us(),
+                    channel: format!("robot link {peer}"),
+                    user: String::new(),
+                    role: control::Role::Viewer,
+                    command: "connect".into(),
+                    accepted: false,
+                    outcome: reason.clone(),
+                });
+            }
         }
     });
 }

@@ -20,7 +20,7 @@ use comm::client::{ClientConfig, Robot};
 use comm::link::Encoding;
 use comm::server::{Cell, ServerConfig};
 use devices::{Devices, cell_layout};
-use devices_sim::{SimBus, SimConfig};
+use devices_sim::{SafetyPanel, SimBus, SimConfig};
 use journal::Journal;
 use proto::auth::Psk;
 use proto::msg::{MotionType, MoveCommand, RobotState, Status};
@@ -28,7 +28,7 @@ use runner::{HoleResult, Pace, Runner};
 use sim::robot::{ErrorModel, SimRobot};
 use sim::twin::{Twin, TwinSpec};
 
-use crate::TwinWorld;
+use crate::{Injection, TwinWorld};
 
 /// What went wrong in a trial, naming the stage.
 #[derive(Debug, thiserror::Error)]
@@ -87,9 +87,40 @@ pub struct TrialOutcome {
     pub held: Option<String>,
 }
 
+/// What a trial does besides drilling: the operator hub it runs under,
+/// faults injected before chosen holes, the E-stops and guards of its bus,
+/// the operating mode its robots report.
+#[derive(Debug, Clone)]
+pub struct TrialOptions {
+    /// The hub the runner publishes to; the trial commands Start on it
+    /// from the console once both robots have reported their mode (a
+    /// refused Start is [`TrialError::Hub`]). A caller keeps a clone to
+    /// watch the cell and command it.
+    pub hub: control::Hub,
+    /// Faults injected before the n-th hole of the run ([`TwinWorld`]).
+    pub injections: Vec<(usize, Injection)>,
+    /// The simulated bus's E-stops and guards (a clone stays with the
+    /// caller).
+    pub safety: SafetyPanel,
+    /// The operating mode each robot reports (robot 1, robot 2).
+    pub modes: [proto::msg::OperatingMode; 2],
+}
+
+impl Default for TrialOptions {
+    /// A fresh hub, no injections, the circuit closed, both robots in EXT.
+    fn default() -> Self {
+        TrialOptions {
+            hub: control::Hub::new(control::Snapshot::new()),
+            injections: Vec::new(),
+            safety: SafetyPanel::default(),
+            modes: [proto::msg::OperatingMode::AutomaticExternal; 2],
+        }
+    }
+}
+
 /// A robot controller standing in for a KUKA: it reaches what it is told
 /// in its own base (its errors are the twin's mirror's business).
-struct InstantRobot(SimRobot);
+struct InstantRobot(SimRobot, proto::msg::OperatingMode);
 
 impl Robot for InstantRobot {
     fn start_move(&mut self, m: &MoveCommand) -> Result<Duration, (u16, String)> {
@@ -110,6 +141,7 @@ impl Robot for InstantRobot {
             e1_mm: self.0.e1_mm(),
             state: RobotState::Idle,
             error_code: 0,
+            mode: Some(self.1),
         }
     }
 
@@ -134,6 +166,35 @@ pub async fn run_trial(
     identify_poses: Option<usize>,
     dir: &Path,
 ) -> Result<TrialOutcome, TrialError> {
+    run_trial_with(
+        config,
+        spec,
+        holes,
+        identify_poses,
+        dir,
+        TrialOptions::default(),
+    )
+    .await
+}
+
+/// [`run_trial`] with [`TrialOptions`].
+///
+/// # Errors
+/// As [`run_trial`].
+pub async fn run_trial_with(
+    config: &CellConfig,
+    spec: &TwinSpec,
+    holes: usize,
+    identify_poses: Option<usize>,
+    dir: &Path,
+    options: TrialOptions,
+) -> Result<TrialOutcome, TrialError> {
+    let TrialOptions {
+        hub,
+        injections,
+        safety,
+        modes,
+    } = options;
     let mut twin = Twin::new(&config.layout, spec)?;
     let (files, _) = twin.tracker_session()?;
     let session = dir.join("session");
@@ -186,6 +247,7 @@ pub async fn run_trial(
             source,
         })?;
     let cell = Cell::start(listener, None, server)?;
+    let watching = runner::watch_robots(&cell, &hub);
     let mut clients = Vec::new();
     for a in [1u16, 2] {
         let c = ClientConfig {
@@ -195,26 +257,39 @@ pub async fn run_trial(
             encoding: Encoding::Binary,
             status_every: 5,
         };
-        let mut robot = InstantRobot(SimRobot::new(
-            config.layout.model.clone(),
-            nalgebra::Isometry3::identity(),
-            &ErrorModel::none(),
-            u64::from(a),
-        ));
+        let mode = modes[usize::from(a - 1)];
+        let mut robot = InstantRobot(
+            SimRobot::new(
+                config.layout.model.clone(),
+                nalgebra::Isometry3::identity(),
+                &ErrorModel::none(),
+                u64::from(a),
+            ),
+            mode,
+        );
         clients.push(tokio::spawn(async move {
             let _ = comm::client::run(&c, &mut robot).await;
         }));
     }
     cell.wait_for_robots(&[1, 2], Duration::from_secs(10))
         .await?;
+    // Each robot's first status (with its mode) comes with its join.
+    let mut rx = hub.subscribe();
+    let reported = rx.wait_for(|s| s.robots.iter().all(|r| r.mode.is_some()));
+    let _ = tokio::time::timeout(Duration::from_secs(10), reported).await;
 
     let layout = cell_layout()?;
-    let bus = SimBus::new(&layout, SimConfig::instant(), spec.seed)?;
+    let bus = SimBus::new(&layout, SimConfig::instant(), spec.seed)?.with_safety_panel(safety);
     let devices = Devices::new(&layout, bus)?;
-    let hub = control::Hub::new(control::Snapshot::new());
-    hub.command(control::Command::Start, &control::Identity::local())
-        .map_err(|e| TrialError::Hub(e.to_string()))?;
-    let mut world = TwinWorld::new(twin, Vec::new(), Box::new(|| {}));
+    let started = hub.command(control::Command::Start, &control::Identity::local());
+    if let Err(e) = started {
+        watching.abort();
+        for c in clients {
+            c.abort();
+        }
+        return Err(TrialError::Hub(e.to_string()));
+    }
+    let mut world = TwinWorld::new(twin, injections, Box::new(|| {}));
     if config.tracker_guided {
         world = world.with_trackers();
     }
@@ -231,6 +306,7 @@ pub async fn run_trial(
     .with_slave_placement(config.slave_placement)
     .with_tracker_guidance(config.tracker_guided);
     let outcome = run.run_program(&mut journal, &p, &program, |_, _| {}).await;
+    watching.abort();
     for c in clients {
         c.abort();
     }

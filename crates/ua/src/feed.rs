@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use control::Snapshot;
 use opcua::server::SubscriptionCache;
-use opcua::types::{DataValue, DateTime, NodeId, StatusCode, Variant};
+use opcua::types::{DataValue, DateTime, NodeId, Variant};
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 
@@ -65,7 +65,7 @@ fn write(
         .map(|(id, value)| {
             let value = DataValue {
                 value: Some(value.clone()),
-                status: Some(StatusCode::Good),
+                status: Some(model::status(snapshot, id, value)),
                 source_timestamp: Some(source),
                 server_timestamp: Some(server),
                 ..DataValue::null()

@@ -89,7 +89,7 @@ impl CellNodes {
 pub fn refusal_status(refusal: &Refusal) -> StatusCode {
     match refusal {
         Refusal::NotOperator { .. } => StatusCode::BadUserAccessDenied,
-        Refusal::NotNow { .. } => StatusCode::BadInvalidState,
+        Refusal::NotNow { .. } | Refusal::NotReady { .. } => StatusCode::BadInvalidState,
     }
 }
 

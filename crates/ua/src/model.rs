@@ -11,8 +11,8 @@ use opcua::server::address_space::{
     AccessLevel, AddressSpace, MethodBuilder, ObjectBuilder, ReferenceDirection, VariableBuilder,
 };
 use opcua::types::{
-    DataTypeId, NodeId, ObjectId, ObjectTypeId, QualifiedName, ReferenceTypeId, UAString,
-    VariableTypeId, Variant,
+    DataTypeId, DataValue, NodeId, ObjectId, ObjectTypeId, QualifiedName, ReferenceTypeId,
+    StatusCode, UAString, VariableTypeId, Variant,
 };
 
 /// The namespace of every Tandem node and browse name.
@@ -154,9 +154,29 @@ fn text(s: &str) -> Variant {
     Variant::String(UAString::from(s))
 }
 
+/// The id of the operating mode's variable.
+const MODE_ID: &str = "SafetyState1.OperationalMode";
+
+/// The status code variable `id` is served with when its value for `s` is
+/// `value`: `BadWaitingForInitialData` for a value not known yet (an E-stop
+/// state the runner has not read, a mode no robot has reported: no value),
+/// `Uncertain` for the operating mode while the two robots report
+/// different ones (the value then names each), `Good` otherwise.
+pub fn status(s: &Snapshot, id: &str, value: &Variant) -> StatusCode {
+    if matches!(value, Variant::Empty) {
+        return StatusCode::BadWaitingForInitialData;
+    }
+    let first = s.robots.first().and_then(|r| r.mode);
+    if id == MODE_ID && s.robots.iter().any(|r| r.mode != first) {
+        return StatusCode::Uncertain;
+    }
+    StatusCode::Good
+}
+
 /// The values of every variable for `s`, as (string id, value), in a fixed
 /// order. A robot missing from the snapshot keeps NaN positions and false
-/// flags.
+/// flags; a safety state not known yet is [`Variant::Empty`] (see
+/// [`status`]).
 pub fn values(s: &Snapshot) -> Vec<(String, Variant)> {
     let mut out = Vec::with_capacity(64);
     for r in ROBOTS {
@@ -191,16 +211,15 @@ pub fn values(s: &Snapshot) -> Vec<(String, Variant)> {
         Variant::Boolean(s.program_loaded),
     ));
     out.push(("TaskControl1.ExecutionMode".into(), text(EXECUTION_MODE)));
-    // Not wired yet (no mode in the robot status, no E-stop input in the
-    // process image): until a source publishes them, these keep the values
-    // they always had here, AUTOMATIC and false.
+    // A safety state no source has published yet has no value (served
+    // with a Bad status, see `status`), never a guess.
     out.push((
-        "SafetyState1.OperationalMode".into(),
-        text(s.operational_mode.as_deref().unwrap_or("AUTOMATIC")),
+        MODE_ID.into(),
+        s.operational_mode.as_deref().map_or(Variant::Empty, text),
     ));
     out.push((
         "SafetyState1.EmergencyStop".into(),
-        Variant::Boolean(s.emergency_stop.unwrap_or(false)),
+        s.emergency_stop.map_or(Variant::Empty, Variant::Boolean),
     ));
     out.push((
         "SafetyState1.ProtectiveStop".into(),
@@ -396,15 +415,26 @@ pub fn build(space: &mut AddressSpace, ns: u16, initial: &Snapshot) {
 
     let initial_values = values(initial);
     for (spec, (_, value)) in variables().into_iter().zip(initial_values) {
-        VariableBuilder::new(&id(&spec.id), QualifiedName::new(ns, spec.name), spec.name)
+        let node = id(&spec.id);
+        let code = status(initial, &spec.id, &value);
+        VariableBuilder::new(&node, QualifiedName::new(ns, spec.name), spec.name)
             .component_of(id(&spec.parent))
             .has_type_definition(VariableTypeId::BaseDataVariableType)
             .data_type(spec.data_type)
             .value_rank(-1)
             .access_level(AccessLevel::CURRENT_READ)
             .user_access_level(AccessLevel::CURRENT_READ)
-            .value(value)
+            .value(value.clone())
             .insert(space);
+        if code != StatusCode::Good
+            && let Some(opcua::server::address_space::NodeType::Variable(v)) = space.find_mut(&node)
+        {
+            v.set_data_value(DataValue {
+                value: Some(value),
+                status: Some(code),
+                ..DataValue::null()
+            });
+        }
     }
 
     for (name, _) in METHODS {
@@ -437,6 +467,11 @@ mod tests {
                 Variant::Boolean(_) => DataTypeId::Boolean,
                 Variant::String(_) => DataTypeId::String,
                 Variant::UInt32(_) => DataTypeId::UInt32,
+                // Not known yet (a safety state): no value, a Bad status.
+                Variant::Empty => {
+                    assert!(id.starts_with("SafetyState1."), "{id} empty");
+                    continue;
+                }
                 other => panic!("{id}: unexpected {other:?}"),
             };
             assert_eq!(spec.data_type, expected, "{id}");
@@ -493,7 +528,39 @@ mod tests {
         assert!(matches!(v["Robot2.A1.ActualPosition"], Variant::Double(x) if x.is_nan()));
         assert_eq!(v["TaskControl1.TaskProgramName"], text("panel-a"));
         assert_eq!(v["TaskControl1.TaskProgramLoaded"], Variant::Boolean(true));
-        assert_eq!(v["SafetyState1.OperationalMode"], text("AUTOMATIC"));
         assert_eq!(v["SafetyState1.ProtectiveStop"], Variant::Boolean(true));
+    }
+
+    #[test]
+    fn unknown_safety_states_have_no_value_and_a_bad_status_never_a_guess() {
+        let mut s = Snapshot::new();
+        let v: std::collections::HashMap<String, Variant> = values(&s).into_iter().collect();
+        for id in ["SafetyState1.OperationalMode", "SafetyState1.EmergencyStop"] {
+            assert_eq!(v[id], Variant::Empty, "{id}");
+            assert_eq!(status(&s, id, &v[id]), StatusCode::BadWaitingForInitialData);
+        }
+        assert_eq!(
+            status(&s, "SafetyState1.ProtectiveStop", &v["SafetyState1.ProtectiveStop"]),
+            StatusCode::Good
+        );
+        s.emergency_stop = Some(true);
+        s.set_mode(1, Some(control::OperatingMode::AutomaticExternal));
+        s.set_mode(2, Some(control::OperatingMode::ManualReducedSpeed));
+        let v: std::collections::HashMap<String, Variant> = values(&s).into_iter().collect();
+        assert_eq!(v["SafetyState1.EmergencyStop"], Variant::Boolean(true));
+        let mode = &v["SafetyState1.OperationalMode"];
+        assert_eq!(
+            *mode,
+            text("robots differ: robot 1 AUTOMATIC_EXTERNAL, robot 2 MANUAL_REDUCED_SPEED")
+        );
+        assert_eq!(status(&s, MODE_ID, mode), StatusCode::Uncertain);
+        s.set_mode(2, Some(control::OperatingMode::AutomaticExternal));
+        let v: std::collections::HashMap<String, Variant> = values(&s).into_iter().collect();
+        assert_eq!(v[MODE_ID], text("AUTOMATIC_EXTERNAL"));
+        assert_eq!(status(&s, MODE_ID, &v[MODE_ID]), StatusCode::Good);
+        assert_eq!(
+            status(&s, "SafetyState1.EmergencyStop", &v["SafetyState1.EmergencyStop"]),
+            StatusCode::Good
+        );
     }
 }

@@ -124,6 +124,10 @@ fn initial(holes: u32) -> Snapshot {
         r.role = Some(role);
         r.speed_override = 0.2;
     }
+    // Both robots report AUT (an unknown mode has no value: the model's
+    // tests check that).
+    s.set_mode(1, Some(control::OperatingMode::Automatic));
+    s.set_mode(2, Some(control::OperatingMode::Automatic));
     s
 }
 
