@@ -487,7 +487,11 @@ impl Hub {
     /// may be reset).
     pub fn clear_condition(&self, cause: &str) {
         self.tx.send_if_modified(|s| {
-            if !s.alarms.iter().any(|a| a.cause.as_deref() == Some(cause) && a.cleared_at_us.is_none()) {
+            if !s
+                .alarms
+                .iter()
+                .any(|a| a.cause.as_deref() == Some(cause) && a.cleared_at_us.is_none())
+            {
                 return false;
             }
             let s = Arc::make_mut(s);
@@ -536,7 +540,11 @@ impl Hub {
     /// when it changed.
     pub fn set_mode(&self, address: u16, mode: Option<OperatingMode>) {
         self.tx.send_if_modified(|s| {
-            if s.robots.iter().find(|r| r.address == address).is_none_or(|r| r.mode == mode) {
+            if s.robots
+                .iter()
+                .find(|r| r.address == address)
+                .is_none_or(|r| r.mode == mode)
+            {
                 return false;
             }
             let s = Arc::make_mut(s);
@@ -879,7 +887,10 @@ mod tests {
         let Err(Refusal::NotReady { why, .. }) = &r else {
             panic!("{r:?}");
         };
-        assert!(why.contains("emergency stop is pressed: release it"), "{why}");
+        assert!(
+            why.contains("emergency stop is pressed: release it"),
+            "{why}"
+        );
         assert_eq!(hub.snapshot().state, CellState::Idle);
         hub.set_safety(false, false);
         hub.set_mode(2, Some(OperatingMode::ManualReducedSpeed));
@@ -902,7 +913,10 @@ mod tests {
         ));
         assert!(hub.command(Command::Abort, &viewer()).is_err());
         hub.set_safety(false, false);
-        assert_eq!(hub.command(Command::Resume, &operator()), Ok(CellState::Running));
+        assert_eq!(
+            hub.command(Command::Resume, &operator()),
+            Ok(CellState::Running)
+        );
         let refused: Vec<AuditEntry> = hub
             .take_unjournaled()
             .into_iter()
@@ -935,7 +949,10 @@ mod tests {
             hub.reset(estop, &viewer()),
             Err(ResetRefusal::NotOperator { user: "vic".into() })
         );
-        assert_eq!(hub.reset(99, &operator()), Err(ResetRefusal::Unknown { id: 99 }));
+        assert_eq!(
+            hub.reset(99, &operator()),
+            Err(ResetRefusal::Unknown { id: 99 })
+        );
         hub.set_safety(false, false);
         assert!(hub.snapshot().alarms[0].cleared_at_us.is_some());
         hub.reset(estop, &operator()).unwrap();

@@ -569,7 +569,9 @@ impl Snapshot {
     pub fn not_ready(&self) -> Option<String> {
         let mut why = Vec::new();
         if self.emergency_stop == Some(true) {
-            why.push("the emergency stop is pressed: release it and reset the safety circuit".into());
+            why.push(
+                "the emergency stop is pressed: release it and reset the safety circuit".into(),
+            );
         }
         if self.guard_open == Some(true) {
             why.push(
@@ -674,7 +676,9 @@ mod tests {
         let ev = s.alarms.iter().find(|x| x.id == e).unwrap();
         assert!(!ev.resettable(), "an event needs its acknowledgement first");
         assert!(!ev.cause_present());
-        s.alarms.iter_mut().for_each(|x| x.state = AlarmState::Reset);
+        s.alarms
+            .iter_mut()
+            .for_each(|x| x.state = AlarmState::Reset);
         assert!(s.alarms.iter().all(|x| !x.resettable()), "reset once");
     }
 
@@ -712,12 +716,18 @@ mod tests {
             Some("robots differ: robot 1 AUTOMATIC_EXTERNAL, robot 2 MANUAL_REDUCED_SPEED")
         );
         let why = s.not_ready().unwrap();
-        assert!(why.contains("robot 2 is in MANUAL_REDUCED_SPEED (T1)"), "{why}");
+        assert!(
+            why.contains("robot 2 is in MANUAL_REDUCED_SPEED (T1)"),
+            "{why}"
+        );
         s.set_mode(2, Some(OperatingMode::Automatic));
         s.emergency_stop = Some(true);
         s.guard_open = Some(true);
         let why = s.not_ready().unwrap();
-        assert!(why.contains("emergency stop is pressed") && why.contains("guard is open"), "{why}");
+        assert!(
+            why.contains("emergency stop is pressed") && why.contains("guard is open"),
+            "{why}"
+        );
         s.emergency_stop = Some(false);
         s.guard_open = Some(false);
         assert_eq!(s.not_ready(), None);

@@ -736,7 +736,8 @@ impl SimBus {
         let s = self.names.safety.signal_names();
         self.image
             .set_input(&s.estop_ok, !self.panel.emergency_stop())?;
-        self.image.set_input(&s.guard_ok, !self.panel.guard_open())?;
+        self.image
+            .set_input(&s.guard_ok, !self.panel.guard_open())?;
         Ok(())
     }
 

@@ -592,7 +592,10 @@ fn clamp_lost_is_a_fault_state_and_a_typed_error_until_acknowledged() {
 fn the_e_stop_and_the_guard_open_the_safety_circuit_until_cleared_or_released() {
     let mut d = sim_devices(SimConfig::instant(), 17);
     d.cycle().unwrap();
-    assert!(d.safety.status(&d.image).unwrap().is_closed(), "closed at start");
+    assert!(
+        d.safety.status(&d.image).unwrap().is_closed(),
+        "closed at start"
+    );
     d.backend_mut().inject(Fault::EmergencyStop);
     d.cycle().unwrap();
     let st = d.safety.status(&d.image).unwrap();

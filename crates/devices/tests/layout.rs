@@ -241,7 +241,10 @@ fn the_safety_inputs_read_open_until_the_plc_says_closed_and_stop_a_wait() {
     );
     assert_eq!(d.cycles(), 2, "stopped on the first cycle that saw it");
     let e = r.unwrap_err().to_string();
-    assert!(e.contains("guard open (safety door or light curtain)"), "{e}");
+    assert!(
+        e.contains("guard open (safety door or light curtain)"),
+        "{e}"
+    );
     d.backend_mut().guard_ok = true;
     d.backend_mut().estop_ok = false;
     let e = d.cycle_while_safe(5, "nothing", |_| Ok(false)).unwrap_err();

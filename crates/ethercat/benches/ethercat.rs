@@ -16,8 +16,8 @@
 use std::time::{Duration, Instant};
 
 use devices::{
-    Backend, EmrGun, FastenerFeeder, LaserSensors, Layout, LineScanner, PressureFoot, Spindle,
-    SafetyCircuit, ToolMagazine, cell_layout,
+    Backend, EmrGun, FastenerFeeder, LaserSensors, Layout, LineScanner, PressureFoot,
+    SafetyCircuit, Spindle, ToolMagazine, cell_layout,
 };
 use devices_ethercat::sim::{SimSegment, SimSubDevice};
 use devices_ethercat::{EthercatBackend, EthercatConfig, PdiRange, SubDeviceMap, TimingSummary};

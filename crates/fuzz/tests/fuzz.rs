@@ -167,6 +167,29 @@ fn write_corpus() {
         Some(&targets::KEY),
     );
     binary(
+        "status.bin",
+        frame(
+            6,
+            2,
+            Message::Status(proto::msg::Status {
+                joints_deg: [1.5, -90.0, 90.0, 0.0, 45.0, 0.0],
+                pose: proto::msg::Kuka {
+                    x: 1200.0,
+                    y: -35.5,
+                    z: 1650.25,
+                    a: 180.0,
+                    b: 0.0,
+                    c: 90.0,
+                },
+                e1_mm: 4500.0,
+                state: proto::msg::RobotState::Moving,
+                error_code: 0,
+                mode: Some(proto::msg::OperatingMode::AutomaticExternal),
+            }),
+        ),
+        Some(&targets::KEY),
+    );
+    binary(
         "broadcast.bin",
         frame(
             5,

@@ -594,19 +594,7 @@ async fn acknowledge(
     headers: HeaderMap,
     JsonBody(body): JsonBody<AckBody>,
 ) -> Result<Response, ApiError> {
-    let who = app.session(&headers);
-    let result = app
-        .hub
-        .acknowledge(body.id, &identity(who.as_ref()))
-        .map_err(|r| {
-            let code = match r {
-                AckRefusal::NotOperator { .. } => StatusCode::FORBIDDEN,
-                AckRefusal::Unknown { .. } => StatusCode::NOT_FOUND,
-                _ => StatusCode::CONFLICT,
-            };
-            ApiError::new(code, r.to_string())
-        });
-    alarm_answer(body.id, ("acknowledge", "acknowledged"), who.is_none(), result)
+    alarm_action(&app, &headers, body.id, AlarmAction::Acknowledge)
 }
 
 /// An operator resets an alarm (its cause cleared, or acknowledged when it
@@ -617,34 +605,63 @@ async fn reset_alarm(
     headers: HeaderMap,
     JsonBody(body): JsonBody<AckBody>,
 ) -> Result<Response, ApiError> {
-    let who = app.session(&headers);
-    let result = app.hub.reset(body.id, &identity(who.as_ref())).map_err(|r| {
-        let code = match r {
-            ResetRefusal::NotOperator { .. } => StatusCode::FORBIDDEN,
-            ResetRefusal::Unknown { .. } => StatusCode::NOT_FOUND,
-            _ => StatusCode::CONFLICT,
-        };
-        ApiError::new(code, r.to_string())
-    });
-    alarm_answer(body.id, ("reset", "reset"), who.is_none(), result)
+    alarm_action(&app, &headers, body.id, AlarmAction::Reset)
 }
 
-/// The answer to an alarm action: `{id, state}` when done, 401 for a
-/// refusal without a login, else the refusal.
-fn alarm_answer(
+/// What an operator does to an alarm.
+#[derive(Debug, Clone, Copy)]
+enum AlarmAction {
+    Acknowledge,
+    Reset,
+}
+
+/// Alarm `id` acknowledged or reset by the session's user: `{id, state}`
+/// when done; 401 without a login, 403 for a viewer, 404 for no such
+/// alarm, 409 for any other refusal.
+fn alarm_action(
+    app: &App,
+    headers: &HeaderMap,
     id: u64,
-    (action, done): (&str, &str),
-    anonymous: bool,
-    result: Result<(), ApiError>,
+    action: AlarmAction,
 ) -> Result<Response, ApiError> {
-    match result {
-        Ok(()) => Ok(axum::Json(json!({ "id": id, "state": done })).into_response()),
-        Err(_) if anonymous => Err(ApiError::new(
-            StatusCode::UNAUTHORIZED,
-            format!("{action} refused: not logged in"),
-        )),
-        Err(e) => Err(e),
-    }
+    let who = app.session(headers);
+    let me = identity(who.as_ref());
+    // A refusal as (not an operator, no such alarm, its text).
+    let (name, done, refused) = match action {
+        AlarmAction::Acknowledge => (
+            "acknowledge",
+            "acknowledged",
+            app.hub.acknowledge(id, &me).err().map(|r| {
+                let role = matches!(r, AckRefusal::NotOperator { .. });
+                (role, matches!(r, AckRefusal::Unknown { .. }), r.to_string())
+            }),
+        ),
+        AlarmAction::Reset => (
+            "reset",
+            "reset",
+            app.hub.reset(id, &me).err().map(|r| {
+                let role = matches!(r, ResetRefusal::NotOperator { .. });
+                (
+                    role,
+                    matches!(r, ResetRefusal::Unknown { .. }),
+                    r.to_string(),
+                )
+            }),
+        ),
+    };
+    let code = match refused {
+        None => return Ok(axum::Json(json!({ "id": id, "state": done })).into_response()),
+        Some(_) if who.is_none() => {
+            return Err(ApiError::new(
+                StatusCode::UNAUTHORIZED,
+                format!("{name} refused: not logged in"),
+            ));
+        }
+        Some((true, _, text)) => (StatusCode::FORBIDDEN, text),
+        Some((_, true, text)) => (StatusCode::NOT_FOUND, text),
+        Some((_, _, text)) => (StatusCode::CONFLICT, text),
+    };
+    Err(ApiError::new(code.0, code.1))
 }
 
 /// Reads the journal with `read` on a blocking thread, opened read-only;

@@ -376,8 +376,8 @@ async fn assert_fits(b: &Browser, when: &str) {
 }
 
 /// The header at a panel PC's 1280 x 800, driven through the hub by hand:
-/// safety states that no source publishes are shown as not wired, an
-/// operator's Hold is no protective stop, a fault is.
+/// safety states not read yet are shown as unknown, an operator's Hold is
+/// no protective stop, a fault is.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_header_shows_only_what_is_known() {
     if skipped() {
@@ -394,12 +394,12 @@ async fn the_header_shows_only_what_is_known() {
         assert_eq!(size[0], 1280, "{size}");
         assert_fits(&b, "idle, logged out").await;
 
-        // Safety: nothing wired publishes the E-stop, the guard or the
-        // mode: grey "not wired", never a healthy-looking lamp.
+        // Safety: the E-stop, the guard and the mode not read yet: grey
+        // "unknown", never a healthy-looking lamp.
         for (id, text) in [
-            ("estop", "E-stop: not wired"),
-            ("guard", "guard: not wired"),
-            ("mode", "mode: not wired"),
+            ("estop", "E-stop: unknown"),
+            ("guard", "guard: unknown"),
+            ("mode", "mode: unknown"),
         ] {
             assert_eq!(b.text(&format!("#{id}")).await, text);
             assert!(class_of(&b, id).await.contains("unknown"), "{id}");
@@ -596,7 +596,7 @@ async fn a_normal_end_does_not_look_like_a_failure() {
         assert_eq!(marked, true, "the faulted hole is marked on the map");
         assert_eq!(row[2], "robot 2 lost: receive: connection reset by peer");
         assert_eq!(row[3], "active");
-        assert_eq!(row[4], "Acknowledge");
+        assert_eq!(row[4], "AcknowledgeReset");
         b.log_in(OPERATOR).await;
         b.wait_text("#who", "ana · operator").await;
         b.wait("the Acknowledge button enabled", |c| async move {
@@ -617,7 +617,55 @@ async fn a_normal_end_does_not_look_like_a_failure() {
         assert_eq!(marked, false, "an acknowledged alarm no longer marks its hole");
         let audited = hub2.audit_log().pop().unwrap();
         assert_eq!((audited.command.as_str(), audited.accepted), ("acknowledge", true));
+
+        // Reset beside Acknowledge: the acknowledged fault may be reset.
+        wait_reset_enabled(&b, 1).await;
+        b.js("document.querySelector('#alarm-table button.reset[data-id=\"1\"]').click()").await;
+        b.wait_text("#alarm-table tbody", "reset by ana (hmi)").await;
+        assert_eq!(b.text("#alarm-result").await, "alarm 1 reset");
+        let audited = hub2.audit_log().pop().unwrap();
+        assert_eq!((audited.command.as_str(), audited.accepted), ("reset", true));
+
+        // An E-stop's alarm: Reset waits for its cause to clear.
+        hub2.set_safety(true, false);
+        b.wait_text("#alarm-table tbody", "emergency stop pressed").await;
+        wait_class(&b, "estop", "alarm").await;
+        let v: Value = b.js(&reset_enabled(2)).await;
+        assert_eq!(v, Value::Bool(false), "not while the E-stop is pressed");
+        let why: Value = b
+            .js("return document.querySelector('#alarm-table button.reset[data-id=\"2\"]').title")
+            .await;
+        assert_eq!(why, "its cause is still present");
+        assert!(b.text("#alarm-table tbody").await.contains("cause present"));
+        hub2.set_safety(false, false);
+        wait_class(&b, "estop", "ok").await;
+        wait_reset_enabled(&b, 2).await;
+        b.js("document.querySelector('#alarm-table button.reset[data-id=\"2\"]').click()").await;
+        b.wait_text("#alarm-result", "alarm 2 reset").await;
+        assert!(b.text("#alarm-table tbody").await.contains("cleared"));
         b.close().await;
+    })
+    .await;
+}
+
+/// A script answering whether alarm `id`'s Reset button is enabled (`null`
+/// without one).
+fn reset_enabled(id: u64) -> String {
+    format!(
+        "const b = document.querySelector('#alarm-table button.reset[data-id=\"{id}\"]'); \
+         return b ? !b.disabled : null;"
+    )
+}
+
+/// Waits until alarm `id`'s Reset button is enabled.
+async fn wait_reset_enabled(b: &Browser, id: u64) {
+    let js = reset_enabled(id);
+    b.wait(&format!("Reset of alarm {id} enabled"), |c| {
+        let js = js.clone();
+        async move {
+            let v = c.execute(&js, Vec::new()).await.ok()?;
+            (v == Value::Bool(true)).then_some(())
+        }
     })
     .await;
 }

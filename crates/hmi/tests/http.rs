@@ -505,6 +505,60 @@ async fn an_operator_acknowledges_an_alarm_others_are_refused_and_all_audited() 
 }
 
 #[tokio::test]
+async fn an_operator_resets_an_alarm_whose_cause_has_cleared_and_others_are_refused() {
+    bounded(async {
+        let hub = Hub::new(snapshot());
+        hub.set_safety(true, false);
+        let addr = serve(&hub, None).await;
+        let reset = |cookie: Option<String>, id: u64| async move {
+            post(
+                addr,
+                "/api/alarm/reset",
+                cookie.as_deref(),
+                json!({ "id": id }),
+            )
+            .await
+        };
+        let (status, msg) = error_of(reset(None, 1).await).await;
+        assert_eq!(
+            (status, msg.as_str()),
+            (StatusCode::UNAUTHORIZED, "reset refused: not logged in")
+        );
+        let viewer = login(addr, VIEWER).await;
+        let (status, _) = error_of(reset(Some(viewer), 1).await).await;
+        assert_eq!(status, StatusCode::FORBIDDEN);
+        let operator = login(addr, OPERATOR).await;
+        let (status, msg) = error_of(reset(Some(operator.clone()), 1).await).await;
+        assert_eq!(status, StatusCode::CONFLICT, "the E-stop is still pressed");
+        assert!(
+            msg.contains("cannot be reset while its cause lasts"),
+            "{msg}"
+        );
+        let (status, _) = error_of(reset(Some(operator.clone()), 5).await).await;
+        assert_eq!(status, StatusCode::NOT_FOUND);
+        hub.set_safety(false, false);
+        let res = reset(Some(operator.clone()), 1).await;
+        assert_eq!(res.status(), StatusCode::OK);
+        let v: Value = res.json().await.unwrap();
+        assert_eq!(v, json!({"id": 1, "state": "reset"}));
+        let v: Value = get(addr, "/api/state", None).await.json().await.unwrap();
+        assert_eq!(v["alarms"][0]["state"], "reset");
+        assert_eq!(v["alarms"][0]["reset_by"], "ana (hmi)");
+        let (status, msg) = error_of(reset(Some(operator), 1).await).await;
+        assert_eq!(status, StatusCode::CONFLICT);
+        assert!(msg.contains("was reset by ana (hmi)"), "{msg}");
+        let audited: Vec<bool> = hub
+            .audit_log()
+            .into_iter()
+            .filter(|e| e.command == "reset")
+            .map(|e| e.accepted)
+            .collect();
+        assert_eq!(audited, [false, false, false, false, true, false]);
+    })
+    .await;
+}
+
+#[tokio::test]
 async fn logout_ends_the_session() {
     bounded(async {
         let hub = Hub::new(snapshot());

@@ -1411,15 +1411,16 @@ fn build_from_robot(a: &Attrs) -> Result<Frame, EkiError> {
                     });
                 }
             };
-            let mode = match a.kind(S_MODE)?.as_str() {
-                MODE_NONE => None,
-                name => Some(OperatingMode::from_kuka(name).ok_or_else(|| {
-                    EkiError::UnknownValue {
-                        tag: S_MODE,
-                        value: quoted(name),
-                    }
-                })?),
-            };
+            let mode =
+                match a.kind(S_MODE)?.as_str() {
+                    MODE_NONE => None,
+                    name => Some(OperatingMode::from_kuka(name).ok_or_else(|| {
+                        EkiError::UnknownValue {
+                            tag: S_MODE,
+                            value: quoted(name),
+                        }
+                    })?),
+                };
             Message::Status(Status {
                 joints_deg,
                 pose,

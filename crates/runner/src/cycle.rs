@@ -638,7 +638,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let what = || format!("robot {} lasers", k.number());
         let d = &mut self.devices;
         d.cycle().map_err(RunnerError::device(what()))?;
-        d.safety.check(&d.image).map_err(RunnerError::device(what()))?;
+        d.safety
+            .check(&d.image)
+            .map_err(RunnerError::device(what()))?;
         let v = d.lasers[k.index()]
             .read(&d.image)
             .map_err(RunnerError::device(what()))?;
@@ -1375,7 +1377,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         }
         let inspect = match journal.hole(hole).map(|r| r.state) {
             Ok(HoleState::NeedsInspection) => {
-                format!("; hole {hole} had begun drilling: it needs inspection and is not drilled again")
+                format!(
+                    "; hole {hole} had begun drilling: it needs inspection and is not drilled again"
+                )
             }
             _ => format!("; hole {hole} is worked again from its approach"),
         };
@@ -1511,7 +1515,8 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
 
     /// Stops the cell in its safe state after `error` at `hole`: a safety
     /// stop holds it ([`Runner::safety_hold`]; the caller tries the hole
-    /// again once resumed), anything else ends the run (`held` set).
+    /// again once resumed), anything else ends the run (`held` set; a
+    /// device's fault raises an alarm from the device operation).
     async fn stop_for(
         &mut self,
         journal: &mut Journal,
@@ -1524,7 +1529,14 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             Some(st) => {
                 self.safety_hold(journal, context, hole, error, st).await;
             }
-            None => *held = Some(self.hold(journal, context, error).await),
+            None => {
+                // A device's own fault is an alarm of that device's, beside
+                // the cell's when the run ends Faulted.
+                if let RunnerError::Device { operation, source } = error {
+                    self.hub.raise_alarm(operation, &source.to_string());
+                }
+                *held = Some(self.hold(journal, context, error).await);
+            }
         }
     }
 

@@ -19,7 +19,7 @@ pub fn lost_cause(address: u16) -> String {
 /// status. Call it before the robots connect to see their first status
 /// (which a join carries) and mode.
 pub fn watch_robots(cell: &Cell, hub: &Hub) -> tokio::task::JoinHandle<()> {
-    let mut events = cell.events();
+    let events = cell.events();
     let connected = cell.robots();
     hub.publish(|s| {
         for r in s.robots.iter_mut() {
@@ -27,14 +27,22 @@ pub fn watch_robots(cell: &Cell, hub: &Hub) -> tokio::task::JoinHandle<()> {
         }
     });
     let hub = hub.clone();
+    follow_events(events, move |e| follow(&hub, e))
+}
+
+/// Calls `f` with every event of `events` (skipping over what a slow
+/// reader missed) until the cell server stops, on a task of its own.
+pub fn follow_events(
+    mut events: tokio::sync::broadcast::Receiver<CellEvent>,
+    mut f: impl FnMut(&CellEvent) + Send + 'static,
+) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
         loop {
-            let e = match events.recv().await {
-                Ok(e) => e,
-                Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
+            match events.recv().await {
+                Ok(e) => f(&e),
+                Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {}
                 Err(_) => break,
-            };
-            follow(&hub, &e);
+            }
         }
     })
 }
@@ -90,24 +98,29 @@ mod tests {
         }
     }
 
+    /// Robot 2 joins with `status`.
+    fn joined(rejoined: bool, status: Option<Status>) -> CellEvent {
+        CellEvent::Joined {
+            address: 2,
+            peer: std::net::SocketAddr::from(([127, 0, 0, 1], 1)),
+            encoding: comm::link::Encoding::Binary,
+            rejoined,
+            status,
+        }
+    }
+
     #[test]
     fn modes_joins_and_losses_reach_the_hub_with_a_lost_robots_alarm() {
         let hub = Hub::new(Snapshot::new());
-        let peer = std::net::SocketAddr::from(([127, 0, 0, 1], 1));
-        follow(
-            &hub,
-            &CellEvent::Joined {
-                address: 2,
-                peer,
-                encoding: comm::link::Encoding::Binary,
-                rejoined: false,
-                status: Some(status(Some(OperatingMode::ManualReducedSpeed))),
-            },
-        );
+        let manual = status(Some(OperatingMode::ManualReducedSpeed));
+        follow(&hub, &joined(false, Some(manual)));
         let s = hub.snapshot();
         assert!(s.robots[1].connected);
         assert_eq!(s.robots[1].mode, Some(OperatingMode::ManualReducedSpeed));
-        assert!(s.not_ready().is_some_and(|w| w.contains("robot 2 is in MANUAL_REDUCED_SPEED")));
+        assert!(
+            s.not_ready()
+                .is_some_and(|w| w.contains("robot 2 is in MANUAL_REDUCED_SPEED"))
+        );
         follow(
             &hub,
             &CellEvent::Status {
@@ -132,19 +145,17 @@ mod tests {
         assert_eq!(s.alarms[0].source, "robot 2");
         assert_eq!(s.alarms[0].text, "robot 2 lost: silent for 300 ms");
         assert!(s.alarms[0].cause_present());
-        follow(
-            &hub,
-            &CellEvent::Joined {
-                address: 2,
-                peer,
-                encoding: comm::link::Encoding::Binary,
-                rejoined: true,
-                status: None,
-            },
-        );
+        follow(&hub, &joined(true, None));
         let s = hub.snapshot();
-        assert!(s.alarms[0].cleared_at_us.is_some(), "cleared when it is back");
-        assert_eq!(s.alarms[0].state, AlarmState::Active, "still to acknowledge");
+        assert!(
+            s.alarms[0].cleared_at_us.is_some(),
+            "cleared when it is back"
+        );
+        assert_eq!(
+            s.alarms[0].state,
+            AlarmState::Active,
+            "still to acknowledge"
+        );
         assert!(s.alarms[0].resettable());
     }
 }

@@ -283,30 +283,22 @@ pub async fn start(
 /// commands while a job runs).
 pub fn watch_robots(cell: &Cell, hub: &Hub) {
     runner::watch_robots(cell, hub);
-    let mut events = cell.events();
     let hub = hub.clone();
-    tokio::spawn(async move {
-        loop {
-            let e = match events.recv().await {
-                Ok(e) => e,
-                Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
-                Err(_) => break,
-            };
-            if let CellEvent::Refused { peer, reason } = &e {
-                // A refused connection is someone at the robot port who is
-                // not a configured robot with its key: on standard error
-                // and in the journal's events.
-                eprintln!("tandem: robot link: refused a connection from {peer}: {reason}");
-                hub.record(control::AuditEntry {
-                    at_us: control::hub::now_us(),
-                    channel: format!("robot link {peer}"),
-                    user: String::new(),
-                    role: control::Role::Viewer,
-                    command: "connect".into(),
-                    accepted: false,
-                    outcome: reason.clone(),
-                });
-            }
+    runner::watch::follow_events(cell.events(), move |e| {
+        if let CellEvent::Refused { peer, reason } = e {
+            // A refused connection is someone at the robot port who is not
+            // a configured robot with its key: on standard error and in
+            // the journal's events.
+            eprintln!("tandem: robot link: refused a connection from {peer}: {reason}");
+            hub.record(control::AuditEntry {
+                at_us: control::hub::now_us(),
+                channel: format!("robot link {peer}"),
+                user: String::new(),
+                role: control::Role::Viewer,
+                command: "connect".into(),
+                accepted: false,
+                outcome: reason.clone(),
+            });
         }
     });
 }

@@ -20,11 +20,32 @@ fn config() -> CellConfig {
     CellConfig::parse(TWIN_CELL_TOML, Path::new("cell.toml")).unwrap()
 }
 
+/// `holes` holes of the twin cell (seed 2016) under `options`, in the
+/// temporary folder returned with the outcome.
+async fn trial(
+    holes: usize,
+    options: TrialOptions,
+) -> (
+    tempfile::TempDir,
+    Result<twin::trial::TrialOutcome, TrialError>,
+) {
+    let dir = tempfile::tempdir().unwrap();
+    let r = run_trial_with(
+        &config(),
+        &TwinSpec::new(2016),
+        holes,
+        None,
+        dir.path(),
+        options,
+    )
+    .await;
+    (dir, r)
+}
+
 /// Runs 3 holes with `fault` injected before the second; an operator waits
 /// for the hold, tries Resume (refused), closes the circuit and resumes.
 /// Returns the hold's message and the alarms after the run.
 async fn held_and_resumed(fault: Fault, cause: &'static str) -> (String, Vec<control::Alarm>) {
-    let dir = tempfile::tempdir().unwrap();
     let options = TrialOptions {
         injections: vec![(1, Injection::Device(fault))],
         ..TrialOptions::default()
@@ -56,7 +77,8 @@ async fn held_and_resumed(fault: Fault, cause: &'static str) -> (String, Vec<con
         panel.set_emergency_stop(false);
         panel.set_guard_open(false);
         // The runner reads the inputs while it waits and publishes them.
-        let closed = rx.wait_for(|s| s.emergency_stop == Some(false) && s.guard_open == Some(false));
+        let closed =
+            rx.wait_for(|s| s.emergency_stop == Some(false) && s.guard_open == Some(false));
         tokio::time::timeout(Duration::from_secs(30), closed)
             .await
             .expect("the release is published")
@@ -64,9 +86,8 @@ async fn held_and_resumed(fault: Fault, cause: &'static str) -> (String, Vec<con
         hub.command(Command::Resume, &Identity::local()).unwrap();
         (message, hub)
     });
-    let outcome = run_trial_with(&config(), &TwinSpec::new(2016), 3, None, dir.path(), options)
-        .await
-        .unwrap();
+    let (_dir, outcome) = trial(3, options).await;
+    let outcome = outcome.unwrap();
     let (message, hub) = operator.await.unwrap();
     assert_eq!(outcome.held, None, "the job went on to the end");
     let records = outcome.journal.holes().unwrap();
@@ -97,7 +118,11 @@ async fn an_e_stop_during_a_hole_holds_the_cell_and_the_hole_is_worked_again_aft
         .collect();
     assert_eq!(estop.len(), 1, "{alarms:?}");
     assert!(estop[0].cleared_at_us.is_some() && estop[0].resettable());
-    assert_eq!(estop[0].state, AlarmState::Active, "until an operator acknowledges");
+    assert_eq!(
+        estop[0].state,
+        AlarmState::Active,
+        "until an operator acknowledges"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -112,7 +137,6 @@ async fn an_open_guard_during_a_hole_holds_the_cell_until_it_is_closed() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_robot_in_t1_refuses_start_naming_the_robot_and_the_mode() {
-    let dir = tempfile::tempdir().unwrap();
     let options = TrialOptions {
         modes: [
             OperatingMode::AutomaticExternal,
@@ -121,7 +145,7 @@ async fn a_robot_in_t1_refuses_start_naming_the_robot_and_the_mode() {
         ..TrialOptions::default()
     };
     let hub = options.hub.clone();
-    let r = run_trial_with(&config(), &TwinSpec::new(2016), 2, None, dir.path(), options).await;
+    let (_dir, r) = trial(2, options).await;
     let Err(TrialError::Hub(why)) = r else {
         panic!("Start was not refused: {:?}", r.map(|o| o.held));
     };
@@ -135,5 +159,35 @@ async fn a_robot_in_t1_refuses_start_naming_the_robot_and_the_mode() {
     assert_eq!(
         s.operational_mode.as_deref(),
         Some("robots differ: robot 1 AUTOMATIC_EXTERNAL, robot 2 MANUAL_REDUCED_SPEED")
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_device_fault_raises_the_devices_alarm_beside_the_cells() {
+    let options = TrialOptions {
+        injections: vec![(0, Injection::Device(Fault::FeederEmpty))],
+        ..TrialOptions::default()
+    };
+    let hub = options.hub.clone();
+    let (_dir, outcome) = trial(2, options).await;
+    let outcome = outcome.unwrap();
+    let held = outcome.held.unwrap();
+    assert!(held.contains("fastener feeder is empty"), "{held}");
+    let s = hub.snapshot();
+    assert_eq!(s.state, CellState::Faulted);
+    let sources: Vec<(&str, &str)> = s
+        .alarms
+        .iter()
+        .map(|a| (a.source.as_str(), a.text.as_str()))
+        .collect();
+    assert_eq!(
+        sources[0],
+        ("fastener feed", "fastener feeder is empty"),
+        "{sources:?}"
+    );
+    assert_eq!(sources[1].0, "cell", "{sources:?}");
+    assert!(
+        s.alarms.iter().all(|a| a.cause.is_none()),
+        "events, not conditions"
     );
 }

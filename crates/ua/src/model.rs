@@ -540,7 +540,11 @@ mod tests {
             assert_eq!(status(&s, id, &v[id]), StatusCode::BadWaitingForInitialData);
         }
         assert_eq!(
-            status(&s, "SafetyState1.ProtectiveStop", &v["SafetyState1.ProtectiveStop"]),
+            status(
+                &s,
+                "SafetyState1.ProtectiveStop",
+                &v["SafetyState1.ProtectiveStop"]
+            ),
             StatusCode::Good
         );
         s.emergency_stop = Some(true);
@@ -559,7 +563,11 @@ mod tests {
         assert_eq!(v[MODE_ID], text("AUTOMATIC_EXTERNAL"));
         assert_eq!(status(&s, MODE_ID, &v[MODE_ID]), StatusCode::Good);
         assert_eq!(
-            status(&s, "SafetyState1.EmergencyStop", &v["SafetyState1.EmergencyStop"]),
+            status(
+                &s,
+                "SafetyState1.EmergencyStop",
+                &v["SafetyState1.EmergencyStop"]
+            ),
             StatusCode::Good
         );
     }

@@ -1,1 +1,1 @@
-<Robot><Msg Type="Status" Addr="2" Seq="41" Time="40000" A1="0" A2="-90" A3="90" A4="0" A5="45.5" A6="0" X="1500" Y="-2.5" Z="900" A="0" B="90" C="0" E1="3000" State="Moving" Err="0"/></Robot>
+<Robot><Msg Type="Status" Addr="2" Seq="41" Time="40000" A1="0" A2="-90" A3="90" A4="0" A5="45.5" A6="0" X="1500" Y="-2.5" Z="900" A="0" B="90" C="0" E1="3000" State="Moving" Err="0" Mode="EXT"/></Robot>
