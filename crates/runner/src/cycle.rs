@@ -35,6 +35,9 @@ const ACK_TIMEOUT: Duration = Duration::from_secs(5);
 /// How long a move may take before the cell gives up on it (s).
 const MOVE_TIMEOUT_S: u64 = 600;
 
+/// How often the safety inputs are read while robots move.
+const SAFETY_POLL: Duration = Duration::from_millis(100);
+
 /// Bus cycles a device operation may take before it counts as failed.
 const DEVICE_CYCLES: u64 = 100_000;
 
@@ -584,8 +587,20 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         self.response_ms.extend(acks.iter().map(|(_, ms)| ms));
         let deadline = tokio::time::Instant::now() + Duration::from_secs(MOVE_TIMEOUT_S);
         let mut waiting = ids;
+        // A move that takes a while is watched by the safety inputs too:
+        // the hardwired circuit stops the robot, the cell holds.
+        let mut poll =
+            tokio::time::interval_at(tokio::time::Instant::now() + SAFETY_POLL, SAFETY_POLL);
         while !waiting.is_empty() {
-            match tokio::time::timeout_at(deadline, self.events.recv()).await {
+            let event = tokio::select! {
+                e = tokio::time::timeout_at(deadline, self.events.recv()) => Some(e),
+                _ = poll.tick() => None,
+            };
+            let Some(event) = event else {
+                self.check_safety()?;
+                continue;
+            };
+            match event {
                 Ok(Ok(CellEvent::Done {
                     address, move_id, ..
                 })) => waiting.retain(|w| *w != (address, move_id)),

@@ -16,8 +16,8 @@
 //! between holes. A lost robot, a device fault or an Abort stop the cell in
 //! its safe state: robots stopped, device outputs off, the running step
 //! failed in the journal. The safety PLC's E-stop and guard inputs
-//! (`devices::SafetyCircuit`) are read before every hole and in every wait
-//! on a device: when the circuit opens the cell goes to its safe state and
+//! (`devices::SafetyCircuit`) are read before every hole, in every wait on
+//! a device and every 100 ms while robots move: when the circuit opens the cell goes to its safe state and
 //! is Held (not Faulted), and after Resume works the hole again from its
 //! approach (unless its drilling had begun). [`watch`] keeps the robots'
 //! connection, status text and operating mode in the hub.
