@@ -19,7 +19,8 @@ use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use control::{
-    AckRefusal, Command, DisposeRefusal, Hub, Identity, Lockout, LoginLimiter, Refusal, Role, Users,
+    AckRefusal, Command, DisposeRefusal, Hub, Identity, Lockout, LoginLimiter, Refusal,
+    ResetRefusal, Role, Users,
 };
 use serde::Deserialize;
 use serde_json::json;
@@ -144,6 +145,7 @@ pub fn router(config: HmiConfig) -> Router {
         .route("/api/logout", post(logout))
         .route("/api/command", post(command))
         .route("/api/alarm/ack", post(acknowledge))
+        .route("/api/alarm/reset", post(reset_alarm))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn(check_post))
@@ -576,7 +578,9 @@ async fn command(
         Err(r @ Refusal::NotOperator { .. }) => {
             Err(ApiError::new(StatusCode::FORBIDDEN, r.to_string()))
         }
-        Err(r @ Refusal::NotNow { .. }) => Err(ApiError::new(StatusCode::CONFLICT, r.to_string())),
+        Err(r @ (Refusal::NotNow { .. } | Refusal::NotReady { .. })) => {
+            Err(ApiError::new(StatusCode::CONFLICT, r.to_string()))
+        }
     }
 }
 
@@ -592,21 +596,74 @@ async fn acknowledge(
     headers: HeaderMap,
     JsonBody(body): JsonBody<AckBody>,
 ) -> Result<Response, ApiError> {
-    let who = app.session(&headers);
-    match app.hub.acknowledge(body.id, &identity(who.as_ref())) {
-        Ok(()) => Ok(axum::Json(json!({ "id": body.id, "state": "acknowledged" })).into_response()),
-        Err(_) if who.is_none() => Err(ApiError::new(
-            StatusCode::UNAUTHORIZED,
-            "acknowledge refused: not logged in",
-        )),
-        Err(r @ AckRefusal::NotOperator { .. }) => {
-            Err(ApiError::new(StatusCode::FORBIDDEN, r.to_string()))
+    alarm_action(&app, &headers, body.id, AlarmAction::Acknowledge)
+}
+
+/// An operator resets an alarm (its cause cleared, or acknowledged when it
+/// has none: `control::Alarm::resettable`), through the hub (which audits
+/// it).
+async fn reset_alarm(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    JsonBody(body): JsonBody<AckBody>,
+) -> Result<Response, ApiError> {
+    alarm_action(&app, &headers, body.id, AlarmAction::Reset)
+}
+
+/// What an operator does to an alarm.
+#[derive(Debug, Clone, Copy)]
+enum AlarmAction {
+    Acknowledge,
+    Reset,
+}
+
+/// Alarm `id` acknowledged or reset by the session's user: `{id, state}`
+/// when done; 401 without a login, 403 for a viewer, 404 for no such
+/// alarm, 409 for any other refusal.
+fn alarm_action(
+    app: &App,
+    headers: &HeaderMap,
+    id: u64,
+    action: AlarmAction,
+) -> Result<Response, ApiError> {
+    let who = app.session(headers);
+    let me = identity(who.as_ref());
+    // A refusal as (not an operator, no such alarm, its text).
+    let (name, done, refused) = match action {
+        AlarmAction::Acknowledge => (
+            "acknowledge",
+            "acknowledged",
+            app.hub.acknowledge(id, &me).err().map(|r| {
+                let role = matches!(r, AckRefusal::NotOperator { .. });
+                (role, matches!(r, AckRefusal::Unknown { .. }), r.to_string())
+            }),
+        ),
+        AlarmAction::Reset => (
+            "reset",
+            "reset",
+            app.hub.reset(id, &me).err().map(|r| {
+                let role = matches!(r, ResetRefusal::NotOperator { .. });
+                (
+                    role,
+                    matches!(r, ResetRefusal::Unknown { .. }),
+                    r.to_string(),
+                )
+            }),
+        ),
+    };
+    let code = match refused {
+        None => return Ok(axum::Json(json!({ "id": id, "state": done })).into_response()),
+        Some(_) if who.is_none() => {
+            return Err(ApiError::new(
+                StatusCode::UNAUTHORIZED,
+                format!("{name} refused: not logged in"),
+            ));
         }
-        Err(r @ AckRefusal::Unknown { .. }) => {
-            Err(ApiError::new(StatusCode::NOT_FOUND, r.to_string()))
-        }
-        Err(r) => Err(ApiError::new(StatusCode::CONFLICT, r.to_string())),
-    }
+        Some((true, _, text)) => (StatusCode::FORBIDDEN, text),
+        Some((_, true, text)) => (StatusCode::NOT_FOUND, text),
+        Some((_, _, text)) => (StatusCode::CONFLICT, text),
+    };
+    Err(ApiError::new(code.0, code.1))
 }
 
 /// Reads the journal with `read` on a blocking thread, opened read-only;
