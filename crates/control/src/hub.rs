@@ -2,12 +2,14 @@
 //! snapshot, the operator commands with their role and state checks, and the
 //! audit trail.
 
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::{SystemTime, UNIX_EPOCH};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
+use crate::job::{JobRefusal, JobRequest, JobRequests, JobTicket, MAX_PROGRAMS};
 use crate::state::{Alarm, AlarmState, CellState, HoleStatus, OperatingMode, Snapshot};
 use crate::users::Role;
 
@@ -105,6 +107,13 @@ pub enum Refusal {
         command: String,
         /// The state's name.
         state: String,
+    },
+    /// Start or Abort while no job is loaded (jobs are chosen at Idle:
+    /// [`Hub::offer_jobs`]).
+    #[error("{command} refused: no job is loaded: choose a program and the panel serial first")]
+    NoJob {
+        /// The command's name.
+        command: String,
     },
     /// Start or Resume while the cell may not move: an E-stop pressed, a
     /// guard open, a robot in a manual mode ([`Snapshot::not_ready`]).
@@ -283,7 +292,20 @@ impl Audit {
 pub struct Hub {
     tx: Arc<watch::Sender<Arc<Snapshot>>>,
     audit: Arc<Mutex<Audit>>,
+    jobs: Arc<Mutex<Jobs>>,
+    journal: Arc<Mutex<Option<PathBuf>>>,
 }
+
+/// The job loader's end, when jobs are offered.
+#[derive(Debug, Default)]
+struct Jobs {
+    loader: Option<tokio::sync::mpsc::Sender<JobTicket>>,
+    /// A request is with the loader: a second one waits for its answer.
+    pending: bool,
+}
+
+/// How long an operator's job request waits for the loader's answer.
+pub const JOB_ANSWER_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// Microseconds since the Unix epoch.
 pub fn now_us() -> u64 {
@@ -300,7 +322,151 @@ impl Hub {
         Hub {
             tx: Arc::new(tx),
             audit: Arc::new(Mutex::new(Audit::default())),
+            jobs: Arc::new(Mutex::new(Jobs::default())),
+            journal: Arc::new(Mutex::new(None)),
         }
+    }
+
+    /// The journal of the job loaded now, which the operator interfaces
+    /// read (the hole map's details, the journal view, dispositions).
+    pub fn journal(&self) -> Option<PathBuf> {
+        self.journal
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+    }
+
+    /// Names the journal of the job loaded now.
+    pub fn set_journal(&self, path: Option<PathBuf>) {
+        *self.journal.lock().unwrap_or_else(|p| p.into_inner()) = path;
+    }
+
+    fn jobs(&self) -> MutexGuard<'_, Jobs> {
+        // Two plain fields, each set in one statement.
+        self.jobs.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Offers operators a choice of job among `programs` (names; sorted,
+    /// at most [`MAX_PROGRAMS`]): published in
+    /// [`Snapshot::programs_offered`]; the requests come on the returned
+    /// receiver, each with the channel for its answer. Called again, it
+    /// replaces the list and the receiver.
+    pub fn offer_jobs(&self, programs: Vec<String>) -> JobRequests {
+        let (tx, rx) = tokio::sync::mpsc::channel(1);
+        self.jobs().loader = Some(tx);
+        self.set_programs_offered(programs);
+        rx
+    }
+
+    /// Replaces the list of programs offered (a folder read again).
+    pub fn set_programs_offered(&self, mut programs: Vec<String>) {
+        programs.sort();
+        programs.dedup();
+        programs.truncate(MAX_PROGRAMS);
+        self.publish(|s| s.programs_offered = programs);
+    }
+
+    /// An operator's choice of job from `who`: checked for the role, for a
+    /// cell with no job loaded (Idle before any, or the last one ended) and
+    /// for a program on offer, then handed to the loader, whose answer is
+    /// returned (a line describing the job loaded). Audited as the command
+    /// `job` either way. The loader publishes the job
+    /// ([`Hub::load_job`]) before it answers.
+    ///
+    /// # Errors
+    /// [`JobRefusal`] naming why.
+    pub async fn request_job(
+        &self,
+        request: JobRequest,
+        who: &Identity,
+    ) -> Result<String, JobRefusal> {
+        let result = self.try_request_job(&request, who).await;
+        let entry = AuditEntry {
+            at_us: now_us(),
+            channel: who.channel.clone(),
+            user: who.user.clone(),
+            role: who.role,
+            command: "job".to_string(),
+            accepted: result.is_ok(),
+            outcome: match &result {
+                Ok(line) => line.clone(),
+                Err(r) => format!(
+                    "{r} (program \"{}\", panel {})",
+                    request.program, request.panel_serial
+                ),
+            },
+        };
+        self.audit().push(entry);
+        result
+    }
+
+    async fn try_request_job(
+        &self,
+        request: &JobRequest,
+        who: &Identity,
+    ) -> Result<String, JobRefusal> {
+        if let Some(r) = JobRefusal::role(&who.user, who.role) {
+            return Err(r);
+        }
+        let loader = {
+            let mut jobs = self.jobs();
+            let Some(loader) = jobs.loader.clone() else {
+                return Err(JobRefusal::NotOffered);
+            };
+            let s = self.snapshot();
+            let free = s.state.is_final() || (s.state == CellState::Idle && !s.program_loaded);
+            if jobs.pending || !free {
+                return Err(JobRefusal::NotNow {
+                    state: if jobs.pending {
+                        "loading another job".to_string()
+                    } else {
+                        s.state.as_str().to_string()
+                    },
+                });
+            }
+            if !s.programs_offered.contains(&request.program) {
+                return Err(JobRefusal::UnknownProgram {
+                    program: request.program.clone(),
+                });
+            }
+            jobs.pending = true;
+            loader
+        };
+        let (reply, answer) = tokio::sync::oneshot::channel();
+        let ticket = JobTicket {
+            request: request.clone(),
+            reply,
+        };
+        let stopped = || JobRefusal::NotLoaded {
+            why: "the cell's job loader has stopped".to_string(),
+        };
+        let result = match tokio::time::timeout(JOB_ANSWER_TIMEOUT, async {
+            loader.send(ticket).await.map_err(|_| stopped())?;
+            answer.await.map_err(|_| stopped())
+        })
+        .await
+        {
+            Ok(Ok(Ok(line))) => Ok(line),
+            Ok(Ok(Err(why))) => Err(JobRefusal::NotLoaded { why }),
+            Ok(Err(r)) => Err(r),
+            Err(_) => Err(JobRefusal::NotLoaded {
+                why: format!(
+                    "the cell did not answer within {} s",
+                    JOB_ANSWER_TIMEOUT.as_secs()
+                ),
+            }),
+        };
+        self.jobs().pending = false;
+        result
+    }
+
+    /// The loader publishes a newly loaded job: `job`'s program, holes,
+    /// rails, panel outline and serial replace the current ones, the cell
+    /// goes to Idle with nothing running, the last run's summary and
+    /// progress go; the robots, alarms, safety states, response times,
+    /// calibration and programs on offer stay.
+    pub fn load_job(&self, job: &Snapshot) {
+        self.publish(|s| s.take_job(job));
     }
 
     /// The current snapshot.
@@ -337,6 +503,7 @@ impl Hub {
         // entry is in: a runner that sees the new state and takes the
         // unjournaled entries always finds this one.
         let mut audit = self.audit();
+        let offered = self.jobs().loader.is_some();
         let result = if who.role != Role::Operator {
             Err(Refusal::NotOperator {
                 command: command.as_str().to_string(),
@@ -349,6 +516,14 @@ impl Hub {
             });
             self.tx.send_if_modified(|s| {
                 let why = s.not_ready();
+                // With jobs on offer, Idle may have none loaded: nothing to
+                // start or abort yet.
+                if offered && !s.program_loaded && !s.state.is_final() {
+                    result = Err(Refusal::NoJob {
+                        command: command.as_str().to_string(),
+                    });
+                    return false;
+                }
                 match command.transition(s.state) {
                     Some(CellState::Running) if why.is_some() => {
                         result = Err(Refusal::NotReady {
@@ -1245,5 +1420,103 @@ mod tests {
             audited[4].outcome,
             "hole H1 scrap: scrapped (reason: burr on the far side)"
         );
+    }
+
+    fn job(program: &str, serial: &str) -> JobRequest {
+        JobRequest {
+            program: program.into(),
+            panel_serial: crate::PanelSerial::parse(serial).unwrap(),
+        }
+    }
+
+    #[tokio::test]
+    async fn a_job_is_chosen_at_idle_from_the_offer_and_the_loader_answers() {
+        let hub = Hub::new(Snapshot::new());
+        let r = hub.request_job(job("wing.csv", "P1"), &operator()).await;
+        assert_eq!(r, Err(JobRefusal::NotOffered));
+        let mut requests = hub.offer_jobs(vec![
+            "wing.csv".into(),
+            "flap.csv".into(),
+            "wing.csv".into(),
+        ]);
+        assert_eq!(hub.snapshot().programs_offered, ["flap.csv", "wing.csv"]);
+        let r = hub.command(Command::Start, &operator());
+        assert!(matches!(r, Err(Refusal::NoJob { .. })), "{r:?}");
+        let r = hub.command(Command::Abort, &operator());
+        assert!(matches!(r, Err(Refusal::NoJob { .. })), "{r:?}");
+        let r = hub.request_job(job("wing.csv", "P1"), &viewer()).await;
+        assert!(matches!(r, Err(JobRefusal::NotOperator { .. })), "{r:?}");
+        let r = hub.request_job(job("../etc.csv", "P1"), &operator()).await;
+        assert!(matches!(r, Err(JobRefusal::UnknownProgram { .. })), "{r:?}");
+
+        // The loader: refuses P0, loads anything else and publishes it.
+        let loader = {
+            let hub = hub.clone();
+            tokio::spawn(async move {
+                while let Some(t) = requests.recv().await {
+                    if t.request.panel_serial.as_str() == "P0" {
+                        let _ = t
+                            .reply
+                            .send(Err("panel P0's journal holds another program".into()));
+                        continue;
+                    }
+                    let mut s = Snapshot::new();
+                    s.program = t.request.program.clone();
+                    s.program_loaded = true;
+                    s.panel_serial = Some(t.request.panel_serial.to_string());
+                    hub.load_job(&s);
+                    let _ = t.reply.send(Ok(format!("loaded {}", t.request.program)));
+                }
+            })
+        };
+        let r = hub.request_job(job("wing.csv", "P0"), &operator()).await;
+        assert_eq!(
+            r,
+            Err(JobRefusal::NotLoaded {
+                why: "panel P0's journal holds another program".into()
+            })
+        );
+        let r = hub.request_job(job("wing.csv", "P1"), &operator()).await;
+        assert_eq!(r.as_deref(), Ok("loaded wing.csv"));
+        let s = hub.snapshot();
+        assert_eq!((s.state, s.program_loaded), (CellState::Idle, true));
+        assert_eq!(s.panel_serial.as_deref(), Some("P1"));
+        assert_eq!(s.programs_offered.len(), 2, "the offer stays");
+
+        // A loaded job must end before another is chosen.
+        let r = hub.request_job(job("flap.csv", "P2"), &operator()).await;
+        assert!(matches!(r, Err(JobRefusal::NotNow { .. })), "{r:?}");
+        hub.command(Command::Start, &operator()).unwrap();
+        hub.finish(CellState::Finished, "done");
+        let r = hub.request_job(job("flap.csv", "P2"), &operator()).await;
+        assert_eq!(r.as_deref(), Ok("loaded flap.csv"));
+        assert_eq!(hub.snapshot().state, CellState::Idle);
+
+        let audited = hub.take_unjournaled();
+        let jobs: Vec<_> = audited.iter().filter(|e| e.command == "job").collect();
+        assert_eq!(
+            jobs.iter().map(|e| e.accepted).collect::<Vec<_>>(),
+            [false, false, false, false, true, false, true]
+        );
+        assert!(jobs[4].outcome.contains("loaded wing.csv"), "{jobs:?}");
+        assert!(jobs[3].outcome.contains("panel P0"), "{jobs:?}");
+
+        // A loader that has gone answers nothing: the operator hears so.
+        loader.abort();
+        let _ = loader.await;
+        hub.finish(CellState::Aborted, "aborted");
+        let r = hub.request_job(job("flap.csv", "P3"), &operator()).await;
+        assert!(
+            matches!(&r, Err(JobRefusal::NotLoaded { why }) if why.contains("stopped")),
+            "{r:?}"
+        );
+    }
+
+    #[test]
+    fn the_journal_read_is_the_one_named() {
+        let hub = Hub::new(Snapshot::new());
+        assert_eq!(hub.journal(), None);
+        hub.clone().set_journal(Some("jobs/P1.sqlite".into()));
+        assert_eq!(hub.journal(), Some(PathBuf::from("jobs/P1.sqlite")));
     }
 }

@@ -10,11 +10,16 @@
 //! limited by one [`login::LoginLimiter`] rule set and audited the same way,
 //! and both accept loops share [`slots::ConnectionSlots`].
 //!
+//! The job (program and panel serial) is chosen at Idle through the same
+//! hub ([`job`]), which carries the request to the loader and its answer
+//! back.
+//!
 //! No I/O here beyond reading and writing the users file, and recording an
 //! operator's disposition of a hole in the journal the caller opens
 //! ([`hub::Hub::dispose`]); no sockets.
 
 pub mod hub;
+pub mod job;
 pub mod login;
 pub mod slots;
 pub mod state;
@@ -23,6 +28,10 @@ pub mod users;
 pub use hub::{
     AckRefusal, AuditEntry, Checkpoint, Command, DisposeRefusal, Hub, Identity, Refusal,
     ResetRefusal,
+};
+pub use job::{
+    JobRefusal, JobRequest, JobRequests, JobTicket, MeanMax, PanelSerial, Progress, RunSummary,
+    SerialError,
 };
 pub use login::{Lockout, LoginLimiter, LoginLimits};
 pub use slots::{ConnectionSlot, ConnectionSlots};

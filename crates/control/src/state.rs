@@ -340,6 +340,20 @@ pub struct Snapshot {
     /// AUTOMATIC, robot 2 MANUAL_REDUCED_SPEED"); `None` while neither has
     /// reported one ([`Snapshot::set_mode`]).
     pub operational_mode: Option<String>,
+    /// The programs an operator may choose from at Idle, by name (empty when
+    /// the cell was started with one program: [`crate::Hub::offer_jobs`]).
+    #[serde(default)]
+    pub programs_offered: Vec<String>,
+    /// The panel the loaded job works on, when the job was chosen with one.
+    #[serde(default)]
+    pub panel_serial: Option<String>,
+    /// Remaining time and ETA, from the runner after each hole; `None`
+    /// before the run starts and after it ends.
+    #[serde(default)]
+    pub progress: Option<crate::job::Progress>,
+    /// The last run's summary, from when it ends until the next job loads.
+    #[serde(default)]
+    pub summary: Option<crate::job::RunSummary>,
 }
 
 /// The text of [`Snapshot::operational_mode`] for these robots.
@@ -468,6 +482,10 @@ impl Snapshot {
             guard_open: None,
             protective_stop: false,
             operational_mode: None,
+            programs_offered: Vec::new(),
+            panel_serial: None,
+            progress: None,
+            summary: None,
         }
     }
 
@@ -500,6 +518,30 @@ impl Snapshot {
             .collect();
         self.counts.total = holes.iter().filter(|h| !h.reference).count() as u32;
         self.holes = Arc::new(holes);
+    }
+
+    /// Takes `job`'s program, holes, rails, panel and serial, and returns
+    /// to Idle with nothing running and no summary or progress; what the
+    /// cell is (robots, alarms, safety, response times, calibration,
+    /// programs on offer) stays ([`crate::Hub::load_job`]).
+    pub fn take_job(&mut self, job: &Snapshot) {
+        self.state = CellState::Idle;
+        self.message.clear();
+        self.program = job.program.clone();
+        self.program_loaded = job.program_loaded;
+        self.current_hole = None;
+        self.current_step = None;
+        self.phase.clear();
+        self.counts = job.counts;
+        self.holes = job.holes.clone();
+        self.hole_status = job.hole_status.clone();
+        self.rails = job.rails.clone();
+        self.panel_origin_mm = job.panel_origin_mm;
+        self.panel_outline_mm = job.panel_outline_mm.clone();
+        self.protective_stop = false;
+        self.panel_serial = job.panel_serial.clone();
+        self.progress = None;
+        self.summary = None;
     }
 
     /// Sets a hole's status by id (no-op for an unknown id).

@@ -28,6 +28,8 @@ const STATE_NOW = {
 const CONTINUE = 'Clear the cause, then continue the job from its journal: '
   + '`tandem demo --resume DIR` for a demo (DIR is its --out), or the same `tandem run` again. '
   + 'Holes done are not drilled again; a hole whose drilling had begun is marked needs inspection.';
+const CONTINUE_JOB = 'Clear the cause, then choose the same program and panel serial again under next job: '
+  + 'the job continues from the panel\'s journal. Holes done are not drilled again; a hole whose drilling had begun is marked needs inspection.';
 const NEXT = {
   holding: 'The hole in progress is being finished; the cell then holds between holes. Resume continues, Abort ends the run.',
   held: 'Press Resume to go on with the next hole, or Abort to end the run in the safe state (the job stays resumable from its journal).',
@@ -135,6 +137,8 @@ function onMessage(msg) {
     render(Object.keys(msg));
   } else if (type === 'update') {
     Object.assign(hmi.snap, msg);
+    // A new job brings its own holes.
+    if ('holes' in msg) buildHoleMap();
     render(Object.keys(msg));
   }
 }
@@ -167,6 +171,9 @@ function renderHeader() {
   renderNext(s);
   $('program').textContent = s.program || (s.program_loaded ? '(unnamed)' : 'none loaded');
   renderNow(s);
+  renderProgress(s);
+  renderJob(s);
+  renderSummary(s);
   // A command's answer is stale once the job has ended.
   if (hmi.shownState !== s.state && ['finished', 'aborted', 'faulted'].includes(s.state)) {
     $('command-result').textContent = '';
@@ -192,13 +199,117 @@ function renderHeader() {
   renderButtons();
 }
 
+// A duration in seconds as "1 h 05 min", "4 min 10 s" or "12 s".
+function durationText(sec) {
+  if (typeof sec !== 'number' || !isFinite(sec) || sec < 0) return '–';
+  const t = Math.round(sec);
+  const h = Math.floor(t / 3600), m = Math.floor((t % 3600) / 60), x = t % 60;
+  if (h > 0) return `${h} h ${String(m).padStart(2, '0')} min`;
+  if (m > 0) return `${m} min ${String(x).padStart(2, '0')} s`;
+  return `${x} s`;
+}
+
+// Remaining time and ETA while a job runs, from the runner's estimate.
+function renderProgress(s) {
+  const p = s.progress;
+  $('progress').hidden = !p;
+  if (!p) return;
+  $('remaining').textContent = `${durationText(p.remaining_s)} (${p.remaining_holes} holes${p.measured ? '' : ', planned'})`;
+  $('eta').textContent = p.remaining_holes === 0 ? '–'
+    : new Date(p.eta_us / 1000).toLocaleTimeString([], { hour12: false, hour: '2-digit', minute: '2-digit' });
+}
+
+const FINAL = ['finished', 'aborted', 'faulted'];
+
+// The next job's choice: offered when the cell has programs to choose from
+// and no job loaded (idle before any, or the last one ended).
+function renderJob(s) {
+  const offered = Array.isArray(s.programs_offered) ? s.programs_offered : [];
+  const free = FINAL.includes(s.state) || (s.state === 'idle' && !s.program_loaded);
+  $('job').hidden = offered.length === 0 || !free;
+  const sel = $('job-program');
+  const names = Array.from(sel.options).map((o) => o.value);
+  if (names.join('\n') !== offered.join('\n')) {
+    const keep = sel.value;
+    clear(sel);
+    for (const name of offered) sel.appendChild(el('option', { value: name }, name));
+    if (offered.includes(keep)) sel.value = keep;
+  }
+  const operator = hmi.me && hmi.me.role === 'operator';
+  $('job-load').disabled = !operator;
+  $('job-load').title = !hmi.me ? 'log in as an operator to load a job'
+    : operator ? '' : `${hmi.me.user} is a viewer: loading a job needs the operator role`;
+}
+
+async function loadJob(ev) {
+  ev.preventDefault();
+  const out = $('job-result');
+  const program = $('job-program').value;
+  const serial = $('job-serial').value;
+  out.textContent = 'loading…';
+  out.className = '';
+  try {
+    const r = await postJson('/api/job', { program, panel_serial: serial });
+    if (r.ok) {
+      out.textContent = r.data.job;
+      out.className = 'ok';
+      $('job-serial').value = '';
+      $('command-result').textContent = `job loaded: press Start`;
+      $('command-result').className = 'ok';
+    } else {
+      out.textContent = r.data.error || `job refused (HTTP ${r.status})`;
+      out.className = 'refused';
+      if (r.status === 401) setMe(null);
+    }
+  } catch (e) {
+    out.textContent = `job not sent: ${e}`;
+    out.className = 'refused';
+  }
+  loadAudit();
+}
+
+function meanMaxText(m, unit, digits) {
+  return m ? `${m.mean.toFixed(digits)} / ${m.max.toFixed(digits)} ${unit}` : '–';
+}
+
+// The last run's summary, shown from its end until the next job loads.
+function renderSummary(s) {
+  const r = s.summary;
+  $('summary').hidden = !r;
+  if (!r) return;
+  $('summary-outcome').textContent = r.outcome;
+  const dl = $('summary-numbers');
+  clear(dl);
+  const c = r.counts || {};
+  const rows = [
+    ['holes', `${c.done || 0} done of ${c.total || 0}, ${c.needs_inspection || 0} to inspect, ${c.skipped || 0} skipped, ${c.scrapped || 0} scrapped`],
+    ['worked this run', r.holes_worked],
+    ['wall time', durationText(r.wall_s)],
+    ['cycle time mean / max', r.cycle_s ? `${r.cycle_s.mean.toFixed(1)} / ${r.cycle_s.max.toFixed(1)} s` : '–'],
+    ['response mean / max', meanMaxText(r.response_ms, 'ms', 2)],
+    ['master position mean / max', meanMaxText(r.master_position_mm, 'mm', 3)],
+    ['slave position mean / max', meanMaxText(r.slave_position_mm, 'mm', 3)],
+    ['coaxiality mean / max', meanMaxText(r.coaxiality_mm, 'mm', 3)],
+    ['accuracy from', r.accuracy_source],
+  ];
+  for (const [k, v] of rows) {
+    const d = el('div');
+    d.appendChild(el('dt', {}, k));
+    d.appendChild(el('dd', {}, v));
+    dl.appendChild(d);
+  }
+}
+
 // The whole message and what to do next, for a cell held, aborted or faulted.
 function renderNext(s) {
   const next = NEXT[s.state];
   $('next').hidden = !next;
   $('next').className = 'next next-' + s.state;
   $('next-message').textContent = next ? (s.message || `the cell is ${s.state}`) : '';
-  $('next-action').textContent = next || '';
+  // With jobs on offer, the same panel chosen again continues its journal.
+  const offered = Array.isArray(s.programs_offered) && s.programs_offered.length > 0;
+  $('next-action').textContent = offered && ['aborted', 'faulted'].includes(s.state)
+    ? next.replace(CONTINUE, CONTINUE_JOB) : (next || '');
 }
 
 // The current phase, always: the runner's phase text, else the journal
@@ -213,6 +324,8 @@ function renderNow(s) {
       at = BEFORE_HOLE.includes(s.current_step) ? 'before' : 'at';
       hole = s.current_hole;
     }
+  } else if (s.state === 'idle' && !s.program_loaded) {
+    text = 'waiting for a job: choose the program and the panel serial';
   } else {
     text = STATE_NOW[s.state] || s.state;
   }
@@ -245,13 +358,16 @@ function safetyLamp(id, value, what, onText, offText) {
 function renderButtons() {
   const operator = hmi.me && hmi.me.role === 'operator';
   const state = hmi.snap ? hmi.snap.state : null;
+  const offered = hmi.snap && Array.isArray(hmi.snap.programs_offered) && hmi.snap.programs_offered.length > 0;
+  const noJob = offered && !hmi.snap.program_loaded;
   for (const b of document.querySelectorAll('button.cmd')) {
     const cmd = b.dataset.command;
-    const applies = state !== null && ALLOWED[cmd].includes(state);
+    const applies = state !== null && ALLOWED[cmd].includes(state) && !noJob;
     b.disabled = !(operator && applies);
     b.title = !hmi.me ? 'log in as an operator to command the cell'
       : !operator ? `${hmi.me.user} is a viewer: commands need the operator role`
-        : applies ? '' : `not while the cell is ${state}`;
+        : applies ? '' : noJob ? 'no job loaded: choose a program and the panel serial under next job'
+          : `not while the cell is ${state}`;
   }
 }
 
@@ -1101,7 +1217,7 @@ function setMe(me) {
   $('who-box').hidden = !me;
   $('who').textContent = me ? `${me.user} · ${me.role}` : '';
   renderButtons();
-  if (hmi.snap) renderAlarms();
+  if (hmi.snap) { renderAlarms(); renderJob(hmi.snap); }
   renderDisposition();
 }
 
@@ -1163,6 +1279,7 @@ function init() {
   }
   $('journal-filter').addEventListener('input', renderJournal);
   $('journal-refresh').addEventListener('click', loadJournal);
+  $('job-form').addEventListener('submit', loadJob);
   buildLegend();
   loadMe();
   loadJournal();

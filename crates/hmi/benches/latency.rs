@@ -75,7 +75,6 @@ async fn run(clients: usize) -> Figures {
         hmi::HmiConfig {
             hub: hub.clone(),
             users: Arc::new(Users::default()),
-            journal: None,
             hosts: Vec::new(),
             limits: hmi::ConnectionLimits::default(),
             tls: None,

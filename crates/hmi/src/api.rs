@@ -6,7 +6,6 @@
 //! feed) needs no login; commands need an operator's session, and every
 //! command that reaches a handler goes to the hub, which audits it.
 
-use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Instant;
 
@@ -19,8 +18,8 @@ use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use control::{
-    AckRefusal, Command, DisposeRefusal, Hub, Identity, Lockout, LoginLimiter, Refusal,
-    ResetRefusal, Role, Users,
+    AckRefusal, Command, DisposeRefusal, Hub, Identity, JobRefusal, JobRequest, Lockout,
+    LoginLimiter, PanelSerial, Refusal, ResetRefusal, Role, Users,
 };
 use serde::Deserialize;
 use serde_json::json;
@@ -58,7 +57,6 @@ const CSP: &str = "default-src 'self'; base-uri 'none'; frame-ancestors 'none'; 
 pub(crate) struct App {
     pub(crate) hub: Hub,
     users: Arc<Users>,
-    journal: Option<PathBuf>,
     hosts: Vec<String>,
     sessions: Mutex<Sessions>,
     limiter: Mutex<LoginLimiter>,
@@ -117,7 +115,6 @@ pub fn router(config: HmiConfig) -> Router {
     let app = Arc::new(App {
         hub: config.hub,
         users: config.users,
-        journal: config.journal,
         hosts: config.hosts,
         sessions: Mutex::new(Sessions::default()),
         limiter: Mutex::new(LoginLimiter::default()),
@@ -144,6 +141,7 @@ pub fn router(config: HmiConfig) -> Router {
         .route("/api/login", post(login))
         .route("/api/logout", post(logout))
         .route("/api/command", post(command))
+        .route("/api/job", post(choose_job))
         .route("/api/alarm/ack", post(acknowledge))
         .route("/api/alarm/reset", post(reset_alarm))
         .fallback(not_found)
@@ -578,7 +576,62 @@ async fn command(
         Err(r @ Refusal::NotOperator { .. }) => {
             Err(ApiError::new(StatusCode::FORBIDDEN, r.to_string()))
         }
-        Err(r @ (Refusal::NotNow { .. } | Refusal::NotReady { .. })) => {
+        Err(r @ (Refusal::NotNow { .. } | Refusal::NotReady { .. } | Refusal::NoJob { .. })) => {
+            Err(ApiError::new(StatusCode::CONFLICT, r.to_string()))
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct JobBody {
+    program: String,
+    panel_serial: String,
+}
+
+/// An operator chooses the next job: a program from those offered and the
+/// panel's serial. Through the hub (which checks the role and the state,
+/// hands it to the loader and audits it): `{program, panel_serial, job}`
+/// once loaded; 401 without a login, 403 for a viewer, 422 for a bad serial
+/// or a program not offered, 409 when a job is loaded or the loader refuses.
+async fn choose_job(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    JsonBody(body): JsonBody<JobBody>,
+) -> Result<Response, ApiError> {
+    let who = app.session(&headers);
+    if who.is_none() {
+        return Err(ApiError::new(
+            StatusCode::UNAUTHORIZED,
+            "job refused: not logged in",
+        ));
+    }
+    let panel_serial = PanelSerial::parse(&body.panel_serial)
+        .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
+    let request = JobRequest {
+        program: body.program,
+        panel_serial,
+    };
+    match app
+        .hub
+        .request_job(request.clone(), &identity(who.as_ref()))
+        .await
+    {
+        Ok(line) => Ok(axum::Json(json!({
+            "program": request.program,
+            "panel_serial": request.panel_serial,
+            "job": line,
+        }))
+        .into_response()),
+        Err(r @ JobRefusal::NotOperator { .. }) => {
+            Err(ApiError::new(StatusCode::FORBIDDEN, r.to_string()))
+        }
+        Err(r @ JobRefusal::UnknownProgram { .. }) => Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            r.to_string(),
+        )),
+        Err(r @ JobRefusal::NotOffered) => Err(ApiError::new(StatusCode::NOT_FOUND, r.to_string())),
+        Err(r @ (JobRefusal::NotNow { .. } | JobRefusal::NotLoaded { .. })) => {
             Err(ApiError::new(StatusCode::CONFLICT, r.to_string()))
         }
     }
@@ -672,7 +725,7 @@ async fn read_journal<T: Send + 'static>(
     app: &App,
     read: impl FnOnce(&journal::Journal) -> Result<T, journal::JournalError> + Send + 'static,
 ) -> Result<T, ApiError> {
-    let Some(path) = app.journal.clone() else {
+    let Some(path) = app.hub.journal() else {
         return Err(ApiError::new(
             StatusCode::NOT_FOUND,
             "this cell serves no hole journal",
@@ -760,7 +813,7 @@ async fn dispose(
     }
     let who = app.session(&headers);
     let identity = identity(who.as_ref());
-    let (hub, path, hole) = (app.hub.clone(), app.journal.clone(), id.clone());
+    let (hub, path, hole) = (app.hub.clone(), app.hub.journal(), id.clone());
     let result = tokio::task::spawn_blocking(move || {
         let open = || {
             let no_journal = |why: &str| DisposeRefusal::NoJournal {

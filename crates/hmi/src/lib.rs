@@ -23,7 +23,7 @@
 //! users.set("ana", Role::Operator, "correct horse")?;
 //! let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
 //! eprintln!("HMI: http://{}/", listener.local_addr()?);
-//! let config = hmi::HmiConfig { hub, users: Arc::new(users), journal: None, hosts: vec![],
+//! let config = hmi::HmiConfig { hub, users: Arc::new(users), hosts: vec![],
 //!     limits: hmi::ConnectionLimits::default(), tls: None };
 //! hmi::serve(listener, config).await;
 //! # Ok(())
@@ -37,7 +37,6 @@ pub mod session;
 pub mod tls;
 mod ws;
 
-use std::path::PathBuf;
 use std::sync::Arc;
 
 pub use api::router;
@@ -46,13 +45,12 @@ pub use conn::{ConnectionLimits, HEAD_BUFFER_BYTES};
 /// What the HMI serves.
 #[derive(Debug, Clone)]
 pub struct HmiConfig {
-    /// The cell's hub: snapshots in, commands out.
+    /// The cell's hub: snapshots in, commands out; it also names the
+    /// loaded job's journal ([`control::Hub::set_journal`]), which the
+    /// journal view, the hole details and the dispositions use.
     pub hub: control::Hub,
     /// Who may log in, with what role.
     pub users: Arc<control::Users>,
-    /// The hole journal file, read (never written) for the journal view;
-    /// `None` when the cell keeps none.
-    pub journal: Option<PathBuf>,
     /// Host names the HMI answers to besides IP addresses and `localhost`
     /// (`name` or `name:port`, as a reverse proxy forwards them); a request
     /// for any other `Host` is refused (421), so a DNS-rebinding page

@@ -1523,6 +1523,66 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         Ok(())
     }
 
+    /// Publishes the remaining time and ETA: the production holes still
+    /// planned in the journal, at the mean of `cycles` (wall time per hole
+    /// worked in this run), else at the plan's estimate.
+    fn publish_progress(
+        &self,
+        journal: &Journal,
+        cycles: &[f64],
+        planned_s_per_hole: f64,
+    ) -> Result<(), RunnerError> {
+        let remaining = journal
+            .holes()?
+            .iter()
+            .filter(|r| r.state == HoleState::Planned)
+            .count() as u32;
+        let progress = control::Progress::estimate(
+            remaining,
+            cycles.len() as u32,
+            cycles.iter().sum(),
+            planned_s_per_hole,
+            control::hub::now_us(),
+        );
+        self.hub.publish(|s| s.progress = Some(progress));
+        Ok(())
+    }
+
+    /// The run's summary: how it ended, the cycle times of the holes worked,
+    /// the link's response times, and the tools against the truth where the
+    /// world knows it (the counts are the hub's, filled in by the caller).
+    fn summary(
+        &self,
+        state: CellState,
+        held: &Option<String>,
+        cycles: &[f64],
+        results: &[HoleResult],
+        wall_s: f64,
+    ) -> control::RunSummary {
+        use control::MeanMax;
+        let scores: Vec<_> = results.iter().filter_map(|r| r.score).collect();
+        let outcome = match held {
+            None => state.as_str().to_string(),
+            Some(why) => format!("{}: {why}", state.as_str()),
+        };
+        control::RunSummary {
+            outcome,
+            counts: control::Counts::default(),
+            holes_worked: cycles.len() as u32,
+            wall_s,
+            cycle_s: MeanMax::of(cycles.iter().copied()),
+            response_ms: MeanMax::of(self.response_ms.iter().copied()),
+            master_position_mm: MeanMax::of(scores.iter().map(|s| s.master.position_mm)),
+            slave_position_mm: MeanMax::of(scores.iter().map(|s| s.slave.position_mm)),
+            coaxiality_mm: MeanMax::of(scores.iter().map(|s| s.coaxiality_mm)),
+            accuracy_source: if scores.is_empty() {
+                "not known to the cell: measured at inspection".to_string()
+            } else {
+                format!("the twin's ground truth ({} holes scored)", scores.len())
+            },
+        }
+    }
+
     /// Waits at a checkpoint, journaling the audit trail as it grows.
     async fn wait(
         &mut self,
@@ -1597,7 +1657,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
     /// [`RunnerError::Journal`] when the journal cannot be read or written
     /// between holes (the cell is then in its safe state too).
     pub async fn run_program(
-        mut self,
+        &mut self,
         journal: &mut Journal,
         plan: &Plan,
         program: &Program,
@@ -1610,18 +1670,26 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let mut run_index = 0usize;
         let mut held: Option<String> = None;
         let mut holds = Vec::new();
+        // A run is one panel: the trackers register it again.
+        self.registered = None;
         self.publish_journal(journal)?;
         self.devices
             .cycle()
             .map_err(RunnerError::device("the first bus cycle"))?;
         self.publish_safety();
         let loop_started = Instant::now();
+        // Wall time per hole worked in this run (s), holds excluded: the
+        // remaining time and the summary's cycle time.
+        let mut cycles: Vec<f64> = Vec::new();
+        let planned_s_per_hole =
+            plan.estimated_cycle_s / plan.steps.len().max(1) as f64 / self.pace.factor();
         if self.wait(journal, true).await? == Checkpoint::Abort {
             held = Some(format!(
                 "held by the operator: {}",
                 self.hub.snapshot().message
             ));
         }
+        self.publish_progress(journal, &cycles, planned_s_per_hole)?;
         for (i, st) in plan.steps.iter().enumerate() {
             // A hole is tried again after a hold the safety circuit caused.
             while held.is_none() {
@@ -1640,6 +1708,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 if holding {
                     holds.push(json!({"before_hole": st.id, "hold": before.message}));
                 }
+                let hole_started = Instant::now();
                 let before_hole = format!("held before hole {}", st.id);
                 if let Err(e) = self.check_safety() {
                     self.stop_for(journal, &before_hole, &st.id, &e, &mut held)
@@ -1714,7 +1783,9 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                         continue;
                     }
                 }
+                cycles.push(hole_started.elapsed().as_secs_f64());
                 self.publish_journal(journal)?;
+                self.publish_progress(journal, &cycles, planned_s_per_hole)?;
                 break;
             }
             if held.is_some() {
@@ -1729,7 +1800,13 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             Some(_) => CellState::Faulted,
         };
         self.hub.finish(final_state, held.as_deref().unwrap_or(""));
+        let wall_s = loop_started.elapsed().as_secs_f64();
+        let run_summary = self.summary(final_state, &held, &cycles, &results, wall_s);
         self.hub.publish(|s| {
+            let mut run_summary = run_summary;
+            run_summary.counts = s.counts;
+            s.summary = Some(run_summary);
+            s.progress = None;
             s.current_hole = None;
             s.current_step = None;
             for r in s.robots.iter_mut() {
@@ -1741,7 +1818,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             references,
             held,
             holds,
-            loop_s: loop_started.elapsed().as_secs_f64(),
+            loop_s: wall_s,
             response_ms: std::mem::take(&mut self.response_ms),
         })
     }

@@ -308,6 +308,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         "twin panel",
         Some(crate::operator::calibration_view(pair_report).map_err(Failure::other)?),
     ));
+    hub.set_journal(Some(db.clone()));
     if !args.wait_start {
         hub.command(control::Command::Start, &control::Identity::local())
             .map_err(Failure::other)?;
@@ -336,7 +337,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             world = world.with_trackers();
         }
         let accuracy = world.accuracy();
-        let run = Runner::new(
+        let mut run = Runner::new(
             cell,
             devices,
             world,

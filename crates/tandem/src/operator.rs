@@ -94,8 +94,8 @@ pub struct Reserved {
     hmi: Option<std::net::TcpListener>,
 }
 
-/// The snapshot a cell starts from: the program's holes, the rails, the
-/// panel's outline from above, the robots not yet connected, the
+/// The snapshot a cell starts from with a job: the program's holes, the
+/// rails, the panel's outline from above, the robots not yet connected, the
 /// calibration.
 pub fn initial_snapshot(
     program: &Program,
@@ -103,7 +103,7 @@ pub fn initial_snapshot(
     name: &str,
     calibration: Option<control::CalibrationView>,
 ) -> Snapshot {
-    let mut s = Snapshot::new();
+    let mut s = cell_snapshot(layout, calibration);
     s.program = name.to_string();
     s.program_loaded = true;
     let holes: Vec<HoleGeometry> = program
@@ -117,6 +117,16 @@ pub fn initial_snapshot(
         })
         .collect();
     s.load_holes(holes);
+    s
+}
+
+/// The snapshot of a cell with no job loaded: the rails, the panel's
+/// outline from above, the robots not yet connected, the calibration.
+pub fn cell_snapshot(
+    layout: &CellGeometry,
+    calibration: Option<control::CalibrationView>,
+) -> Snapshot {
+    let mut s = Snapshot::new();
     let travel = layout
         .model
         .rail
@@ -250,7 +260,6 @@ pub async fn start(
         let config = hmi::HmiConfig {
             hub: hub.clone(),
             users: users.clone(),
-            journal: Some(out.join("journal.sqlite")),
             hosts: args.hmi_hosts.clone(),
             limits: hmi::ConnectionLimits::default(),
             tls,

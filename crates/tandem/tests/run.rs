@@ -625,3 +625,246 @@ fn a_refused_robot_connection_is_reported_on_standard_error() {
     assert!(line.contains("unknown address code 9"), "{line}");
     drop(run);
 }
+
+/// One HTTP/1.1 request to the HMI at `addr` (the connection closed after
+/// it): the status and the JSON body.
+fn http(addr: &str, method: &str, path: &str, cookie: &str, body: Option<Value>) -> (u16, Value) {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    let body = body.map(|b| b.to_string()).unwrap_or_default();
+    let mut head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    if method == "POST" {
+        head.push_str("Content-Type: application/json\r\n");
+    }
+    if !cookie.is_empty() {
+        head.push_str(&format!("Cookie: {cookie}\r\n"));
+    }
+    s.write_all(format!("{head}\r\n{body}").as_bytes()).unwrap();
+    let mut answer = String::new();
+    s.read_to_string(&mut answer).unwrap();
+    let status: u16 = answer[9..12].parse().unwrap();
+    let (headers, text) = answer.split_once("\r\n\r\n").unwrap();
+    // The session cookie of a login comes back in the "body" as a header.
+    if let Some(c) = headers.lines().find_map(|l| {
+        l.strip_prefix("set-cookie: ")
+            .or(l.strip_prefix("Set-Cookie: "))
+    }) {
+        let pair = c.split(';').next().unwrap().to_string();
+        return (status, serde_json::json!({ "cookie": pair }));
+    }
+    (status, serde_json::from_str(text).unwrap_or(Value::Null))
+}
+
+/// Polls the HMI's snapshot until `done` holds for it (at most `limit`).
+fn state_until(addr: &str, limit: Duration, done: impl Fn(&Value) -> bool) -> Value {
+    let t0 = Instant::now();
+    loop {
+        if std::net::TcpStream::connect(addr).is_ok() {
+            let (code, s) = http(addr, "GET", "/api/state", "", None);
+            if code == 200 && done(&s) {
+                return s;
+            }
+        }
+        assert!(
+            t0.elapsed() < limit,
+            "the HMI's state never came within {limit:?}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn jobs_are_chosen_at_the_hmi_and_each_panel_gets_its_journal() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_devices, port, config) = block_rule_cell(dir.path());
+    let hmi = format!("127.0.0.1:{}", free_port());
+    let text = std::fs::read_to_string(&config).unwrap().replacen(
+        "users = \"users.toml\"\n",
+        &format!("users = \"users.toml\"\nhmi = \"{hmi}\"\n"),
+        1,
+    );
+    std::fs::write(&config, text).unwrap();
+    let programs = dir.path().join("programs");
+    std::fs::create_dir_all(&programs).unwrap();
+    std::fs::rename(short_program(dir.path(), 1), programs.join("wing.csv")).unwrap();
+    std::fs::rename(short_program(dir.path(), 2), programs.join("flap.csv")).unwrap();
+    std::fs::write(programs.join("notes.md"), "not a program").unwrap();
+    let journals = dir.path().join("panels");
+    let mut run = Proc(
+        Command::new(BIN)
+            .args(["run", "--json", "--connect-timeout", "30", "--config"])
+            .arg(&config)
+            .arg("--programs")
+            .arg(&programs)
+            .arg("--journals")
+            .arg(&journals)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let _r1 = robot_sim(port, 1, &dir.path().join("keys/robot1.key"));
+    let _r2 = robot_sim(port, 2, &dir.path().join("keys/robot2.key"));
+    let limit = Duration::from_secs(120);
+    let s = state_until(&hmi, limit, |s| {
+        s["programs_offered"]
+            .as_array()
+            .is_some_and(|p| !p.is_empty())
+    });
+    assert_eq!(
+        s["programs_offered"],
+        serde_json::json!(["flap.csv", "wing.csv"])
+    );
+    assert_eq!(
+        (s["state"].as_str(), s["program_loaded"].as_bool()),
+        (Some("idle"), Some(false))
+    );
+    assert!(!journals.exists(), "nothing written before a job is chosen");
+
+    let job = |cookie: &str, program: &str, serial: &str| {
+        http(
+            &hmi,
+            "POST",
+            "/api/job",
+            cookie,
+            Some(serde_json::json!({"program": program, "panel_serial": serial})),
+        )
+    };
+    let (code, _) = job("", "wing.csv", "P-1");
+    assert_eq!(code, 401, "a job needs a login");
+    let (code, login) = http(
+        &hmi,
+        "POST",
+        "/api/login",
+        "",
+        Some(serde_json::json!({"user": "ana", "password": "a long test password"})),
+    );
+    assert_eq!(code, 200, "{login}");
+    let cookie = login["cookie"].as_str().unwrap().to_string();
+    let command = |c: &str| {
+        http(
+            &hmi,
+            "POST",
+            "/api/command",
+            &cookie,
+            Some(serde_json::json!({ "command": c })),
+        )
+    };
+    let (code, e) = command("start");
+    assert_eq!(code, 409, "no job to start: {e}");
+    assert!(
+        e["error"].as_str().unwrap().contains("no job is loaded"),
+        "{e}"
+    );
+    let (code, e) = job(&cookie, "wing.csv", "../P-1");
+    assert_eq!(code, 422, "{e}");
+    assert!(e["error"].as_str().unwrap().contains("character 1"), "{e}");
+    let (code, e) = job(&cookie, "notes.md", "P-1");
+    assert_eq!(code, 422, "{e}");
+
+    // Panel P-1 with the wing program, to the end.
+    let (code, r) = job(&cookie, "wing.csv", "P-1");
+    assert_eq!(code, 200, "{r}");
+    assert!(
+        r["job"].as_str().unwrap().contains("wing.csv on panel P-1"),
+        "{r}"
+    );
+    let (code, e) = job(&cookie, "flap.csv", "P-2");
+    assert_eq!(code, 409, "a job is loaded: {e}");
+    let s = state_until(&hmi, limit, |s| s["program_loaded"] == true);
+    assert_eq!(s["panel_serial"], "P-1");
+    assert!(s["holes"].as_array().unwrap().len() > 3);
+    let (code, e) = command("start");
+    assert_eq!(code, 200, "{e}");
+    let s = state_until(&hmi, limit, |s| s["state"] == "finished");
+    let summary = &s["summary"];
+    assert_eq!(summary["outcome"], "finished", "{summary}");
+    assert_eq!(
+        summary["counts"]["done"], summary["counts"]["total"],
+        "{summary}"
+    );
+    assert_eq!(summary["holes_worked"], 2, "{summary}");
+    assert!(
+        summary["cycle_s"]["mean"].as_f64().unwrap() > 0.0,
+        "{summary}"
+    );
+    assert!(
+        summary["master_position_mm"].is_null(),
+        "a real cell knows no truth"
+    );
+    assert!(s["progress"].is_null(), "no estimate after the end");
+
+    // The same panel again: nothing to do; another program on it: refused.
+    let (code, e) = job(&cookie, "wing.csv", "P-1");
+    assert_eq!(code, 409, "{e}");
+    assert!(
+        e["error"].as_str().unwrap().contains("nothing to do"),
+        "{e}"
+    );
+    let (code, e) = job(&cookie, "flap.csv", "P-1");
+    assert_eq!(code, 409, "{e}");
+    assert!(
+        e["error"]
+            .as_str()
+            .unwrap()
+            .contains("was planned from program wing.csv"),
+        "{e}"
+    );
+
+    // Panel P-2 with the flap program: its own journal.
+    let (code, r) = job(&cookie, "flap.csv", "P-2");
+    assert_eq!(code, 200, "{r}");
+    let s = state_until(&hmi, limit, |s| s["panel_serial"] == "P-2");
+    assert!(
+        s["summary"].is_null(),
+        "the last run's summary goes with a new job"
+    );
+    let (code, e) = command("start");
+    assert_eq!(code, 200, "{e}");
+    let s = state_until(&hmi, limit, |s| s["state"] == "finished");
+    assert_eq!(s["summary"]["holes_worked"], 4, "{}", s["summary"]);
+
+    // An interrupt ends the cell: every job's report.
+    let pid = run.0.id().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-INT", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let status = wait(&mut run.0, Duration::from_secs(30));
+    let mut stdout = String::new();
+    use std::io::Read;
+    run.0
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut stdout)
+        .unwrap();
+    assert!(status.success(), "{status:?} {stdout}");
+    let all: Value = serde_json::from_str(&stdout).unwrap();
+    let jobs = all["jobs"].as_array().unwrap();
+    assert_eq!(jobs.len(), 2, "{all}");
+    assert_eq!(jobs[0]["panel_serial"], "P-1");
+    assert_eq!(jobs[1]["panel_serial"], "P-2");
+    for (serial, n) in [("P-1", 2), ("P-2", 4)] {
+        let o = Command::new(BIN)
+            .args(["journal", "--json", "--db"])
+            .arg(journals.join(format!("{serial}.sqlite")))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let holes: Value = serde_json::from_slice(&o.stdout).unwrap();
+        let holes = holes.as_array().unwrap();
+        assert_eq!(holes.len(), n, "{serial}: {holes:?}");
+        assert!(
+            holes.iter().all(|h| h["state"] == "done"),
+            "{serial}: {holes:?}"
+        );
+    }
+}

@@ -347,7 +347,7 @@ pub async fn run_trial_with(
         hub: hub.clone(),
         phases: phases.clone(),
     };
-    let run = Runner::new(
+    let mut run = Runner::new(
         &cell,
         devices,
         world,

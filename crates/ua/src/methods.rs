@@ -89,7 +89,9 @@ impl CellNodes {
 pub fn refusal_status(refusal: &Refusal) -> StatusCode {
     match refusal {
         Refusal::NotOperator { .. } => StatusCode::BadUserAccessDenied,
-        Refusal::NotNow { .. } | Refusal::NotReady { .. } => StatusCode::BadInvalidState,
+        Refusal::NotNow { .. } | Refusal::NotReady { .. } | Refusal::NoJob { .. } => {
+            StatusCode::BadInvalidState
+        }
     }
 }
 

@@ -273,10 +273,10 @@ pub async fn serve_with(
 ) -> SocketAddr {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
+    hub.set_journal(journal);
     let config = hmi::HmiConfig {
         hub: hub.clone(),
         users: USERS.clone(),
-        journal,
         hosts: vec!["cell.example".into()],
         limits,
         tls,
