@@ -178,6 +178,8 @@ function renderHeader() {
   if (hmi.shownState !== s.state && ['finished', 'aborted', 'faulted'].includes(s.state)) {
     $('command-result').textContent = '';
     $('command-result').className = '';
+    $('job-result').textContent = '';
+    $('job-result').className = '';
   }
   hmi.shownState = s.state;
   const c = s.counts || {};

@@ -6,6 +6,11 @@
 //! Screenshots go to `<target>/hmi-screenshots/demo-*.png`; with
 //! `TANDEM_HMI_DOCS=1` the README's `docs/hmi-*.png` are written from here.
 //!
+//! A second test runs `tandem run --programs` on loopback robots: the
+//! operator chooses the program and types the panel's serial in the page,
+//! a bad serial is refused with its reason, the job runs, and the summary
+//! and the choice of the next job are shown when it ends.
+//!
 //! Needs `chromium` and `chromedriver`; fails without them unless
 //! `TANDEM_SKIP_BROWSER=1`.
 
@@ -13,6 +18,8 @@
 
 #[path = "../../hmi/tests/support/browser.rs"]
 mod browser;
+#[path = "support/cell.rs"]
+mod cell;
 
 use std::path::Path;
 use std::process::Stdio;
@@ -231,6 +238,17 @@ async fn drive(url: &str) {
     })
     .await;
 
+    // While it runs: the remaining time and the ETA, from measured cycles
+    // once a hole is done.
+    // "(N holes)" from measured cycles, "(N holes, planned)" before.
+    let left = b.wait_text("#remaining", "holes)").await;
+    assert!(!left.contains("planned"), "measured after a hole: {left}");
+    assert!(
+        b.text("#eta").await.contains(':'),
+        "an ETA as a time of day"
+    );
+    assert!(b.js("return document.getElementById('job').hidden").await == Value::Bool(true));
+
     // Hold: the hole in progress is finished, then the cell is held.
     b.click("cmd-hold").await;
     b.wait_text("#state", "held").await;
@@ -289,6 +307,24 @@ async fn drive(url: &str) {
     assert_eq!(count(&statuses, "done"), HOLES, "{statuses:?}");
     b.wait_text("#counts", &format!("{HOLES} / {HOLES} done"))
         .await;
+    // The run's summary: counts, cycle time, and on the twin both tools
+    // and their coaxiality against the truth.
+    b.wait_text("#summary-outcome", "finished").await;
+    let summary = b.text("#summary-numbers").await;
+    for want in [
+        &format!("{HOLES} done of {HOLES}") as &str,
+        "cycle time mean / max",
+        "coaxiality mean / max",
+        "the twin's ground truth",
+    ] {
+        assert!(summary.contains(want), "{want:?} in {summary}");
+    }
+    assert!(!summary.contains("coaxiality mean / max–"), "{summary}");
+    assert!(
+        b.js("return document.getElementById('progress').hidden")
+            .await
+            == Value::Bool(true)
+    );
     b.click("journal-refresh").await;
     b.wait("every hole done in the journal table", |c| async move {
         let rows = c
@@ -345,4 +381,141 @@ async fn drive(url: &str) {
     })
     .await;
     b.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_operator_chooses_the_program_and_the_panel_in_the_browser() {
+    if skipped() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().to_path_buf();
+    let port = cell::free_port();
+    let hmi = format!("127.0.0.1:{}", cell::free_port());
+    let (_devices, config) = tokio::task::spawn_blocking(move || {
+        // The devices over Modbus TCP from `tandem device-sim`, as in
+        // `tests/run.rs`.
+        let (devices, modbus) = cell::device_sim();
+        let config = cell::cell_dir(
+            &d,
+            port,
+            &format!(
+                "[devices]\nbackend = \"modbus\"\n\n[devices.modbus]\naddress = \"{modbus}\"\n"
+            ),
+        );
+        let programs = d.join("programs");
+        std::fs::create_dir_all(&programs).unwrap();
+        std::fs::rename(cell::short_program(&d, 1), programs.join("wing.csv")).unwrap();
+        (devices, config)
+    })
+    .await
+    .unwrap();
+    let text = std::fs::read_to_string(&config).unwrap().replacen(
+        "users = \"users.toml\"\n",
+        &format!("users = \"users.toml\"\nhmi = \"{hmi}\"\n"),
+        1,
+    );
+    std::fs::write(&config, text).unwrap();
+    let mut run = cell::Proc(
+        std::process::Command::new(BIN)
+            .args(["run", "--connect-timeout", "60", "--config"])
+            .arg(&config)
+            .arg("--programs")
+            .arg(dir.path().join("programs"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let _r1 = cell::robot_sim(port, 1, &dir.path().join("keys/robot1.key"));
+    let _r2 = cell::robot_sim(port, 2, &dir.path().join("keys/robot2.key"));
+    let url = format!("http://{hmi}/");
+    let page = async {
+        let h = hmi.clone();
+        tokio::task::spawn_blocking(move || {
+            cell::state_until(&h, Duration::from_secs(120), |s| {
+                s["programs_offered"]
+                    .as_array()
+                    .is_some_and(|p| !p.is_empty())
+            })
+        })
+        .await
+        .unwrap();
+        let b = Browser::launch(1280, 800).await;
+        b.client.goto(&url).await.unwrap();
+        b.wait_text("#phase", "waiting for a job").await;
+        let shown = b.js("return document.getElementById('job').hidden").await;
+        assert_eq!(shown, Value::Bool(false), "the job's choice is offered");
+        let start = b
+            .js("return document.getElementById('cmd-start').disabled")
+            .await;
+        assert_eq!(start, Value::Bool(true), "nothing to start yet");
+        b.log_in(("ana", "a long test password")).await;
+        b.wait_text("#who", "ana · operator").await;
+        let options = b
+            .js("return [...document.querySelectorAll('#job-program option')].map(o => o.value)")
+            .await;
+        assert_eq!(options, serde_json::json!(["wing.csv"]));
+        let serial = b.client.find(Locator::Id("job-serial")).await.unwrap();
+        serial.send_keys("WS/1").await.unwrap();
+        b.click("job-load").await;
+        let refused = b.wait_text("#job-result", "not allowed").await;
+        assert!(refused.contains("character 3"), "{refused}");
+        serial.clear().await.unwrap();
+        serial.send_keys("WS-1").await.unwrap();
+        b.click("job-load").await;
+        b.wait_text("#job-result", "loaded").await;
+        b.wait_text("#program", "wing.csv on panel WS-1").await;
+        b.wait(
+            "the job's choice hidden while a job is loaded",
+            |c| async move {
+                let v = c
+                    .execute("return document.getElementById('job').hidden", Vec::new())
+                    .await
+                    .ok()?;
+                (v == Value::Bool(true)).then_some(())
+            },
+        )
+        .await;
+        b.wait("Start enabled", |c| async move {
+            let v = c
+                .execute(
+                    "return document.getElementById('cmd-start').disabled",
+                    Vec::new(),
+                )
+                .await
+                .ok()?;
+            (v == Value::Bool(false)).then_some(())
+        })
+        .await;
+        b.click("cmd-start").await;
+        b.wait_text("#state", "finished").await;
+        b.wait_text("#summary-outcome", "finished").await;
+        let summary = b.text("#summary-numbers").await;
+        assert!(summary.contains("2 done of 2"), "{summary}");
+        assert!(summary.contains("measured at inspection"), "{summary}");
+        assert_eq!(
+            b.text("#job-result").await,
+            "",
+            "the last answer is cleared"
+        );
+        let again = b.js("return document.getElementById('job').hidden").await;
+        assert_eq!(again, Value::Bool(false), "the next panel's job is offered");
+        let width = b.js("return document.documentElement.scrollWidth").await;
+        assert!(
+            width.as_u64().unwrap() <= 1280,
+            "no sideways scroll at 1280 px: {width}"
+        );
+        assert_eq!(b.js("return hmi.errors").await, Value::Array(Vec::new()));
+        b.screenshot("body", &browser::screenshot_dir().join("run-job-page.png"))
+            .await;
+        if let Some(d) = browser::docs_dir() {
+            b.screenshot("body", &d.join("hmi-job.png")).await;
+        }
+        b.close().await;
+    };
+    tokio::time::timeout(LIMIT, page)
+        .await
+        .unwrap_or_else(|_| panic!("the test did not finish within {LIMIT:?}"));
+    let _ = run.0.kill();
 }
