@@ -304,6 +304,15 @@ struct Jobs {
     pending: bool,
 }
 
+/// A job request with the loader: cleared when dropped.
+struct PendingJob<'a>(&'a Hub);
+
+impl Drop for PendingJob<'_> {
+    fn drop(&mut self) {
+        self.0.jobs().pending = false;
+    }
+}
+
 /// How long an operator's job request waits for the loader's answer.
 pub const JOB_ANSWER_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -432,6 +441,9 @@ impl Hub {
             jobs.pending = true;
             loader
         };
+        // Cleared however this ends, also when the caller gives up waiting
+        // (an HTTP client that goes away drops this future).
+        let _pending = PendingJob(self);
         let (reply, answer) = tokio::sync::oneshot::channel();
         let ticket = JobTicket {
             request: request.clone(),
@@ -456,7 +468,6 @@ impl Hub {
                 ),
             }),
         };
-        self.jobs().pending = false;
         result
     }
 
@@ -1510,6 +1521,28 @@ mod tests {
             matches!(&r, Err(JobRefusal::NotLoaded { why }) if why.contains("stopped")),
             "{r:?}"
         );
+    }
+
+    #[tokio::test]
+    async fn a_request_given_up_before_its_answer_leaves_nothing_pending() {
+        let hub = Hub::new(Snapshot::new());
+        // A loader that takes the request and never answers.
+        let _requests = hub.offer_jobs(vec!["wing.csv".into()]);
+        let h = hub.clone();
+        let waiting =
+            tokio::spawn(async move { h.request_job(job("wing.csv", "P1"), &operator()).await });
+        while !hub.jobs().pending {
+            tokio::task::yield_now().await;
+        }
+        let r = hub.request_job(job("wing.csv", "P2"), &operator()).await;
+        assert!(
+            matches!(&r, Err(JobRefusal::NotNow { state }) if state == "loading another job"),
+            "{r:?}"
+        );
+        // Its client goes away: the future is dropped.
+        waiting.abort();
+        let _ = waiting.await;
+        assert!(!hub.jobs().pending, "the abandoned request is not pending");
     }
 
     #[test]

@@ -610,8 +610,12 @@ async fn serve_jobs<B: devices::Backend>(
         let db = journals.join(serial.journal_file_name());
         let made = std::fs::create_dir_all(journals)
             .map_err(|e| Failure::input(format!("--journals {}: {e}", journals.display())));
+        // Reading and planning a large program takes a while: off the
+        // runtime's worker, which the operator interfaces share.
         let loaded_job = match made {
-            Ok(()) => load_job(loaded, &program_path, &db, Some(serial.clone())),
+            Ok(()) => tokio::task::block_in_place(|| {
+                load_job(loaded, &program_path, &db, Some(serial.clone()))
+            }),
             Err(f) => Err(LoadRefusal::Failed(f)),
         };
         let mut job = match loaded_job {
