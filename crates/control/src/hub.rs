@@ -452,7 +452,7 @@ impl Hub {
         let stopped = || JobRefusal::NotLoaded {
             why: "the cell's job loader has stopped".to_string(),
         };
-        let result = match tokio::time::timeout(JOB_ANSWER_TIMEOUT, async {
+        match tokio::time::timeout(JOB_ANSWER_TIMEOUT, async {
             loader.send(ticket).await.map_err(|_| stopped())?;
             answer.await.map_err(|_| stopped())
         })
@@ -467,8 +467,7 @@ impl Hub {
                     JOB_ANSWER_TIMEOUT.as_secs()
                 ),
             }),
-        };
-        result
+        }
     }
 
     /// The loader publishes a newly loaded job: `job`'s program, holes,
