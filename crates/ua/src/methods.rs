@@ -1,6 +1,9 @@
 //! The cell's node manager: an in-memory node manager holding the model,
 //! whose `Call` service turns the `Cell` methods into hub commands.
 //!
+//! `LoadJob(Program, PanelSerial)` goes to [`control::Hub::request_job`]
+//! the same way.
+//!
 //! Every call goes through [`control::Hub::command`] with the session's real
 //! identity, so that refusals are audited like acceptances: the user's own
 //! role over a SignAndEncrypt session, the Viewer role otherwise (anonymous
@@ -10,7 +13,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use async_trait::async_trait;
-use control::{Command, Hub, Identity, Refusal, Role, Users};
+use control::{Command, Hub, Identity, JobRefusal, JobRequest, PanelSerial, Refusal, Role, Users};
 use opcua::server::address_space::{AddressSpace, add_namespaces};
 use opcua::server::diagnostics::NamespaceMetadata;
 use opcua::server::node_manager::memory::{InMemoryNodeManager, InMemoryNodeManagerImpl};
@@ -35,6 +38,7 @@ pub struct CellNodes {
     hub: Hub,
     users: Arc<Users>,
     methods: HashMap<NodeId, Command>,
+    load_job: NodeId,
 }
 
 impl CellNodes {
@@ -60,6 +64,69 @@ impl CellNodes {
             hub,
             users,
             methods,
+            load_job: NodeId::new(ns, model::method_id(model::LOAD_JOB)),
+        }
+    }
+
+    /// `Cell.LoadJob(Program, PanelSerial)`: the job handed to the hub's
+    /// loader with the session's identity; its answer as the output, or
+    /// the refusal's status (with its text when the client asks for
+    /// diagnostics).
+    async fn load_job(&self, call: &mut MethodCall, who: &Identity) {
+        let args: Vec<Option<String>> = call
+            .arguments()
+            .iter()
+            .map(|v| match v {
+                Variant::String(s) => Some(s.as_ref().to_string()),
+                _ => None,
+            })
+            .collect();
+        let (program, serial) = match args.as_slice() {
+            [Some(p), Some(s)] => (p.clone(), s.clone()),
+            [_, _] => {
+                call.set_status(StatusCode::BadTypeMismatch);
+                return;
+            }
+            [] | [_] => {
+                call.set_status(StatusCode::BadArgumentsMissing);
+                return;
+            }
+            _ => {
+                call.set_status(StatusCode::BadTooManyArguments);
+                return;
+            }
+        };
+        let result = match PanelSerial::parse(&serial) {
+            Err(e) => Err((StatusCode::BadInvalidArgument, e.to_string())),
+            Ok(panel_serial) => self
+                .hub
+                .request_job(
+                    JobRequest {
+                        program,
+                        panel_serial,
+                    },
+                    who,
+                )
+                .await
+                .map_err(|r| (job_refusal_status(&r), r.to_string())),
+        };
+        match result {
+            Ok(line) => {
+                call.set_outputs(vec![Variant::String(UAString::from(line))]);
+                call.set_status(StatusCode::Good);
+            }
+            Err((code, text)) => {
+                call.set_status(code);
+                if call
+                    .diagnostic_bits()
+                    .contains(DiagnosticBits::OPERATIONAL_LEVEL_ADDITIONAL_INFO)
+                {
+                    call.set_diagnostic_info(DiagnosticInfo {
+                        additional_info: Some(UAString::from(text)),
+                        ..Default::default()
+                    });
+                }
+            }
         }
     }
 
@@ -82,6 +149,16 @@ impl CellNodes {
             role,
             channel: CHANNEL.to_string(),
         }
+    }
+}
+
+/// The status code a job's refusal maps to.
+pub fn job_refusal_status(refusal: &JobRefusal) -> StatusCode {
+    match refusal {
+        JobRefusal::NotOperator { .. } => StatusCode::BadUserAccessDenied,
+        JobRefusal::UnknownProgram { .. } => StatusCode::BadInvalidArgument,
+        JobRefusal::NotOffered => StatusCode::BadNotSupported,
+        JobRefusal::NotNow { .. } | JobRefusal::NotLoaded { .. } => StatusCode::BadInvalidState,
     }
 }
 
@@ -120,6 +197,10 @@ impl InMemoryNodeManagerImpl for CellNodes {
     ) -> Result<(), StatusCode> {
         let who = self.identity(context);
         for call in methods_to_call {
+            if *call.method_id() == self.load_job {
+                self.load_job(call, &who).await;
+                continue;
+            }
             let Some(command) = self.methods.get(call.method_id()).copied() else {
                 call.set_status(StatusCode::BadMethodInvalid);
                 continue;

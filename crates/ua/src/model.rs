@@ -35,6 +35,10 @@ pub const METHODS: [(&str, Command); 4] = [
     ("Abort", Command::Abort),
 ];
 
+/// The method that loads a job (a program offered and the panel's serial:
+/// `control::Hub::request_job`), beside [`METHODS`].
+pub const LOAD_JOB: &str = "LoadJob";
+
 /// The string id of a method's node (`Cell.Hold`).
 pub fn method_id(name: &str) -> String {
     format!("Cell.{name}")
@@ -147,6 +151,8 @@ fn variables() -> Vec<VarSpec> {
     ));
     v.push(var("Cell.HolesSkipped", "HolesSkipped", "Cell", UInt32));
     v.push(var("Cell.Roles", "Roles", "Cell", Str));
+    v.push(var("Cell.PanelSerial", "PanelSerial", "Cell", Str));
+    v.push(var("Cell.RemainingTime", "RemainingTime", "Cell", Double));
     v
 }
 
@@ -246,6 +252,17 @@ pub fn values(s: &Snapshot) -> Vec<(String, Variant)> {
         Variant::UInt32(s.counts.skipped),
     ));
     out.push(("Cell.Roles".into(), text(&s.roles())));
+    out.push((
+        "Cell.PanelSerial".into(),
+        text(s.panel_serial.as_deref().unwrap_or("")),
+    ));
+    // Seconds left while a job runs; no value (a Bad status) when no
+    // estimate is published.
+    out.push((
+        "Cell.RemainingTime".into(),
+        s.progress
+            .map_or(Variant::Empty, |p| Variant::Double(p.remaining_s)),
+    ));
     out
 }
 
@@ -447,6 +464,25 @@ pub fn build(space: &mut AddressSpace, ns: u16, initial: &Snapshot) {
             .user_executable(true)
             .insert(space);
     }
+    let method = id(&method_id(LOAD_JOB));
+    MethodBuilder::new(&method, QualifiedName::new(ns, LOAD_JOB), LOAD_JOB)
+        .component_of(id("Cell"))
+        .input_args(
+            space,
+            &id(&format!("{}.InputArguments", method_id(LOAD_JOB))),
+            &[
+                ("Program", DataTypeId::String).into(),
+                ("PanelSerial", DataTypeId::String).into(),
+            ],
+        )
+        .output_args(
+            space,
+            &id(&format!("{}.OutputArguments", method_id(LOAD_JOB))),
+            &[("Job", DataTypeId::String).into()],
+        )
+        .executable(true)
+        .user_executable(true)
+        .insert(space);
 }
 
 #[cfg(test)]
@@ -467,9 +503,14 @@ mod tests {
                 Variant::Boolean(_) => DataTypeId::Boolean,
                 Variant::String(_) => DataTypeId::String,
                 Variant::UInt32(_) => DataTypeId::UInt32,
-                // Not known yet (a safety state): no value, a Bad status.
+                // Not known yet (a safety state), or no estimate (the
+                // remaining time with no job running): no value, a Bad
+                // status.
                 Variant::Empty => {
-                    assert!(id.starts_with("SafetyState1."), "{id} empty");
+                    assert!(
+                        id.starts_with("SafetyState1.") || id == "Cell.RemainingTime",
+                        "{id} empty"
+                    );
                     continue;
                 }
                 other => panic!("{id}: unexpected {other:?}"),

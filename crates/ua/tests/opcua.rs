@@ -495,6 +495,85 @@ async fn an_operator_holds_the_cell_over_sign_and_encrypt() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_plant_system_loads_a_job_as_an_operator() {
+    if !python_ready() {
+        return;
+    }
+    let cell = Cell::start(4, Duration::from_millis(50), true, true).await;
+    let cert = cell.client_cert().await;
+    let operator = secured("SignAndEncrypt", &cert, Some(OPERATOR));
+    let load = |who: &[&str], program: &str, serial: &str| {
+        let mut extra: Vec<String> = who.iter().map(|s| s.to_string()).collect();
+        extra.extend([
+            "--arg".into(),
+            program.into(),
+            "--arg".into(),
+            serial.into(),
+        ]);
+        extra
+    };
+    let call_with = async |extra: Vec<String>| {
+        let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
+        call(&cell, "LoadJob", &extra).await
+    };
+    // Started with one program: there is no job to choose.
+    let r = call_with(load(&operator, "wing.csv", "P-1")).await;
+    assert_eq!(r["status"], "BadNotSupported", "{r}");
+
+    // The cell offers jobs once its job has ended; a loader publishes each.
+    let mut requests = cell.hub.offer_jobs(vec!["wing.csv".into()]);
+    cell.hub.finish(CellState::Finished, "done");
+    let hub = cell.hub.clone();
+    let loader = tokio::spawn(async move {
+        while let Some(t) = requests.recv().await {
+            let mut s = Snapshot::new();
+            s.program = t.request.program.clone();
+            s.program_loaded = true;
+            s.panel_serial = Some(t.request.panel_serial.to_string());
+            hub.load_job(&s);
+            let _ = t.reply.send(Ok(format!(
+                "loaded {} for panel {}",
+                t.request.program, t.request.panel_serial
+            )));
+        }
+    });
+    let r = call_with(load(&[], "wing.csv", "P-1")).await;
+    assert_eq!(r["status"], "BadUserAccessDenied", "anonymous: {r}");
+    let r = call_with(load(&operator, "wing.csv", "a/b")).await;
+    assert_eq!(r["status"], "BadInvalidArgument", "a bad serial: {r}");
+    let r = call_with(load(&operator, "flap.csv", "P-1")).await;
+    assert_eq!(r["status"], "BadInvalidArgument", "not offered: {r}");
+    let r = call_with(load(&operator, "wing.csv", "P-1")).await;
+    assert_eq!(r["status"], "Good", "{r}");
+    assert_eq!(r["output"], "loaded wing.csv for panel P-1", "{r}");
+    let node = cell.node("Cell.PanelSerial");
+    let v = result(&["read", &cell.url(), "--node", &node]).await;
+    assert_eq!(v["values"][&node], "P-1", "{v}");
+    let r = call_with(load(&operator, "wing.csv", "P-2")).await;
+    assert_eq!(r["status"], "BadInvalidState", "a job is loaded: {r}");
+    let seen: Vec<(String, Role, bool)> = cell
+        .hub
+        .audit_log()
+        .into_iter()
+        .filter(|e| e.channel == "opcua" && e.command == "job")
+        .map(|e| (e.user, e.role, e.accepted))
+        .collect();
+    assert_eq!(
+        seen,
+        vec![
+            ("ana".into(), Role::Operator, false),
+            ("".into(), Role::Viewer, false),
+            ("ana".into(), Role::Operator, false),
+            ("ana".into(), Role::Operator, true),
+            ("ana".into(), Role::Operator, false),
+        ],
+        "the bad serial is refused before the hub"
+    );
+    loader.abort();
+    cell.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn refused_commands_are_audited_with_the_real_identity() {
     if !python_ready() {
         return;

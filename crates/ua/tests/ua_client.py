@@ -13,7 +13,9 @@ Commands (each prints JSON, one object per line; the last line is the result):
   watch --node ID (--until N | --rise N | --equals TEXT)
                         subscribe; print every data change; end when value >= N
                         (or >= the first value + N, or is TEXT)
-  call --method NAME    call a method of Objects/Cell (ns=...;s=Cell.NAME)
+  call --method NAME [--arg TEXT ...]
+                        call a method of Objects/Cell (ns=...;s=Cell.NAME)
+                        with string arguments
   hold --count N [--unactivated K]
                         open N sessions, one connection each (the first K
                         created but never activated), print
@@ -215,7 +217,7 @@ async def call(args):
         cell = client.get_node(ua.NodeId("Cell", ns))
         method = ua.NodeId("Cell." + args.method, ns)
         try:
-            out = await cell.call_method(method)
+            out = await cell.call_method(method, *[ua.Variant(a, ua.VariantType.String) for a in args.arg])
             emit({"status": "Good", "output": plain(out)})
         except ua.UaStatusCodeError as exc:
             emit({"status": status_name(exc), "error": str(exc)})
@@ -272,6 +274,7 @@ def main():
     p.add_argument("--path", action="append", default=[])
     p.add_argument("--node", action="append", default=[])
     p.add_argument("--method")
+    p.add_argument("--arg", action="append", default=[], help="call: a string argument")
     p.add_argument("--count", type=int, default=1, help="hold: sessions to open")
     p.add_argument("--unactivated", type=int, default=0, help="hold: of those, never activated")
     p.add_argument("--until", type=float, default=1, help="watch: end when the value >= this")
