@@ -59,6 +59,18 @@ pub struct DeviceSimArgs {
     input_start: u16,
 }
 
+/// The simulated devices standing on a flat skin square to the tool at the
+/// cell's approach standoff: the lasers read their setback plus the
+/// standoff, the scanner a hole on the tool axis (no robot or panel behind
+/// them, no twin feeding them). `tandem device-sim` and `tandem run` on the
+/// in-process `sim` backend.
+pub fn on_flat_skin(config: SimConfig, ee: &cell::layout::EndEffectorGeometry) -> SimConfig {
+    SimConfig {
+        laser_mm: [ee.lasers_in_tool.map(|p| -p.x + ee.approach_standoff_mm); 2],
+        ..config
+    }
+}
+
 /// Runs `tandem device-sim`: serves until killed.
 pub fn device_sim(args: DeviceSimArgs) -> Result<(), Failure> {
     let layout = cell_layout()
@@ -68,15 +80,8 @@ pub fn device_sim(args: DeviceSimArgs) -> Result<(), Failure> {
         SpeedArg::Instant => (SimConfig::instant(), SimClock::PerPoll),
         SpeedArg::Real => (SimConfig::default(), SimClock::Wall),
     };
-    // The devices stand on a flat skin square to the tool at the cell's
-    // approach standoff: the lasers read their setback plus the standoff,
-    // the scanner a hole on the tool axis (no robot or panel behind them).
     let (cell, _) = crate::config_cmd::cell_description(args.config.as_deref())?;
-    let ee = cell.layout.end_effector;
-    let config = SimConfig {
-        laser_mm: [ee.lasers_in_tool.map(|p| -p.x + ee.approach_standoff_mm); 2],
-        ..config
-    };
+    let config = on_flat_skin(config, &cell.layout.end_effector);
     let bus = SimBus::new(&layout, config, args.seed).map_err(Failure::other)?;
     let (map, what) = match &args.config {
         Some(path) => (cell_modbus(&cell)?, format!("--config {}", path.display())),

@@ -89,6 +89,8 @@ fn backend(loaded: &LoadedConfig) -> Result<(devices::Layout, Box<dyn Backend>),
             } else {
                 SimConfig::default()
             };
+            let config =
+                crate::device_sim_cmd::on_flat_skin(config, &loaded.config.layout.end_effector);
             let bus = SimBus::new(&layout, config, s.seed).map_err(Failure::other)?;
             Ok((layout, Box::new(bus)))
         }

@@ -157,6 +157,23 @@ fn a_short_program_runs_to_the_end_over_modbus_and_is_journaled() {
 }
 
 #[test]
+fn a_short_program_runs_to_the_end_on_the_in_process_simulated_devices() {
+    // `backend = "sim"`: the devices on a flat skin at the standoff, as
+    // `tandem device-sim` serves them, without a Modbus peer.
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let config = cell_dir(
+        dir.path(),
+        port,
+        "[devices]\nbackend = \"sim\"\n\n[devices.sim]\ninstant = true\n",
+    );
+    let program = short_program(dir.path(), 1);
+    let holes = run_to_the_end(dir.path(), &config, port, &program);
+    assert_eq!(holes.len(), 2, "{holes:?}");
+    assert!(holes.iter().all(|h| h["state"] == "done"), "{holes:?}");
+}
+
+#[test]
 fn a_short_program_runs_to_the_end_on_a_moved_cell() {
     // The panel 2 m further along the rails, the rails 0.3 m further apart,
     // robot 2's rail yawed 0.3 deg: planned, calibrated and drilled there.
