@@ -273,7 +273,14 @@ pub const AUDIT_WINDOW: usize = 200;
 struct Audit {
     recent: Vec<AuditEntry>,
     unjournaled: Vec<AuditEntry>,
+    /// Entries dropped from `unjournaled` since it was last taken.
+    dropped: u64,
 }
+
+/// Most entries kept for the journal while no runner takes them (after a
+/// job, between jobs): beyond, the oldest go, and the next take says how
+/// many (a client refused over and over cannot grow the cell's memory).
+pub const UNJOURNALED_LIMIT: usize = 10_000;
 
 impl Audit {
     /// Adds an entry: kept among the recent ones and queued for the journal.
@@ -284,6 +291,11 @@ impl Audit {
             self.recent.drain(..n - AUDIT_WINDOW);
         }
         self.unjournaled.push(entry);
+        if self.unjournaled.len() > UNJOURNALED_LIMIT {
+            let over = self.unjournaled.len() - UNJOURNALED_LIMIT;
+            self.unjournaled.drain(..over);
+            self.dropped += over as u64;
+        }
     }
 }
 
@@ -902,9 +914,29 @@ impl Hub {
         self.audit().recent.clone()
     }
 
-    /// The commands not yet written to the journal (the runner takes them).
+    /// The commands not yet written to the journal (the runner takes them),
+    /// oldest first; when more than [`UNJOURNALED_LIMIT`] waited, the first
+    /// entry says how many of the oldest were dropped (command `audit`).
     pub fn take_unjournaled(&self) -> Vec<AuditEntry> {
-        std::mem::take(&mut self.audit().unjournaled)
+        let mut audit = self.audit();
+        let mut out = Vec::with_capacity(audit.unjournaled.len() + 1);
+        if audit.dropped > 0 {
+            out.push(AuditEntry {
+                at_us: now_us(),
+                channel: "cell".to_string(),
+                user: String::new(),
+                role: Role::Viewer,
+                command: "audit".to_string(),
+                accepted: false,
+                outcome: format!(
+                    "{} older audit entries were dropped unjournaled: more than {UNJOURNALED_LIMIT} waited with no job running",
+                    audit.dropped
+                ),
+            });
+            audit.dropped = 0;
+        }
+        out.append(&mut audit.unjournaled);
+        out
     }
 
     /// The runner waits for Start (or Abort) while the cell is Idle.
@@ -1542,6 +1574,31 @@ mod tests {
         waiting.abort();
         let _ = waiting.await;
         assert!(!hub.jobs().pending, "the abandoned request is not pending");
+    }
+
+    #[test]
+    fn the_audit_backlog_is_bounded_and_says_what_it_dropped() {
+        let hub = Hub::new(Snapshot::new());
+        for _ in 0..UNJOURNALED_LIMIT + 5 {
+            let _ = hub.command(Command::Hold, &viewer());
+        }
+        let taken = hub.take_unjournaled();
+        assert_eq!(taken.len(), UNJOURNALED_LIMIT + 1);
+        assert_eq!(taken[0].command, "audit");
+        assert!(
+            taken[0].outcome.starts_with("5 older audit entries"),
+            "{}",
+            taken[0].outcome
+        );
+        assert!(taken[1..].iter().all(|e| e.command == "hold"));
+        let _ = hub.command(Command::Hold, &viewer());
+        let again = hub.take_unjournaled();
+        assert_eq!(again.len(), 1, "the count is said once");
+        assert_eq!(
+            hub.audit_log().len(),
+            AUDIT_WINDOW,
+            "the recent view is bounded too"
+        );
     }
 
     #[test]
