@@ -43,8 +43,8 @@ pub struct RunArgs {
     /// and types the panel's serial at Idle (HMI), each panel gets its own
     /// journal (`<serial>.sqlite` in `--journals`, continued when the same
     /// panel is chosen again), and the cell serves job after job until
-    /// interrupted.
-    #[arg(long, conflicts_with_all = ["program", "start"])]
+    /// interrupted (so `--start` and `--keep-serving` do not apply).
+    #[arg(long, conflicts_with_all = ["program", "start", "keep_serving"])]
     programs: Option<PathBuf>,
     /// With `--programs`: the folder of the panels' journals (default: the
     /// folder of the config's `[cell] journal`).
