@@ -5,12 +5,18 @@
 //!
 //! What a move does is a [`Robot`] implementation's business (the digital
 //! twin's simulated robot in `tandem robot-sim`, test doubles in the tests).
+//! Corrected motion: a [`Command::LeadLin`] is run as a move (its Done after
+//! its duration); a [`Command::Follow`] has no duration of its own, so while
+//! one runs the client asks the robot every [`FOLLOW_POLL`] whether it has
+//! ended ([`Robot::follow_ended`]) and then reports Done or the error.
 
 use std::net::SocketAddr;
 use std::time::Duration;
 
 use proto::auth::{self, Psk, Role, Session, SessionKeys};
-use proto::msg::{Address, Command, Message, MoveCommand, SERVER, Status};
+use proto::msg::{
+    Address, Command, FollowCommand, Message, MoveCommand, RsiFailure, SERVER, Status,
+};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tokio::time::Instant;
@@ -25,8 +31,46 @@ pub trait Robot: Send {
     fn start_move(&mut self, command: &MoveCommand) -> Result<Duration, (u16, String)>;
     /// The current status.
     fn status(&mut self) -> Status;
-    /// Stop at once.
+    /// Stop at once (a follow too).
     fn stop(&mut self);
+    /// Starts a lead LIN: the move of [`Robot::start_move`] (a LIN) while
+    /// the robot's RSI documents report where it is. A robot without RSI
+    /// refuses it, as a controller whose `RSI_ON` fails.
+    fn start_lead_lin(&mut self, command: &MoveCommand) -> Result<Duration, (u16, String)> {
+        let _ = command;
+        Err(no_rsi())
+    }
+    /// Starts following over RSI at the command's start time. A robot
+    /// without RSI refuses it, as a controller whose `RSI_ON` fails.
+    fn start_follow(&mut self, command: &FollowCommand) -> Result<(), (u16, String)> {
+        let _ = command;
+        Err(no_rsi())
+    }
+    /// Ends a follow (Done follows from [`Robot::follow_ended`]).
+    fn end_follow(&mut self) {}
+    /// Whether the follow started last has ended: `Some(Ok(()))` when it
+    /// ended as asked (by the corrector's answer or [`Robot::end_follow`]),
+    /// `Some(Err(code, text))` when it failed; `None` while it runs.
+    fn follow_ended(&mut self) -> Option<Result<(), (u16, String)>> {
+        Some(Err(no_rsi()))
+    }
+}
+
+/// The error of a robot without RSI: its `RSI_ON` fails.
+fn no_rsi() -> (u16, String) {
+    (
+        RsiFailure::On.code(),
+        format!("{}: this robot has no RSI", RsiFailure::On.text()),
+    )
+}
+
+/// How often a running follow is asked whether it has ended.
+pub const FOLLOW_POLL: Duration = Duration::from_millis(10);
+
+/// A follow running: its id and start time (robot clock, us).
+struct Following {
+    move_id: u32,
+    start_at_us: u64,
 }
 
 /// Client settings.
@@ -153,6 +197,9 @@ pub async fn run(config: &ClientConfig, robot: &mut dyn Robot) -> Result<(), Com
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut beats = 0u32;
     let mut running: Option<Running> = None;
+    let mut following: Option<Following> = None;
+    let mut poll = tokio::time::interval(FOLLOW_POLL);
+    poll.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     send!(Message::Status(robot.status()));
 
     loop {
@@ -176,9 +223,13 @@ pub async fn run(config: &ClientConfig, robot: &mut dyn Robot) -> Result<(), Com
                                 continue;
                             };
                             match own.command {
-                                Command::Move(m) => {
+                                Command::Move(m) | Command::LeadLin(m) => {
                                     send!(Message::Ack { seq: frame.seq, move_id: m.move_id });
-                                    match robot.start_move(&m) {
+                                    let started = match own.command {
+                                        Command::LeadLin(_) => robot.start_lead_lin(&m),
+                                        _ => robot.start_move(&m),
+                                    };
+                                    match started {
                                         Ok(duration) => {
                                             let wait = Duration::from_micros(m.start_at_us.saturating_sub(now_us()));
                                             running = Some(Running {
@@ -194,10 +245,30 @@ pub async fn run(config: &ClientConfig, robot: &mut dyn Robot) -> Result<(), Com
                                         }
                                     }
                                 }
+                                Command::Follow(f) => {
+                                    send!(Message::Ack { seq: frame.seq, move_id: f.move_id });
+                                    if running.is_some() || following.is_some() {
+                                        send!(Message::Error { move_id: f.move_id, code: 3, text: "busy".into() });
+                                    } else {
+                                        match robot.start_follow(&f) {
+                                            Ok(()) => following = Some(Following { move_id: f.move_id, start_at_us: f.start_at_us }),
+                                            Err((code, text)) => {
+                                                send!(Message::Error { move_id: f.move_id, code, text });
+                                            }
+                                        }
+                                    }
+                                }
+                                Command::EndFollow => {
+                                    send!(Message::Ack { seq: frame.seq, move_id: 0 });
+                                    if following.is_some() {
+                                        robot.end_follow();
+                                    }
+                                }
                                 Command::Stop | Command::Hold => {
                                     send!(Message::Ack { seq: frame.seq, move_id: 0 });
                                     robot.stop();
                                     running = None;
+                                    following = None;
                                 }
                                 Command::Resume | Command::Ping => {
                                     send!(Message::Ack { seq: frame.seq, move_id: 0 });
@@ -238,6 +309,26 @@ pub async fn run(config: &ClientConfig, robot: &mut dyn Robot) -> Result<(), Com
                         send!(Message::Status(robot.status()));
                     }
                     None => {}
+                }
+            }
+            _ = poll.tick(), if following.is_some() => {
+                if let Some(ended) = robot.follow_ended()
+                    && let Some(f) = following.take()
+                {
+                    match ended {
+                        Ok(()) => {
+                            let now = now_us();
+                            send!(Message::Done {
+                                move_id: f.move_id,
+                                started_us: f.start_at_us,
+                                duration_us: now.saturating_sub(f.start_at_us),
+                            });
+                        }
+                        Err((code, text)) => {
+                            send!(Message::Error { move_id: f.move_id, code, text });
+                        }
+                    }
+                    send!(Message::Status(robot.status()));
                 }
             }
             _ = tick.tick() => {

@@ -898,17 +898,31 @@ async fn serve_robot(
     }
 }
 
-/// The robot's own section with its `start_at` moved to the robot's clock.
+/// The robot's own section with its `start_at` moved to the robot's clock
+/// (a move's, a lead LIN's and a follow's).
 fn convert_start(s: &Section, address: Address, offset_us: i64) -> Section {
-    match s.command {
-        Command::Move(mut m) if s.address == address && m.start_at_us != 0 => {
-            m.start_at_us = (m.start_at_us as i64).saturating_add(offset_us).max(1) as u64;
-            Section {
-                address: s.address,
-                command: Command::Move(m),
-            }
+    let moved = |at: u64| (at as i64).saturating_add(offset_us).max(1) as u64;
+    if s.address != address {
+        return *s;
+    }
+    let command = match s.command {
+        Command::Move(mut m) if m.start_at_us != 0 => {
+            m.start_at_us = moved(m.start_at_us);
+            Command::Move(m)
         }
-        _ => *s,
+        Command::LeadLin(mut m) if m.start_at_us != 0 => {
+            m.start_at_us = moved(m.start_at_us);
+            Command::LeadLin(m)
+        }
+        Command::Follow(mut f) if f.start_at_us != 0 => {
+            f.start_at_us = moved(f.start_at_us);
+            Command::Follow(f)
+        }
+        other => other,
+    };
+    Section {
+        address: s.address,
+        command,
     }
 }
 
@@ -1054,5 +1068,47 @@ mod tests {
                 other => panic!("{setting}: {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn start_times_of_corrected_motion_go_to_the_robots_clock() {
+        use proto::msg::{FollowCommand, Kuka, MotionType, MoveCommand};
+        let lin = MoveCommand {
+            move_id: 1,
+            target: Kuka {
+                x: 1.0,
+                y: 0.0,
+                z: 0.0,
+                a: 0.0,
+                b: 0.0,
+                c: 0.0,
+            },
+            config: None,
+            e1_mm: 0.0,
+            motion: MotionType::Lin,
+            speed: 1.0,
+            start_at_us: 5_000,
+        };
+        let lead = Section {
+            address: 1,
+            command: Command::LeadLin(lin),
+        };
+        let follow = Section {
+            address: 2,
+            command: Command::Follow(FollowCommand {
+                move_id: 2,
+                start_at_us: 5_000,
+            }),
+        };
+        match convert_start(&lead, 1, 300).command {
+            Command::LeadLin(m) => assert_eq!(m.start_at_us, 5_300),
+            other => panic!("{other:?}"),
+        }
+        match convert_start(&follow, 2, -1_000).command {
+            Command::Follow(f) => assert_eq!(f.start_at_us, 4_000),
+            other => panic!("{other:?}"),
+        }
+        // Another robot's section is left as it is.
+        assert_eq!(convert_start(&follow, 1, 300), follow);
     }
 }

@@ -209,6 +209,59 @@ fn write_corpus() {
         ),
         Some(&targets::KEY),
     );
+    // The commands of corrected motion: a coordinated move's start and end.
+    binary(
+        "coordinated.bin",
+        frame(
+            7,
+            0,
+            Message::Broadcast {
+                sections: vec![
+                    Section {
+                        address: 1,
+                        command: Command::LeadLin(proto::msg::MoveCommand {
+                            move_id: 11,
+                            target: proto::msg::Kuka {
+                                x: 1815.0,
+                                y: 250.0,
+                                z: 2290.0,
+                                a: 0.0,
+                                b: 90.0,
+                                c: 0.0,
+                            },
+                            config: proto::msg::ArmConfig::new(2, 10).ok(),
+                            e1_mm: 3000.0,
+                            motion: proto::msg::MotionType::Lin,
+                            speed: 0.2,
+                            start_at_us: 90_000_000,
+                        }),
+                    },
+                    Section {
+                        address: 2,
+                        command: Command::Follow(proto::msg::FollowCommand {
+                            move_id: 12,
+                            start_at_us: 89_900_000,
+                        }),
+                    },
+                ],
+            },
+        ),
+        Some(&targets::KEY),
+    );
+    binary(
+        "end_follow.bin",
+        frame(
+            8,
+            0,
+            Message::Broadcast {
+                sections: vec![Section {
+                    address: 2,
+                    command: Command::EndFollow,
+                }],
+            },
+        ),
+        Some(&targets::KEY),
+    );
 
     use devices_ethercat::frame::{Command as Ecat, Datagram, Frame as EcatFrame, encode};
     let ecat = |file: &str, datagrams: Vec<Datagram>| {

@@ -14,13 +14,21 @@
 //! pose is `x y z a b c`; an optional arm configuration is a `u8` 0 (none) or
 //! 1 followed by Status and Turn as `u8`s (at most 7 and 63). A section is
 //! its address (`u16`), a command tag (`u8`: 1 move, 2 stop, 3 hold, 4
-//! resume, 5 ping) and, for a move (a status ends with its state `u8`, its
-//! error code `u16` and its operating mode `u8`: 0 none, 1 T1, 2 T2, 3 AUT,
-//! 4 EXT):
+//! resume, 5 ping, 6 lead LIN, 7 follow, 8 end follow) and, for a move and
+//! a lead LIN (whose motion must be 2, LIN; a status ends with its state
+//! `u8`, its error code `u16` and its operating mode `u8`: 0 none, 1 T1, 2
+//! T2, 3 AUT, 4 EXT):
 //!
 //! ```text
 //! move_id u32 | x y z a b c f64 | config 0 / 1 S u8 T u8 | e1_mm f64 | motion u8 (1 PTP, 2 LIN)
 //! | speed f64 | start_at_us u64            (78 bytes without a configuration, 80 with)
+//! ```
+//!
+//! and for a follow (stop, hold, resume, ping and end follow have no
+//! fields):
+//!
+//! ```text
+//! move_id u32 | start_at_us u64            (12 bytes)
 //! ```
 //!
 //! The `key` argument of [`encode`] and [`decode`] is the session key of the
@@ -40,8 +48,8 @@ use sha2::{Digest, Sha256};
 use subtle::ConstantTimeEq;
 
 use crate::msg::{
-    Address, ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, OperatingMode,
-    RobotState, Section, Status, VERSION,
+    Address, ArmConfig, Command, FollowCommand, Frame, Kuka, Message, MotionType, MoveCommand,
+    OperatingMode, RobotState, Section, Status, VERSION,
 };
 
 /// The two bytes every frame starts with.
@@ -514,6 +522,17 @@ fn command_tag(c: &Command) -> u8 {
         Command::Hold => 3,
         Command::Resume => 4,
         Command::Ping => 5,
+        Command::LeadLin(_) => 6,
+        Command::Follow(_) => 7,
+        Command::EndFollow => 8,
+    }
+}
+
+/// A lead LIN is a LIN: the message that says so says nothing else.
+fn check_lead(m: &MoveCommand) -> Result<(), String> {
+    match m.motion {
+        MotionType::Lin => Ok(()),
+        MotionType::Ptp => Err("a lead move is a LIN, not a PTP".to_string()),
     }
 }
 
@@ -595,8 +614,24 @@ fn write_payload(message: &Message, out: &mut Vec<u8>) -> Result<(), EncodeError
                 })?;
                 out.extend_from_slice(&s.address.to_be_bytes());
                 out.push(command_tag(&s.command));
-                if let Command::Move(m) = &s.command {
-                    write_move(out, m)?;
+                match &s.command {
+                    Command::Move(m) => write_move(out, m)?,
+                    Command::LeadLin(m) => {
+                        check_lead(m).map_err(|problem| EncodeError::BadField {
+                            field: "lead.motion",
+                            problem,
+                        })?;
+                        write_move(out, m)?;
+                    }
+                    Command::Follow(f) => {
+                        out.extend_from_slice(&f.move_id.to_be_bytes());
+                        out.extend_from_slice(&f.start_at_us.to_be_bytes());
+                    }
+                    Command::Stop
+                    | Command::Hold
+                    | Command::Resume
+                    | Command::Ping
+                    | Command::EndFollow => {}
                 }
             }
         }
@@ -789,6 +824,19 @@ fn read_section(r: &mut Reader<'_>) -> Result<Section, DecodeError> {
         3 => Command::Hold,
         4 => Command::Resume,
         5 => Command::Ping,
+        6 => {
+            let m = read_move(r)?;
+            check_lead(&m).map_err(|problem| DecodeError::BadField {
+                field: "lead.motion",
+                problem,
+            })?;
+            Command::LeadLin(m)
+        }
+        7 => Command::Follow(FollowCommand {
+            move_id: r.u32("follow.move_id")?,
+            start_at_us: r.u64("follow.start_at_us")?,
+        }),
+        8 => Command::EndFollow,
         other => {
             return Err(DecodeError::BadField {
                 field: "section.command",

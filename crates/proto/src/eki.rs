@@ -66,8 +66,8 @@
 //! `robot/kuka/`).
 
 use crate::msg::{
-    Address, ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, OperatingMode,
-    RobotState, SERVER, Section, Status, VERSION,
+    Address, ArmConfig, Command, FollowCommand, Frame, Kuka, Message, MotionType, MoveCommand,
+    OperatingMode, RobotState, SERVER, Section, Status, VERSION,
 };
 use quick_xml::Reader;
 use quick_xml::events::{BytesStart, Event};
@@ -550,7 +550,10 @@ fn escape_text(tag: &'static str, text: &str) -> Result<String, EkiError> {
 ///   none, or several); `Type` is the command: `Move` (with `Id`, `X Y Z A B C`,
 ///   `S T` (Status and Turn, both `-1` without a configuration), `E1`,
 ///   `Motion` `PTP|LIN`, `Speed`, `StartAt` in robot ms, 0 = at once), `Stop`,
-///   `Hold`, `Resume`, `Ping`;
+///   `Hold`, `Resume`, `Ping`; `LeadLin` ([`Command::LeadLin`]: a Move's
+///   attributes but `Motion`, since it is always a LIN; a command whose
+///   motion is PTP is [`EkiError::OutOfRange`]); `Follow`
+///   ([`Command::Follow`]: `Id`, `StartAt`); `EndFollow`;
 /// - [`Message::Heartbeat`]; [`Message::TimeRequest`] (`T0`, ms);
 ///   [`Message::Welcome`] (`HeartbeatMs`; the MAC is not sent);
 ///   [`Message::Refused`] (`Text`).
@@ -576,6 +579,9 @@ pub fn encode_to_robot(frame: &Frame, address: Address, out: &mut Vec<u8>) -> Re
                 Command::Hold => "Hold",
                 Command::Resume => "Resume",
                 Command::Ping => "Ping",
+                Command::LeadLin(_) => "LeadLin",
+                Command::Follow(_) => "Follow",
+                Command::EndFollow => "EndFollow",
             }
         }
         Message::Heartbeat => "Heartbeat",
@@ -593,43 +599,70 @@ pub fn encode_to_robot(frame: &Frame, address: Address, out: &mut Vec<u8>) -> Re
     w.ms(R_TIME, frame.timestamp_us);
     w.address(R_ADDR, address)?;
     match &frame.message {
-        Message::Broadcast { sections } => {
-            if let Some(Section {
+        Message::Broadcast { sections } => match sections.iter().find(|s| s.address == address) {
+            Some(Section {
                 command: Command::Move(m),
                 ..
-            }) = sections.iter().find(|s| s.address == address)
-            {
-                w.int(R_ID, u64::from(m.move_id))?;
-                w.real(R_X, m.target.x)?;
-                w.real(R_Y, m.target.y)?;
-                w.real(R_Z, m.target.z)?;
-                w.real(R_A, m.target.a)?;
-                w.real(R_B, m.target.b)?;
-                w.real(R_C, m.target.c)?;
-                let (status, turn) = match m.config {
-                    Some(c) => (c.status().to_string(), c.turn().to_string()),
-                    None => (NO_CONFIG.to_string(), NO_CONFIG.to_string()),
-                };
-                w.raw(R_S, &status);
-                w.raw(R_TURN, &turn);
-                w.real(R_E1, m.e1_mm)?;
-                w.raw(
-                    R_MOTION,
-                    match m.motion {
-                        MotionType::Ptp => "PTP",
-                        MotionType::Lin => "LIN",
-                    },
-                );
-                w.real(R_SPEED, m.speed)?;
-                w.ms(R_START_AT, m.start_at_us);
+            }) => write_move(&mut w, m, true)?,
+            Some(Section {
+                command: Command::LeadLin(m),
+                ..
+            }) => {
+                if m.motion != MotionType::Lin {
+                    return Err(EkiError::OutOfRange {
+                        tag: R_MOTION,
+                        value: "PTP".into(),
+                        range: "LIN (a LeadLin is a LIN)",
+                    });
+                }
+                write_move(&mut w, m, false)?;
             }
-        }
+            Some(Section {
+                command: Command::Follow(f),
+                ..
+            }) => {
+                w.int(R_ID, u64::from(f.move_id))?;
+                w.ms(R_START_AT, f.start_at_us);
+            }
+            _ => {}
+        },
         Message::TimeRequest { t0_us } => w.ms(R_T0, *t0_us),
         Message::Welcome { heartbeat_ms, .. } => w.int(R_HEARTBEAT, u64::from(*heartbeat_ms))?,
         Message::Refused { reason } => w.text(R_TEXT, reason)?,
         _ => {}
     }
     w.finish(TO_ROBOT_ROOT, out)
+}
+
+/// A move's attributes (`Motion` only when `with_motion`: a `LeadLin` is
+/// always a LIN).
+fn write_move(w: &mut Writer, m: &MoveCommand, with_motion: bool) -> Result<(), EkiError> {
+    w.int(R_ID, u64::from(m.move_id))?;
+    w.real(R_X, m.target.x)?;
+    w.real(R_Y, m.target.y)?;
+    w.real(R_Z, m.target.z)?;
+    w.real(R_A, m.target.a)?;
+    w.real(R_B, m.target.b)?;
+    w.real(R_C, m.target.c)?;
+    let (status, turn) = match m.config {
+        Some(c) => (c.status().to_string(), c.turn().to_string()),
+        None => (NO_CONFIG.to_string(), NO_CONFIG.to_string()),
+    };
+    w.raw(R_S, &status);
+    w.raw(R_TURN, &turn);
+    w.real(R_E1, m.e1_mm)?;
+    if with_motion {
+        w.raw(
+            R_MOTION,
+            match m.motion {
+                MotionType::Ptp => "PTP",
+                MotionType::Lin => "LIN",
+            },
+        );
+    }
+    w.real(R_SPEED, m.speed)?;
+    w.ms(R_START_AT, m.start_at_us);
+    Ok(())
 }
 
 /// Encodes a robot -> server message (what the robot simulator in EKI mode
@@ -1316,6 +1349,19 @@ impl Decimal {
     }
 }
 
+/// A `Move`'s or a `LeadLin`'s attributes but `Motion`.
+fn read_move(a: &Attrs, motion: MotionType) -> Result<MoveCommand, EkiError> {
+    Ok(MoveCommand {
+        move_id: a.u32_id(R_ID)?,
+        target: a.pose([R_X, R_Y, R_Z, R_A, R_B, R_C])?,
+        config: a.config()?,
+        e1_mm: a.real(R_E1)?,
+        motion,
+        speed: a.real(R_SPEED)?,
+        start_at_us: a.ms(R_START_AT)?,
+    })
+}
+
 fn build_to_robot(a: &Attrs) -> Result<Frame, EkiError> {
     let kind = a.kind(R_TYPE)?;
     let seq = a.krl_int(R_SEQ)?;
@@ -1336,16 +1382,14 @@ fn build_to_robot(a: &Attrs) -> Result<Frame, EkiError> {
                     });
                 }
             };
-            section(Command::Move(MoveCommand {
-                move_id: a.u32_id(R_ID)?,
-                target: a.pose([R_X, R_Y, R_Z, R_A, R_B, R_C])?,
-                config: a.config()?,
-                e1_mm: a.real(R_E1)?,
-                motion,
-                speed: a.real(R_SPEED)?,
-                start_at_us: a.ms(R_START_AT)?,
-            }))
+            section(Command::Move(read_move(a, motion)?))
         }
+        "LeadLin" => section(Command::LeadLin(read_move(a, MotionType::Lin)?)),
+        "Follow" => section(Command::Follow(FollowCommand {
+            move_id: a.u32_id(R_ID)?,
+            start_at_us: a.ms(R_START_AT)?,
+        })),
+        "EndFollow" => section(Command::EndFollow),
         "Stop" => section(Command::Stop),
         "Hold" => section(Command::Hold),
         "Resume" => section(Command::Resume),

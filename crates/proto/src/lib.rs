@@ -15,6 +15,6 @@ pub mod eki;
 pub mod msg;
 
 pub use msg::{
-    Address, ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, RobotState,
-    Section, Status,
+    Address, ArmConfig, Command, FollowCommand, Frame, Kuka, Message, MotionType, MoveCommand,
+    RobotState, RsiFailure, Section, Status,
 };

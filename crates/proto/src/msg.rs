@@ -26,8 +26,10 @@ pub type Address = u16;
 pub const SERVER: Address = 0;
 
 /// Protocol version carried in every frame (2: a move carries the arm
-/// configuration; 3: a status carries the operating mode).
-pub const VERSION: u8 = 3;
+/// configuration; 3: a status carries the operating mode; 4: the commands of
+/// corrected motion, [`Command::LeadLin`], [`Command::Follow`] and
+/// [`Command::EndFollow`]).
+pub const VERSION: u8 = 4;
 
 /// How the robot moves to the target.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -66,11 +68,43 @@ pub struct MoveCommand {
     pub start_at_us: u64,
 }
 
+/// The driven robot's part of a coordinated move: from `start_at_us` on, it
+/// moves by KUKA RSI corrections alone (`RSI_ON(#ABSOLUTE)` in the context
+/// `TandemFollow`, `RSI_MOVECORR`), each cycle's correction the whole offset
+/// from where it stood at the start, in its TOOL frame (the flange), as the
+/// cell PC's follow corrector (`coord::Follow`) answers its RSI documents.
+/// It ends when an RSI answer asks to (`Stop` 1), on
+/// [`Command::EndFollow`], on [`Command::Stop`] or when the controller's
+/// late limit ends RSI; the first two report [`Message::Done`] with this
+/// `move_id`, a failed RSI call [`Message::Error`] with the RSI error code
+/// (`robot/kuka/README.md`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FollowCommand {
+    /// The server's id of this corrected motion (echoed in Ack and Done).
+    pub move_id: u32,
+    /// When to switch corrections on, on the receiving robot's clock (us);
+    /// 0 = at once.
+    pub start_at_us: u64,
+}
+
 /// What one robot is told to do.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Command {
     /// Move.
     Move(MoveCommand),
+    /// The leading robot's part of a coordinated move: a LIN (the command's
+    /// `motion` must be [`MotionType::Lin`]) with RSI on in the context
+    /// `TandemRsi` (`#RELATIVE`) and no correction answered, so that the
+    /// robot's RSI documents report where it is every cycle of the move
+    /// (`RIst`, the flange in its base) to the corrector that drives the
+    /// other robot. Acknowledged and reported as a [`Command::Move`]; a
+    /// failed RSI call is [`Message::Error`] with the RSI error code.
+    LeadLin(MoveCommand),
+    /// Start being driven over RSI: see [`FollowCommand`].
+    Follow(FollowCommand),
+    /// End a [`Command::Follow`]: corrections off where the robot stands
+    /// (`Done` of the follow's id); nothing when the robot is not following.
+    EndFollow,
     /// Stop at once (the current move is abandoned).
     Stop,
     /// Hold: decelerate on the path and wait.
@@ -120,6 +154,62 @@ pub struct Status {
     /// The controller's operating mode (KUKA `$MODE_OP`); `None` when it
     /// reports none it knows (`#INVALID`).
     pub mode: Option<OperatingMode>,
+}
+
+/// A failed RSI call of corrected motion ([`Command::LeadLin`],
+/// [`Command::Follow`]), as the robot reports it: [`Message::Error`] with
+/// [`RsiFailure::code`] (10 + the call's number, `RSI_FAIL` in
+/// `robot/kuka/tandem_cell.dat`) and [`RsiFailure::text`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RsiFailure {
+    /// `RSI_CREATE` of the context `TandemRsi` (the leading robot's).
+    CreateTandemRsi,
+    /// `RSI_ON`: corrections could not be switched on.
+    On,
+    /// `RSI_OFF`.
+    Off,
+    /// `RSI_DELETE`.
+    Delete,
+    /// `RSI_CREATE` of the context `TandemFollow` (the driven robot's).
+    CreateTandemFollow,
+}
+
+impl RsiFailure {
+    /// Every failure, in code order.
+    pub const ALL: [RsiFailure; 5] = [
+        RsiFailure::CreateTandemRsi,
+        RsiFailure::On,
+        RsiFailure::Off,
+        RsiFailure::Delete,
+        RsiFailure::CreateTandemFollow,
+    ];
+
+    /// The error code (11..=15).
+    pub fn code(self) -> u16 {
+        match self {
+            RsiFailure::CreateTandemRsi => 11,
+            RsiFailure::On => 12,
+            RsiFailure::Off => 13,
+            RsiFailure::Delete => 14,
+            RsiFailure::CreateTandemFollow => 15,
+        }
+    }
+
+    /// The failure of an error code, if it is one.
+    pub fn from_code(code: u16) -> Option<RsiFailure> {
+        RsiFailure::ALL.into_iter().find(|f| f.code() == code)
+    }
+
+    /// The error's text, as the KRL program sends it.
+    pub fn text(self) -> &'static str {
+        match self {
+            RsiFailure::CreateTandemRsi => "RSI_CREATE TandemRsi failed",
+            RsiFailure::On => "RSI_ON failed",
+            RsiFailure::Off => "RSI_OFF failed",
+            RsiFailure::Delete => "RSI_DELETE failed",
+            RsiFailure::CreateTandemFollow => "RSI_CREATE TandemFollow failed",
+        }
+    }
 }
 
 /// Every message of the protocol.

@@ -12,7 +12,8 @@ use proto::binary::{
 };
 use proto::msg::{OperatingMode, SERVER, VERSION};
 use proto::{
-    ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, RobotState, Section, Status,
+    ArmConfig, Command, FollowCommand, Frame, Kuka, Message, MotionType, MoveCommand, RobotState,
+    Section, Status,
 };
 
 const KEY: [u8; 32] = [0x42; 32];
@@ -52,8 +53,8 @@ fn config() -> impl Strategy<Value = Option<ArmConfig>> {
     )
 }
 
-fn command() -> impl Strategy<Value = Command> {
-    let mv = (
+fn moves() -> impl Strategy<Value = Command> {
+    (
         any::<u32>(),
         pose(),
         config(),
@@ -78,13 +79,33 @@ fn command() -> impl Strategy<Value = Command> {
                     start_at_us,
                 })
             },
-        );
+        )
+}
+
+fn command() -> impl Strategy<Value = Command> {
+    let mv = moves();
+    let lead = moves().prop_map(|c| match c {
+        Command::Move(m) => Command::LeadLin(MoveCommand {
+            motion: MotionType::Lin,
+            ..m
+        }),
+        other => other,
+    });
+    let follow = (any::<u32>(), any::<u64>()).prop_map(|(move_id, start_at_us)| {
+        Command::Follow(FollowCommand {
+            move_id,
+            start_at_us,
+        })
+    });
     prop_oneof![
         4 => mv,
+        2 => lead,
+        2 => follow,
         1 => Just(Command::Stop),
         1 => Just(Command::Hold),
         1 => Just(Command::Resume),
         1 => Just(Command::Ping),
+        1 => Just(Command::EndFollow),
     ]
 }
 
@@ -442,9 +463,10 @@ fn bad_magic_version_type() {
         binary::decode(b"GET / HTTP/1.1\r\n", None),
         Err(DecodeError::BadMagic)
     );
-    // Version 1 (moves without a configuration) and 2 (statuses without
-    // the operating mode) are refused, as is any other.
-    for version in [1u8, 2, 4] {
+    // Version 1 (moves without a configuration), 2 (statuses without the
+    // operating mode) and 3 (no commands of corrected motion) are refused,
+    // as is any other.
+    for version in [1u8, 2, 3, 5] {
         let mut b = good.clone();
         b[2] = version;
         assert_eq!(
@@ -848,4 +870,93 @@ fn largest_broadcast_fits() {
             len: bytes.len()
         })
     );
+}
+
+fn lead(motion: MotionType) -> Message {
+    Message::Broadcast {
+        sections: vec![Section {
+            address: 1,
+            command: Command::LeadLin(MoveCommand {
+                move_id: 4,
+                target: Kuka {
+                    x: 1.0,
+                    y: 2.0,
+                    z: 3.0,
+                    a: 4.0,
+                    b: 5.0,
+                    c: 6.0,
+                },
+                config: None,
+                e1_mm: 0.0,
+                motion,
+                speed: 0.5,
+                start_at_us: 0,
+            }),
+        }],
+    }
+}
+
+#[test]
+fn corrected_motion_commands_are_laid_out_as_specified() {
+    let f = frame(Message::Broadcast {
+        sections: vec![Section {
+            address: 0x0102,
+            command: Command::Follow(FollowCommand {
+                move_id: 0x0A0B_0C0D,
+                start_at_us: 0x1112_1314_1516_1718,
+            }),
+        }],
+    });
+    let bytes = enc(&f);
+    // Count, address, tag 7, move id, start.
+    assert_eq!(&bytes[4..8], &[0, 0, 0, 2 + 2 + 1 + 12]);
+    assert_eq!(
+        &bytes[HEADER_LEN..HEADER_LEN + 17],
+        &[
+            0, 1, 1, 2, 7, 0x0A, 0x0B, 0x0C, 0x0D, 0x11, 0x12, 0x13, 0x14, 0x15, 0x16, 0x17, 0x18
+        ]
+    );
+    let end = enc(&frame(Message::Broadcast {
+        sections: vec![Section {
+            address: 3,
+            command: Command::EndFollow,
+        }],
+    }));
+    assert_eq!(&end[HEADER_LEN..HEADER_LEN + 5], &[0, 1, 0, 3, 8]);
+    // A lead LIN is a move's payload under tag 6.
+    let lin = enc(&frame(lead(MotionType::Lin)));
+    assert_eq!(lin[HEADER_LEN + 4], 6);
+    assert_eq!(lin.len(), HEADER_LEN + 5 + 78 + TAG_LEN);
+    match binary::decode(&lin, Some(&KEY)).unwrap() {
+        Decoded::Frame { frame: got, .. } => assert_eq!(got, frame(lead(MotionType::Lin))),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn a_lead_ptp_is_refused_both_ways() {
+    let mut out = Vec::new();
+    assert!(matches!(
+        binary::encode(&frame(lead(MotionType::Ptp)), Some(&KEY), &mut out),
+        Err(EncodeError::BadField {
+            field: "lead.motion",
+            ..
+        })
+    ));
+    assert!(out.is_empty());
+    // A lead LIN's bytes with its motion byte set to PTP and the tag redone.
+    let mut bytes = enc(&frame(lead(MotionType::Lin)));
+    let motion_at = HEADER_LEN + 5 + 4 + 48 + 1 + 8;
+    assert_eq!(bytes[motion_at], 2);
+    bytes[motion_at] = 1;
+    let body = bytes.len() - TAG_LEN;
+    let t = binary::tag(&KEY, &bytes[..body]);
+    bytes[body..].copy_from_slice(&t);
+    assert!(matches!(
+        binary::decode(&bytes, Some(&KEY)),
+        Err(DecodeError::BadField {
+            field: "lead.motion",
+            ..
+        })
+    ));
 }

@@ -11,8 +11,8 @@ use proto::eki::{
 };
 use proto::msg::{OperatingMode, SERVER, VERSION};
 use proto::{
-    Address, ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, RobotState,
-    Section, Status,
+    Address, ArmConfig, Command, FollowCommand, Frame, Kuka, Message, MotionType, MoveCommand,
+    RobotState, Section, Status,
 };
 
 // ------------------------------------------------------------ strategies
@@ -84,11 +84,38 @@ fn command() -> impl Strategy<Value = Command> {
                         start_at_us,
                     }
                 )
-            ),
+            )
+            .boxed(),
+        (
+            krl_int(),
+            pose(),
+            config(),
+            finite(),
+            finite(),
+            any::<u64>()
+        )
+            .prop_map(|(move_id, target, config, e1_mm, speed, start_at_us)| {
+                Command::LeadLin(MoveCommand {
+                    move_id,
+                    target,
+                    config,
+                    e1_mm,
+                    motion: MotionType::Lin,
+                    speed,
+                    start_at_us,
+                })
+            }),
+        (krl_int(), any::<u64>())
+            .prop_map(|(move_id, start_at_us)| Command::Follow(FollowCommand {
+                move_id,
+                start_at_us
+            }))
+            .boxed(),
         Just(Command::Stop),
         Just(Command::Hold),
         Just(Command::Resume),
         Just(Command::Ping),
+        Just(Command::EndFollow),
     ]
 }
 
@@ -996,4 +1023,98 @@ fn tag_lists_have_no_duplicates() {
     s.sort_unstable();
     s.dedup();
     assert_eq!(s.len(), eki::SEND_TAGS.len());
+}
+
+/// The move of [`move_frame`] as the leading robot's LIN of a coordinated move.
+fn lead_frame(motion: MotionType) -> Frame {
+    let mut frame = move_frame();
+    if let Message::Broadcast { sections } = &mut frame.message
+        && let Command::Move(m) = sections[0].command
+    {
+        sections[0].command = Command::LeadLin(MoveCommand { motion, ..m });
+    }
+    frame
+}
+
+#[test]
+fn corrected_motion_commands_are_written_as_documented() {
+    let mut out = Vec::new();
+    encode_to_robot(&lead_frame(MotionType::Lin), 1, &mut out).unwrap();
+    assert_eq!(
+        std::str::from_utf8(&out).unwrap(),
+        "<Tandem><Cmd Type=\"LeadLin\" Seq=\"12\" Time=\"81234.5\" Addr=\"1\" Id=\"7\" X=\"1500.25\" Y=\"0\" \
+         Z=\"900\" A=\"0\" B=\"90\" C=\"0\" S=\"2\" T=\"10\" E1=\"3000\" Speed=\"0.5\" \
+         StartAt=\"40000\"/></Tandem>"
+    );
+    assert_eq!(
+        decoded(decode_to_robot(&out)).0,
+        expected_to_robot(&lead_frame(MotionType::Lin), 1)
+    );
+    let follow = server_frame(
+        5,
+        1_000,
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 2,
+                command: Command::Follow(FollowCommand {
+                    move_id: 9,
+                    start_at_us: 2_500_500,
+                }),
+            }],
+        },
+    );
+    out.clear();
+    encode_to_robot(&follow, 2, &mut out).unwrap();
+    assert_eq!(
+        std::str::from_utf8(&out).unwrap(),
+        "<Tandem><Cmd Type=\"Follow\" Seq=\"5\" Time=\"1\" Addr=\"2\" Id=\"9\" StartAt=\"2500.5\"/></Tandem>"
+    );
+    assert_eq!(
+        decoded(decode_to_robot(&out)).0,
+        expected_to_robot(&follow, 2)
+    );
+    let end = server_frame(
+        6,
+        2_000,
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 2,
+                command: Command::EndFollow,
+            }],
+        },
+    );
+    out.clear();
+    encode_to_robot(&end, 2, &mut out).unwrap();
+    assert_eq!(
+        std::str::from_utf8(&out).unwrap(),
+        "<Tandem><Cmd Type=\"EndFollow\" Seq=\"6\" Time=\"2\" Addr=\"2\"/></Tandem>"
+    );
+    assert_eq!(decoded(decode_to_robot(&out)).0, expected_to_robot(&end, 2));
+}
+
+#[test]
+fn a_lead_ptp_and_a_follow_without_its_start_are_refused() {
+    let mut out = b"kept".to_vec();
+    assert!(matches!(
+        encode_to_robot(&lead_frame(MotionType::Ptp), 1, &mut out),
+        Err(EkiError::OutOfRange {
+            tag: "Tandem/Cmd/@Motion",
+            ..
+        })
+    ));
+    assert_eq!(out, b"kept");
+    let xml = b"<Tandem><Cmd Type=\"Follow\" Seq=\"1\" Time=\"0\" Addr=\"1\" Id=\"4\"/></Tandem>";
+    assert_eq!(
+        decode_to_robot(xml),
+        Err(EkiError::MissingAttribute {
+            tag: "Tandem/Cmd/@StartAt"
+        })
+    );
+    let xml = b"<Tandem><Cmd Type=\"LeadLin\" Seq=\"1\" Time=\"0\" Addr=\"1\" X=\"0\" Y=\"0\" Z=\"0\" A=\"0\" B=\"0\" C=\"0\" S=\"-1\" T=\"-1\" E1=\"0\" Speed=\"1\" StartAt=\"0\"/></Tandem>";
+    assert_eq!(
+        decode_to_robot(xml),
+        Err(EkiError::MissingAttribute {
+            tag: "Tandem/Cmd/@Id"
+        })
+    );
 }

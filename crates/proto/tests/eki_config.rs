@@ -15,7 +15,8 @@ use std::collections::{BTreeMap, BTreeSet};
 use proto::eki::{self, EkiType, MAX_MESSAGE, RECEIVE_TAGS, SEND_TAGS};
 use proto::msg::{OperatingMode, SERVER, VERSION};
 use proto::{
-    ArmConfig, Command, Frame, Kuka, Message, MotionType, MoveCommand, RobotState, Section, Status,
+    ArmConfig, Command, FollowCommand, Frame, Kuka, Message, MotionType, MoveCommand, RobotState,
+    Section, Status,
 };
 use quick_xml::Reader;
 use quick_xml::events::{BytesStart, Event};
@@ -269,7 +270,7 @@ fn mv(motion: MotionType) -> Command {
 }
 
 /// One message of every kind the server sends a robot (a Move of each
-/// motion type).
+/// motion type, the commands of corrected motion).
 fn to_robot_messages() -> Vec<Message> {
     vec![
         Message::Broadcast {
@@ -306,6 +307,30 @@ fn to_robot_messages() -> Vec<Message> {
             sections: vec![Section {
                 address: 1,
                 command: Command::Ping,
+            }],
+        },
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 1,
+                command: match mv(MotionType::Lin) {
+                    Command::Move(m) => Command::LeadLin(m),
+                    other => other,
+                },
+            }],
+        },
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 1,
+                command: Command::Follow(FollowCommand {
+                    move_id: 4,
+                    start_at_us: 2_000,
+                }),
+            }],
+        },
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 1,
+                command: Command::EndFollow,
             }],
         },
         Message::Heartbeat,
@@ -589,4 +614,25 @@ fn the_krl_program_reads_exactly_each_message_types_attributes() {
     }
     let cased: BTreeSet<String> = krl_reads.keys().cloned().collect();
     assert_eq!(cased, seen, "READ_ONE handles exactly the codec's types");
+}
+
+/// The KRL's texts of the RSI failures' error codes are the codec's
+/// (`proto::msg::RsiFailure`): SEND_ERROR's `CASE 11` .. `CASE 15`.
+#[test]
+fn the_krl_program_names_rsi_failures_as_the_protocol_does() {
+    let src = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../robot/kuka/tandem_cell.src"
+    ))
+    .unwrap();
+    for f in proto::RsiFailure::ALL {
+        let case = format!(
+            "CASE {}\n  RET=EKI_SetString(\"TandemCell\",\"Robot/Msg/@Text\",\"{}\")",
+            f.code(),
+            f.text()
+        );
+        assert!(src.contains(&case), "SEND_ERROR lacks {case}");
+        assert_eq!(proto::RsiFailure::from_code(f.code()), Some(f));
+    }
+    assert_eq!(proto::RsiFailure::from_code(7), None);
 }

@@ -1,0 +1,1 @@
+<Tandem><Cmd Type="EndFollow" Seq="15" Time="95000.25" Addr="2"/></Tandem>

@@ -1,0 +1,1 @@
+<Tandem><Cmd Type="Follow" Seq="14" Time="81300" Addr="2" Id="12" StartAt="89900"/></Tandem>

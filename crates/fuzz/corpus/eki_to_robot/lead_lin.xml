@@ -1,0 +1,1 @@
+<Tandem><Cmd Type="LeadLin" Seq="13" Time="81300" Addr="1" Id="11" X="1815" Y="250" Z="2290" A="0" B="90" C="0" S="2" T="10" E1="3000" Speed="0.2" StartAt="90000"/></Tandem>
