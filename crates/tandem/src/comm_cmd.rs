@@ -14,7 +14,10 @@ use comm::stats::{Summary, summarize};
 use geom::frame::Kuka;
 use kin::RobotModel;
 use proto::auth::Psk;
-use proto::msg::{Address, Command, MotionType, MoveCommand, RobotState, Section, Status};
+use proto::msg::{
+    Address, Command, FollowCommand, MotionType, MoveCommand, RobotState, RsiFailure, Section,
+    Status,
+};
 use serde_json::json;
 use sim::robot::{ErrorModel, SimRobot};
 
@@ -41,11 +44,12 @@ impl From<EncodingArg> for Encoding {
 /// `tandem robot-sim`.
 #[derive(Debug, Args)]
 pub struct RobotSimArgs {
-    /// The cell server, HOST:PORT.
-    #[arg(long, required_unless_present = "rsi", conflicts_with = "rsi")]
+    /// The cell server, HOST:PORT. With --rsi too, the robot's RSI object
+    /// sends toward that endpoint for the cell's LeadLin and Follow.
+    #[arg(long, required_unless_present = "rsi")]
     server: Option<SocketAddr>,
     /// This robot's address code.
-    #[arg(long, required_unless_present = "rsi", conflicts_with = "rsi")]
+    #[arg(long, required_unless_present = "rsi", requires = "server")]
     address: Option<Address>,
     /// Pre-shared key file (hex) for the binary encoding.
     #[arg(long)]
@@ -81,11 +85,59 @@ pub struct RobotSimArgs {
 /// The digital twin's robot behind the link. A move with an arm
 /// configuration goes to exactly that configuration's solution or is refused
 /// (error code 1, as an unreachable pose); a LIN follows its line in one
-/// Status ([`SimRobot::move_lin`]).
+/// Status ([`SimRobot::move_lin`]). With an RSI object (`--rsi`), a lead
+/// LIN also sends the RSI documents of its path, and a follow moves the
+/// robot by the RSI answers ([`crate::robot_rsi`]); without one both are
+/// refused as a failed `RSI_ON`.
 struct TwinRobot {
     robot: SimRobot,
     instant: bool,
     mode: proto::msg::OperatingMode,
+    rsi: Option<crate::robot_rsi::RsiSetup>,
+    lead: Option<crate::robot_rsi::Lead>,
+    follow: Option<crate::robot_rsi::Follow>,
+}
+
+impl TwinRobot {
+    /// The flange in the base at the current rail position, as the status
+    /// reports it.
+    fn pose_in_base(&self) -> Kuka {
+        Kuka::from_isometry(&self.robot.nominal.forward(&self.robot.joints_deg()))
+    }
+
+    fn rsi_setup(&self) -> Result<crate::robot_rsi::RsiSetup, (u16, String)> {
+        self.rsi.ok_or_else(|| {
+            (
+                RsiFailure::On.code(),
+                format!(
+                    "{}: robot-sim has no RSI object (start it with --rsi ADDR)",
+                    RsiFailure::On.text()
+                ),
+            )
+        })
+    }
+
+    /// A finished follow's end: the robot is where the corrections brought
+    /// it (a PTP there in the nearest configuration, as the controller's
+    /// axes followed the corrections).
+    fn settle_follow(&mut self, follow: crate::robot_rsi::Follow) -> Result<(), (u16, String)> {
+        let end = follow.end().map_err(|e| {
+            (
+                RsiFailure::Off.code(),
+                format!("{}: {e}", RsiFailure::Off.text()),
+            )
+        })?;
+        eprintln!(
+            "robot-sim: follow ended ({})",
+            crate::robot_rsi::describe(&end.end)
+        );
+        let e1 = self.robot.e1_mm();
+        let target = self.robot.nominal_world_from_base_at(e1) * end.pose.to_isometry();
+        self.robot
+            .move_ptp(&target, Some(e1), None)
+            .map(|_| ())
+            .map_err(|e| (1, format!("the followed pose: {e}")))
+    }
 }
 
 /// A KUKA operating mode's name (`--mode`).
@@ -121,7 +173,99 @@ impl Robot for TwinRobot {
         }
     }
 
-    fn stop(&mut self) {}
+    fn stop(&mut self) {
+        if let Some(lead) = self.lead.take() {
+            lead.stop();
+        }
+        if let Some(follow) = self.follow.take() {
+            let _ = self.settle_follow(follow);
+        }
+    }
+
+    fn start_lead_lin(&mut self, m: &MoveCommand) -> Result<Duration, (u16, String)> {
+        let setup = self.rsi_setup()?;
+        if let Some(lead) = self.lead.take() {
+            // The last lead's documents end before this one's begin.
+            lead.stop();
+        }
+        let from = self.pose_in_base();
+        let from_axes = self.robot.joints_deg();
+        let duration = self.start_move(&MoveCommand {
+            motion: MotionType::Lin,
+            ..*m
+        })?;
+        let to = self.pose_in_base();
+        let lead = crate::robot_rsi::Lead::start(
+            &setup,
+            from,
+            to,
+            from_axes,
+            self.robot.joints_deg(),
+            m.e1_mm,
+            m.start_at_us,
+            duration,
+        )
+        .map_err(|e| {
+            (
+                RsiFailure::On.code(),
+                format!("{}: {e}", RsiFailure::On.text()),
+            )
+        })?;
+        self.lead = Some(lead);
+        Ok(duration)
+    }
+
+    fn start_follow(&mut self, f: &FollowCommand) -> Result<(), (u16, String)> {
+        let setup = self.rsi_setup()?;
+        let follow = crate::robot_rsi::Follow::start(
+            &setup,
+            self.pose_in_base(),
+            self.robot.joints_deg(),
+            self.robot.e1_mm(),
+            f.start_at_us,
+        )
+        .map_err(|e| {
+            (
+                RsiFailure::On.code(),
+                format!("{}: {e}", RsiFailure::On.text()),
+            )
+        })?;
+        self.follow = Some(follow);
+        Ok(())
+    }
+
+    fn end_follow(&mut self) {
+        if let Some(follow) = &self.follow {
+            // The thread ends at its next cycle; follow_ended reports it.
+            follow.request_end();
+        }
+    }
+
+    fn follow_ended(&mut self) -> Option<Result<(), (u16, String)>> {
+        if self
+            .lead
+            .as_ref()
+            .is_some_and(crate::robot_rsi::Lead::is_finished)
+            && let Some(lead) = self.lead.take()
+            && let Ok(end) = lead.join()
+        {
+            eprintln!(
+                "robot-sim: lead LIN's RSI ended ({})",
+                crate::robot_rsi::describe(&end.end)
+            );
+        }
+        match self.follow.take() {
+            Some(f) if f.is_finished() => Some(self.settle_follow(f)),
+            Some(f) => {
+                self.follow = Some(f);
+                None
+            }
+            None => Some(Err((
+                RsiFailure::On.code(),
+                format!("{}: no follow is running", RsiFailure::On.text()),
+            ))),
+        }
+    }
 }
 
 fn read_key(path: &Path) -> Result<Psk, Failure> {
@@ -130,8 +274,18 @@ fn read_key(path: &Path) -> Result<Psk, Failure> {
 
 /// Runs `tandem robot-sim`: connects, serves, and reconnects after a lost link.
 pub fn robot_sim(args: RobotSimArgs) -> Result<(), Failure> {
-    if let Some(target) = args.rsi.rsi {
+    if let (Some(target), None) = (args.rsi.rsi, args.server) {
         return crate::rsi_cmd::robot_sim(&args.rsi, target);
+    }
+    if args.rsi.rsi.is_some() && (args.rsi.count.is_some() || args.rsi.json) {
+        return Err(Failure::input(
+            "--count and --json are for a robot-sim speaking RSI alone (--rsi without --server)",
+        ));
+    }
+    if args.rsi.rsi.is_some() && args.rsi.rsi_mode != "relative" {
+        return Err(Failure::input(
+            "--rsi-mode is for a robot-sim speaking RSI alone: a cell robot's mode is its command's (LeadLin relative, Follow absolute)",
+        ));
     }
     let (Some(server), Some(address)) = (args.server, args.address) else {
         return Err(Failure::input(
@@ -172,10 +326,22 @@ pub fn robot_sim(args: RobotSimArgs) -> Result<(), Failure> {
         args.seed,
     );
     robot.speed_factor = factor;
+    let rsi = match args.rsi.rsi {
+        Some(target) => Some(crate::robot_rsi::RsiSetup {
+            target,
+            cycle: crate::rsi_cmd::cycle(args.rsi.cycle_ms)?,
+            delay_cycles: args.rsi.delay_cycles,
+            late_limit: args.rsi.late_limit,
+        }),
+        None => None,
+    };
     let mut twin = TwinRobot {
         robot,
         instant,
         mode: args.mode,
+        rsi,
+        lead: None,
+        follow: None,
     };
     let config = ClientConfig {
         server,

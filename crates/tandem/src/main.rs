@@ -28,6 +28,7 @@ mod journal_cmd;
 mod kin_cmd;
 mod operator;
 mod plots;
+mod robot_rsi;
 mod rsi_cmd;
 mod run_cmd;
 mod sim_cmd;
