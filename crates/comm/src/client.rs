@@ -264,6 +264,12 @@ pub async fn run(config: &ClientConfig, robot: &mut dyn Robot) -> Result<(), Com
                                         robot.end_follow();
                                     }
                                 }
+                                // A follow is not held: the robot moves as the
+                                // leading one does, which the Hold stops (the
+                                // KRL's ON_MSG does not brake it either).
+                                Command::Hold if following.is_some() => {
+                                    send!(Message::Ack { seq: frame.seq, move_id: 0 });
+                                }
                                 Command::Stop | Command::Hold => {
                                     send!(Message::Ack { seq: frame.seq, move_id: 0 });
                                     robot.stop();

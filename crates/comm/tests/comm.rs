@@ -449,3 +449,135 @@ async fn a_prober_is_not_told_which_address_codes_exist() {
         assert!(reason.contains(want), "{reason}");
     }
 }
+
+/// A robot whose follow ends when told (a test double of the RSI object).
+struct Follower {
+    following: bool,
+    end_asked: bool,
+    stopped: bool,
+}
+
+impl Robot for Follower {
+    fn start_move(&mut self, _m: &MoveCommand) -> Result<Duration, (u16, String)> {
+        Ok(Duration::from_millis(1))
+    }
+    fn status(&mut self) -> Status {
+        Dummy { moves: 0 }.status()
+    }
+    fn stop(&mut self) {
+        self.stopped = true;
+        self.following = false;
+    }
+    fn start_follow(&mut self, _f: &proto::FollowCommand) -> Result<(), (u16, String)> {
+        self.following = true;
+        Ok(())
+    }
+    fn end_follow(&mut self) {
+        self.end_asked = true;
+    }
+    fn follow_ended(&mut self) -> Option<Result<(), (u16, String)>> {
+        (self.following && self.end_asked).then_some(Ok(()))
+    }
+}
+
+/// The next Done or Error of `address` (other events skipped).
+async fn reply(ev: &mut tokio::sync::broadcast::Receiver<CellEvent>, address: u16) -> CellEvent {
+    tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            match ev.recv().await.unwrap() {
+                e @ (CellEvent::Done { address: a, .. }
+                | CellEvent::RobotError { address: a, .. })
+                    if a == address =>
+                {
+                    return e;
+                }
+                _ => {}
+            }
+        }
+    })
+    .await
+    .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn corrected_motion_is_refused_without_rsi_and_a_follow_ends_when_told() {
+    let cell = cell(&[1, 2]).await;
+    let a = cell.local_addr();
+    let mut ev = cell.events();
+    let _plain = spawn_client(client_config(a, 1, key(1)));
+    let config = client_config(a, 2, key(2));
+    let _follower = tokio::spawn(async move {
+        let mut robot = Follower {
+            following: false,
+            end_asked: false,
+            stopped: false,
+        };
+        let r = client::run(&config, &mut robot).await;
+        (r, robot.stopped)
+    });
+    cell.wait_for_robots(&[1, 2], Duration::from_secs(5))
+        .await
+        .unwrap();
+    let follow = |address, move_id| Section {
+        address,
+        command: Command::Follow(proto::FollowCommand {
+            move_id,
+            start_at_us: 0,
+        }),
+    };
+    let lead = Section {
+        address: 1,
+        command: Command::LeadLin(MoveCommand {
+            move_id: 6,
+            target: Kuka::default(),
+            config: None,
+            e1_mm: 0.0,
+            motion: MotionType::Lin,
+            speed: 1.0,
+            start_at_us: 0,
+        }),
+    };
+    let on = proto::RsiFailure::On.code();
+    // A robot without RSI: both refused as a failed RSI_ON.
+    for (section, id) in [(follow(1, 5), 5), (lead, 6)] {
+        let r = cell
+            .broadcast(vec![section], Duration::from_secs(2))
+            .await
+            .unwrap();
+        assert_eq!(r.acks.len(), 1);
+        match reply(&mut ev, 1).await {
+            CellEvent::RobotError { move_id, code, .. } => assert_eq!((move_id, code), (id, on)),
+            other => panic!("{other:?}"),
+        }
+    }
+    // The follower: a Hold does not end it, a second follow is busy, and
+    // EndFollow ends it with its Done.
+    cell.broadcast(vec![follow(2, 7)], Duration::from_secs(2))
+        .await
+        .unwrap();
+    let hold = Section {
+        address: 2,
+        command: Command::Hold,
+    };
+    cell.broadcast(vec![hold], Duration::from_secs(2))
+        .await
+        .unwrap();
+    cell.broadcast(vec![follow(2, 8)], Duration::from_secs(2))
+        .await
+        .unwrap();
+    match reply(&mut ev, 2).await {
+        CellEvent::RobotError { move_id, code, .. } => assert_eq!((move_id, code), (8, 3)),
+        other => panic!("{other:?}"),
+    }
+    let end = Section {
+        address: 2,
+        command: Command::EndFollow,
+    };
+    cell.broadcast(vec![end], Duration::from_secs(2))
+        .await
+        .unwrap();
+    match reply(&mut ev, 2).await {
+        CellEvent::Done { move_id, .. } => assert_eq!(move_id, 7),
+        other => panic!("{other:?}"),
+    }
+}
