@@ -335,6 +335,9 @@ pub fn robot_sim(args: RobotSimArgs) -> Result<(), Failure> {
         }),
         None => None,
     };
+    if let Some(setup) = &rsi {
+        setup.check().map_err(Failure::input)?;
+    }
     let mut twin = TwinRobot {
         robot,
         instant,

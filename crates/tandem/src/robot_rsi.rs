@@ -58,6 +58,20 @@ impl RsiSetup {
         .map_err(|e| e.to_string())
     }
 
+    /// Checks the settings as the controller's `RSI_ON` would take them.
+    ///
+    /// # Errors
+    /// The delay or the late limit out of range, named.
+    pub fn check(&self) -> Result<(), String> {
+        self.sim(
+            Mode::Relative,
+            SimConfig::default().start_pose,
+            [0.0; 6],
+            0.0,
+        )
+        .map(|_| ())
+    }
+
     fn socket(&self) -> Result<UdpSocket, String> {
         let local: SocketAddr = if self.target.is_ipv4() {
             SocketAddr::from(([0, 0, 0, 0], 0))

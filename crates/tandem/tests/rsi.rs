@@ -148,6 +148,24 @@ fn bad_rsi_options_are_refused() {
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("correction delay"));
+    // A cell robot's RSI object: checked before it connects; the options of
+    // a robot-sim speaking RSI alone are refused.
+    let cell_robot = ["robot-sim", "--server", "127.0.0.1:9", "--address", "1"];
+    for (extra, says) in [
+        (&["--delay-cycles", "0"][..], "correction delay"),
+        (&["--count", "5"][..], "--count and --json"),
+        (&["--rsi-mode", "absolute"][..], "--rsi-mode is for"),
+    ] {
+        let o = Command::new(BIN)
+            .args(cell_robot)
+            .args(["--encoding", "eki", "--rsi", "127.0.0.1:9"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{extra:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(says), "{extra:?}: {err}");
+    }
 }
 
 /// A cell folder with the shipped twin cell and a calibration from the
