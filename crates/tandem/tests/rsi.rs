@@ -538,7 +538,12 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
         .norm();
     assert!((moved - 300.0).abs() < 0.01, "master moved {moved} mm");
     assert!(f.master_documents > 200, "{f:?}");
-    assert!(f.corrections > 200 && f.unreachable == 0, "{f:?}");
+    // Every correction had a solution, and none had to be cut to the
+    // per-cycle limit: the slave kept up with the master all along.
+    assert!(
+        f.corrections > 200 && f.unreachable == 0 && f.clamped == 0,
+        "{f:?}"
+    );
     // The slave followed: it moved the LIN's length, ended where the
     // corrector wants it for the master's last pose, and followed for as
     // long as the master moved.
