@@ -117,9 +117,20 @@ impl TwinRobot {
         })
     }
 
+    /// The twin's robot to `pose` (the flange in the base at the current
+    /// rail position) in the nearest configuration, as the controller's axes
+    /// follow the corrections.
+    fn follow_to(&mut self, pose: &Kuka) -> Result<(), (u16, String)> {
+        let e1 = self.robot.e1_mm();
+        let target = self.robot.nominal_world_from_base_at(e1) * pose.to_isometry();
+        self.robot
+            .move_ptp(&target, Some(e1), None)
+            .map(|_| ())
+            .map_err(|e| (1, format!("the followed pose: {e}")))
+    }
+
     /// A finished follow's end: the robot is where the corrections brought
-    /// it (a PTP there in the nearest configuration, as the controller's
-    /// axes followed the corrections).
+    /// it.
     fn settle_follow(&mut self, follow: crate::robot_rsi::Follow) -> Result<(), (u16, String)> {
         let end = follow.end().map_err(|e| {
             (
@@ -131,12 +142,7 @@ impl TwinRobot {
             "robot-sim: follow ended ({})",
             crate::robot_rsi::describe(&end.end)
         );
-        let e1 = self.robot.e1_mm();
-        let target = self.robot.nominal_world_from_base_at(e1) * end.pose.to_isometry();
-        self.robot
-            .move_ptp(&target, Some(e1), None)
-            .map(|_| ())
-            .map_err(|e| (1, format!("the followed pose: {e}")))
+        self.follow_to(&end.pose)
     }
 }
 
@@ -257,6 +263,11 @@ impl Robot for TwinRobot {
         match self.follow.take() {
             Some(f) if f.is_finished() => Some(self.settle_follow(f)),
             Some(f) => {
+                // Still following: the twin's robot goes where the
+                // corrections have brought it, so that its status reports
+                // that pose and its axes (a pose without a solution is
+                // left for the end to report).
+                let _ = self.follow_to(&f.pose_now());
                 self.follow = Some(f);
                 None
             }

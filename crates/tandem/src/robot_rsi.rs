@@ -11,8 +11,8 @@
 //! are the controller's.
 
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -95,6 +95,8 @@ pub struct RunEnd {
 #[derive(Debug)]
 struct Run {
     stop: Arc<AtomicBool>,
+    /// The corrected pose (`RSol`) of the last cycle's document.
+    latest: Arc<Mutex<Kuka>>,
     thread: JoinHandle<Result<RunEnd, String>>,
 }
 
@@ -114,6 +116,8 @@ impl Run {
         let cycle_s = setup.cycle.duration().as_secs_f64();
         let stop = Arc::new(AtomicBool::new(false));
         let stopped = Arc::clone(&stop);
+        let latest = Arc::new(Mutex::new(sim.pose()));
+        let publish = Arc::clone(&latest);
         let thread = std::thread::Builder::new()
             .name("rsi-object".into())
             .spawn(move || {
@@ -130,7 +134,10 @@ impl Run {
                     count,
                     &stopped,
                     &mut round_trips,
-                    &mut |sim, k| on_cycle(sim, k as f64 * cycle_s),
+                    &mut |sim, k| {
+                        on_cycle(sim, k as f64 * cycle_s);
+                        *publish.lock().unwrap_or_else(PoisonError::into_inner) = sim.pose();
+                    },
                 )
                 .map_err(|e| e.to_string())?;
                 Ok(RunEnd {
@@ -139,7 +146,15 @@ impl Run {
                 })
             })
             .map_err(|e| format!("RSI thread: {e}"))?;
-        Ok(Run { stop, thread })
+        Ok(Run {
+            stop,
+            latest,
+            thread,
+        })
+    }
+
+    fn latest(&self) -> Kuka {
+        *self.latest.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
     fn is_finished(&self) -> bool {
@@ -274,6 +289,11 @@ impl Follow {
     /// Whether it has ended by itself (an answer's `Stop`, the late limit).
     pub fn is_finished(&self) -> bool {
         self.run.is_finished()
+    }
+
+    /// Where the corrections have brought the flange so far (in the base).
+    pub fn pose_now(&self) -> Kuka {
+        self.run.latest()
     }
 
     /// Asks it to end at its next cycle (EndFollow), without waiting.

@@ -358,7 +358,7 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
         .enable_all()
         .build()
         .unwrap();
-    let (master_final, slave_final, slave_done_us) = rt.block_on(async {
+    let (master_final, slave_final, slave_done_us, during) = rt.block_on(async {
         let dir = tempfile::tempdir().unwrap();
         let (key1, psk1) = key_file(dir.path(), "robot1.key", 0x11);
         let config = ServerConfig {
@@ -431,46 +431,50 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
             .await
             .unwrap();
         assert!(r.missing.is_empty(), "{r:?}");
-        // Events until `until` says it has what it waits for; a robot's
-        // error fails the test.
+        // Events until the moves `ids` are done, the last status of each
+        // robot kept and robot 2's poses appended to `trail`; a robot's
+        // error or loss fails the test.
         let mut statuses: HashMap<u16, proto::msg::Status> = HashMap::new();
         let mut done: HashMap<u32, u64> = HashMap::new();
-        let mut wait_for =
-            async |ids: &[u32],
-                   done: &mut HashMap<u32, u64>,
-                   statuses: &mut HashMap<u16, proto::msg::Status>| {
-                tokio::time::timeout(Duration::from_secs(30), async {
-                    while !ids.iter().all(|id| done.contains_key(id)) {
-                        match ev.recv().await {
-                            Ok(CellEvent::Done {
-                                move_id,
-                                duration_us,
-                                ..
-                            }) => {
-                                done.insert(move_id, duration_us);
-                            }
-                            Ok(CellEvent::RobotError {
-                                address,
-                                move_id,
-                                code,
-                                text,
-                            }) => {
-                                panic!("robot {address}, move {move_id}: error {code} {text}")
-                            }
-                            Ok(CellEvent::Status { address, status }) => {
-                                statuses.insert(address, status);
-                            }
-                            Ok(CellEvent::Lost { address, reason }) => {
-                                panic!("robot {address} lost: {reason}")
-                            }
-                            _ => {}
+        let mut wait_for = async |ids: &[u32],
+                                  done: &mut HashMap<u32, u64>,
+                                  statuses: &mut HashMap<u16, proto::msg::Status>,
+                                  trail: &mut Vec<proto::msg::Kuka>| {
+            tokio::time::timeout(Duration::from_secs(30), async {
+                while !ids.iter().all(|id| done.contains_key(id)) {
+                    match ev.recv().await {
+                        Ok(CellEvent::Done {
+                            move_id,
+                            duration_us,
+                            ..
+                        }) => {
+                            done.insert(move_id, duration_us);
                         }
+                        Ok(CellEvent::RobotError {
+                            address,
+                            move_id,
+                            code,
+                            text,
+                        }) => {
+                            panic!("robot {address}, move {move_id}: error {code} {text}")
+                        }
+                        Ok(CellEvent::Status { address, status }) => {
+                            if address == 2 {
+                                trail.push(status.pose);
+                            }
+                            statuses.insert(address, status);
+                        }
+                        Ok(CellEvent::Lost { address, reason }) => {
+                            panic!("robot {address} lost: {reason}")
+                        }
+                        _ => {}
                     }
-                })
-                .await
-                .unwrap_or_else(|_| panic!("moves {ids:?} not done: {done:?}"));
-            };
-        wait_for(&[1, 2], &mut done, &mut statuses).await;
+                }
+            })
+            .await
+            .unwrap_or_else(|_| panic!("moves {ids:?} not done: {done:?}"));
+        };
+        wait_for(&[1, 2], &mut done, &mut statuses, &mut Vec::new()).await;
         // The coordinated move: the follow starts first, the LIN 0.3 s later.
         let now = comm::clock::now_us();
         let r = cell
@@ -497,7 +501,9 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
             .await
             .unwrap();
         assert!(r.missing.is_empty(), "{r:?}");
-        wait_for(&[10], &mut done, &mut statuses).await;
+        // The slave's statuses while the master moves.
+        let mut during = Vec::new();
+        wait_for(&[10], &mut done, &mut statuses, &mut during).await;
         // The master stands; the slave settles on its last pose.
         tokio::time::sleep(Duration::from_millis(300)).await;
         let r = cell
@@ -511,7 +517,7 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
             .await
             .unwrap();
         assert!(r.missing.is_empty(), "{r:?}");
-        wait_for(&[20], &mut done, &mut statuses).await;
+        wait_for(&[20], &mut done, &mut statuses, &mut Vec::new()).await;
         // The statuses after both ends (each robot sends one after its Done).
         statuses.clear();
         tokio::time::timeout(Duration::from_secs(10), async {
@@ -523,7 +529,8 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
         })
         .await
         .unwrap();
-        (statuses[&1].pose, statuses[&2].pose, done[&20])
+        eprintln!("LIN {} us, follow {} us", done[&10], done[&20]);
+        (statuses[&1].pose, statuses[&2].pose, done[&20], during)
     });
     live.stop();
     let report = live.join().unwrap();
@@ -565,5 +572,15 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
     assert!(
         slave_done_us > 600_000,
         "the follow took {slave_done_us} us"
+    );
+    // Its statuses while the master moved report it on its way.
+    let on_the_way = during.iter().any(|p| {
+        let d = (p.to_isometry().translation.vector - slave_start.to_isometry().translation.vector)
+            .norm();
+        d > 1.0 && d < 299.0
+    });
+    assert!(
+        on_the_way,
+        "the slave's statuses during the LIN: {during:?}"
     );
 }
