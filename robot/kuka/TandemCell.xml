@@ -32,7 +32,8 @@
       <!-- Types (Tandem/Cmd/@Type): Move, LeadLin and Follow (corrected motion:
            a LeadLin has a Move's attributes but Motion, a Follow Id and StartAt),
            EndFollow, Stop, Hold, Resume, Ping, Heartbeat, TimeRequest, Welcome,
-           Refused; no type has an element of its own. -->
+           Refused. The elements below serve them all: the commands of corrected
+           motion need none of their own. -->
       <ELEMENT Tag="Tandem" Set_Flag="998"/>
       <ELEMENT Tag="Tandem/Cmd/@Type" Type="STRING"/>
       <ELEMENT Tag="Tandem/Cmd/@Seq" Type="INT"/>
