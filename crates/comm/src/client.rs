@@ -251,7 +251,11 @@ pub async fn run(config: &ClientConfig, robot: &mut dyn Robot) -> Result<(), Com
                                         send!(Message::Error { move_id: f.move_id, code: 3, text: "busy".into() });
                                     } else {
                                         match robot.start_follow(&f) {
-                                            Ok(()) => following = Some(Following { move_id: f.move_id, start_at_us: f.start_at_us }),
+                                            Ok(()) => {
+                                                // 0 is "at once": the follow starts now.
+                                                let start_at_us = if f.start_at_us == 0 { now_us() } else { f.start_at_us };
+                                                following = Some(Following { move_id: f.move_id, start_at_us });
+                                            }
                                             Err((code, text)) => {
                                                 send!(Message::Error { move_id: f.move_id, code, text });
                                             }

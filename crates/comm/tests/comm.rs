@@ -577,7 +577,16 @@ async fn corrected_motion_is_refused_without_rsi_and_a_follow_ends_when_told() {
         .await
         .unwrap();
     match reply(&mut ev, 2).await {
-        CellEvent::Done { move_id, .. } => assert_eq!(move_id, 7),
+        // Started at once (start 0): its duration is the follow's, seconds
+        // at most, not the robot clock's reading.
+        CellEvent::Done {
+            move_id,
+            duration_us,
+            ..
+        } => assert!(
+            move_id == 7 && duration_us < 10_000_000,
+            "{move_id} {duration_us}"
+        ),
         other => panic!("{other:?}"),
     }
 }
