@@ -203,8 +203,9 @@ pub struct Lead {
 impl Lead {
     /// Starts the documents of a LIN from `from` to `to` (flange in the
     /// base; `axes` from `from_axes` to `to_axes`) taking `duration` from
-    /// `start_at_us` (robot clock). The answers' corrections (none from the
-    /// cell's corrector) are applied to the programmed path.
+    /// `start_at_us` (robot clock), now: the robot stands at `from` until
+    /// then. The answers' corrections (none from the cell's corrector) are
+    /// applied to the programmed path.
     ///
     /// # Errors
     /// The socket or the thread cannot be made (as `RSI_ON` failing).
@@ -222,10 +223,15 @@ impl Lead {
         let sim = setup.sim(Mode::Relative, from, from_axes, e1_mm)?;
         let (a, b) = (from.to_isometry(), to.to_isometry());
         let total = duration.as_secs_f64();
-        // The LIN's cycles, then the robot at rest until RSI_OFF.
+        // RSI_ON comes before the start time (as in the KRL's EXEC_MOVE): the
+        // documents run from now, the robot standing until the LIN starts.
+        let wait = start_at_us.saturating_sub(comm::clock::now_us()) as f64 * 1e-6;
+        // Until the start, the LIN's cycles, then the robot at rest until
+        // RSI_OFF.
         let cycle_s = setup.cycle.duration().as_secs_f64();
-        let cycles = ((total + LEAD_TAIL.as_secs_f64()) / cycle_s).ceil() as u64 + 1;
-        let run = Run::spawn(setup, sim, start_at_us, Some(cycles), move |sim, t| {
+        let cycles = ((wait + total + LEAD_TAIL.as_secs_f64()) / cycle_s).ceil() as u64 + 1;
+        let run = Run::spawn(setup, sim, 0, Some(cycles), move |sim, t| {
+            let t = t - wait;
             let u = if total > 0.0 { t / total } else { 1.0 };
             let pose = Kuka::from_isometry(&lin_pose(&a, &b, u));
             let uc = u.clamp(0.0, 1.0);

@@ -545,6 +545,9 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
         .norm();
     assert!((moved - 300.0).abs() < 0.01, "master moved {moved} mm");
     assert!(f.master_documents > 200, "{f:?}");
+    // The master's documents run from its RSI_ON, before the follow starts:
+    // every slave cycle had a master pose (none held).
+    assert_eq!(f.held, 0, "{f:?}");
     // Every correction had a solution, and none had to be cut to the
     // per-cycle limit: the slave kept up with the master all along.
     assert!(
