@@ -134,15 +134,7 @@ pub(crate) fn follow_json(r: &FollowReport) -> serde_json::Value {
         "move_s": r.move_s,
         "late": r.late,
         "stopped": r.stopped,
-        "corrector": r.follow.map(|f| json!({
-            "master_documents": f.master_documents,
-            "corrections": f.corrections,
-            "held": f.held,
-            "clamped": f.clamped,
-            "unreachable": f.unreachable,
-            "extrapolation_capped": f.extrapolation_capped,
-            "max_extrapolation_ms": f.max_extrapolation_s * 1000.0,
-        })),
+        "corrector": r.follow.as_ref().map(crate::follow_cmd::corrector_json),
         "paper_max_mm": sim::follow::PAPER_MAX_MM,
     })
 }

@@ -69,6 +69,20 @@ pub struct FollowArgs {
 }
 
 /// Runs `tandem follow`.
+/// The follow corrector's counts as JSON, as `tandem follow --json` and
+/// `tandem experiment follow --json` print them.
+pub fn corrector_json(f: &coord::FollowStats) -> serde_json::Value {
+    serde_json::json!({
+        "master_documents": f.master_documents,
+        "corrections": f.corrections,
+        "held": f.held,
+        "clamped": f.clamped,
+        "unreachable": f.unreachable,
+        "extrapolation_capped": f.extrapolation_capped,
+        "max_extrapolation_ms": f.max_extrapolation_s * 1000.0,
+    })
+}
+
 pub fn follow(args: &FollowArgs) -> Result<(), Failure> {
     let master = RobotId::from_number(args.master)
         .ok_or_else(|| Failure::input(format!("--master {}: robot 1 or 2", args.master)))?;
@@ -158,15 +172,7 @@ pub fn follow(args: &FollowArgs) -> Result<(), Failure> {
         let out = json!({
             "master": {"robot": master.number(), "endpoint": report_json(&report.master, &mc)},
             "slave": {"robot": slave.number(), "endpoint": report_json(&report.slave, &sc)},
-            "corrector": {
-                "master_documents": f.master_documents,
-                "corrections": f.corrections,
-                "held": f.held,
-                "clamped": f.clamped,
-                "unreachable": f.unreachable,
-                "extrapolation_capped": f.extrapolation_capped,
-                "max_extrapolation_ms": f.max_extrapolation_s * 1000.0,
-            },
+            "corrector": corrector_json(&f),
             "identified_models": geometry.identified_models.iter().all(Option::is_some),
         });
         outln!("{}", serde_json::to_string_pretty(&out).unwrap_or_default());

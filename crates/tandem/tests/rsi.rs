@@ -7,13 +7,15 @@
 
 #![allow(clippy::unwrap_used)] // a failed unwrap in a test is a failed test
 
-use std::io::{BufRead, BufReader, Read};
+use std::io::Read;
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};
-use std::sync::mpsc::channel;
 use std::time::Duration;
 
 use serde_json::Value;
+
+#[path = "support/lines.rs"]
+mod lines;
 
 const BIN: &str = env!("CARGO_BIN_EXE_tandem");
 
@@ -39,14 +41,7 @@ fn ping_answers_every_cycle_of_a_simulated_controller() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let stderr = ping.stderr.take().unwrap();
-    let (tx, rx) = channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            eprintln!("ping: {line}");
-            let _ = tx.send(line);
-        }
-    });
+    let rx = lines::read_stderr(&mut ping, "ping: ");
     let addr = loop {
         let line = rx
             .recv_timeout(Duration::from_secs(30))
@@ -212,14 +207,7 @@ fn follow_drives_a_simulated_slave_from_a_simulated_master() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let stderr = follow.stderr.take().unwrap();
-    let (tx, rx) = channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            eprintln!("follow: {line}");
-            let _ = tx.send(line);
-        }
-    });
+    let rx = lines::read_stderr(&mut follow, "follow: ");
     let (master, slave) = loop {
         let line = rx
             .recv_timeout(Duration::from_secs(30))

@@ -9,15 +9,21 @@ use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
 /// Spawns `cmd` with its standard output discarded and its standard error
-/// read line by line: a thread reads it to the end (so that the child never
-/// blocks on a full pipe), echoes each line to the test's standard error
-/// after `prefix` and sends it on.
+/// read line by line ([`read_stderr`]).
 pub fn spawn_reading_stderr(cmd: &mut Command, prefix: &'static str) -> (Child, Receiver<String>) {
     let mut child = cmd
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .expect("the command starts");
+    let rx = read_stderr(&mut child, prefix);
+    (child, rx)
+}
+
+/// Reads a child's piped standard error line by line: a thread reads it to
+/// the end (so that the child never blocks on a full pipe), echoes each
+/// line to the test's standard error after `prefix` and sends it on.
+pub fn read_stderr(child: &mut Child, prefix: &'static str) -> Receiver<String> {
     let stderr = child.stderr.take().expect("the child's stderr is piped");
     let (tx, rx) = channel();
     std::thread::spawn(move || {
@@ -26,7 +32,7 @@ pub fn spawn_reading_stderr(cmd: &mut Command, prefix: &'static str) -> (Child, 
             let _ = tx.send(line);
         }
     });
-    (child, rx)
+    rx
 }
 
 /// The first line within `limit` that `pick` makes something of, or every
