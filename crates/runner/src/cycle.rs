@@ -1523,29 +1523,24 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         Ok(())
     }
 
-    /// Publishes the remaining time and ETA: the production holes still
-    /// planned in the journal, at the mean of `cycles` (wall time per hole
-    /// worked in this run), else at the plan's estimate.
-    fn publish_progress(
-        &self,
-        journal: &Journal,
-        cycles: &[f64],
-        planned_s_per_hole: f64,
-    ) -> Result<(), RunnerError> {
-        let remaining = journal
-            .holes()?
-            .iter()
-            .filter(|r| r.state == HoleState::Planned)
-            .count() as u32;
-        let progress = control::Progress::estimate(
-            remaining,
-            cycles.len() as u32,
-            cycles.iter().sum(),
-            planned_s_per_hole,
-            control::hub::now_us(),
-        );
-        self.hub.publish(|s| s.progress = Some(progress));
-        Ok(())
+    /// Publishes the remaining time and ETA: the production holes not yet
+    /// worked (from the counts [`Runner::publish_journal`] published), at
+    /// the mean of `cycles` (wall time per hole worked in this run), else at
+    /// the plan's estimate.
+    fn publish_progress(&self, cycles: &[f64], planned_s_per_hole: f64) {
+        self.hub.publish(|s| {
+            let c = s.counts;
+            let remaining = c
+                .total
+                .saturating_sub(c.done + c.needs_inspection + c.skipped + c.scrapped);
+            s.progress = Some(control::Progress::estimate(
+                remaining,
+                cycles.len() as u32,
+                cycles.iter().sum(),
+                planned_s_per_hole,
+                control::hub::now_us(),
+            ));
+        });
     }
 
     /// The run's summary: how it ended, the cycle times of the holes worked,
@@ -1689,7 +1684,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 self.hub.snapshot().message
             ));
         }
-        self.publish_progress(journal, &cycles, planned_s_per_hole)?;
+        self.publish_progress(&cycles, planned_s_per_hole);
         for (i, st) in plan.steps.iter().enumerate() {
             // A hole is tried again after a hold the safety circuit caused.
             while held.is_none() {
@@ -1785,7 +1780,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 }
                 cycles.push(hole_started.elapsed().as_secs_f64());
                 self.publish_journal(journal)?;
-                self.publish_progress(journal, &cycles, planned_s_per_hole)?;
+                self.publish_progress(&cycles, planned_s_per_hole);
                 break;
             }
             if held.is_some() {
