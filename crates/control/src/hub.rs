@@ -436,13 +436,12 @@ impl Hub {
             };
             let s = self.snapshot();
             let free = s.state.is_final() || (s.state == CellState::Idle && !s.program_loaded);
-            if jobs.pending || !free {
+            if jobs.pending {
+                return Err(JobRefusal::Busy);
+            }
+            if !free {
                 return Err(JobRefusal::NotNow {
-                    state: if jobs.pending {
-                        "loading another job".to_string()
-                    } else {
-                        s.state.as_str().to_string()
-                    },
+                    state: s.state.as_str().to_string(),
                 });
             }
             if !s.programs_offered.contains(&request.program) {
@@ -1566,10 +1565,7 @@ mod tests {
             tokio::task::yield_now().await;
         }
         let r = hub.request_job(job("wing.csv", "P2"), &operator()).await;
-        assert!(
-            matches!(&r, Err(JobRefusal::NotNow { state }) if state == "loading another job"),
-            "{r:?}"
-        );
+        assert_eq!(r, Err(JobRefusal::Busy));
         // Its client goes away: the future is dropped.
         waiting.abort();
         let _ = waiting.await;

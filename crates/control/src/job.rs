@@ -150,6 +150,9 @@ pub enum JobRefusal {
         /// The state's name.
         state: String,
     },
+    /// Another operator's request is with the loader.
+    #[error("job refused: another job is being loaded: wait for its answer")]
+    Busy,
     /// The program is not among those offered.
     #[error("job refused: program \"{program}\" is not offered: choose one of the list")]
     UnknownProgram {

@@ -631,7 +631,7 @@ async fn choose_job(
             r.to_string(),
         )),
         Err(r @ JobRefusal::NotOffered) => Err(ApiError::new(StatusCode::NOT_FOUND, r.to_string())),
-        Err(r @ (JobRefusal::NotNow { .. } | JobRefusal::NotLoaded { .. })) => {
+        Err(r @ (JobRefusal::NotNow { .. } | JobRefusal::NotLoaded { .. } | JobRefusal::Busy)) => {
             Err(ApiError::new(StatusCode::CONFLICT, r.to_string()))
         }
     }

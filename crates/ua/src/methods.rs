@@ -158,7 +158,9 @@ pub fn job_refusal_status(refusal: &JobRefusal) -> StatusCode {
         JobRefusal::NotOperator { .. } => StatusCode::BadUserAccessDenied,
         JobRefusal::UnknownProgram { .. } => StatusCode::BadInvalidArgument,
         JobRefusal::NotOffered => StatusCode::BadNotSupported,
-        JobRefusal::NotNow { .. } | JobRefusal::NotLoaded { .. } => StatusCode::BadInvalidState,
+        JobRefusal::NotNow { .. } | JobRefusal::NotLoaded { .. } | JobRefusal::Busy => {
+            StatusCode::BadInvalidState
+        }
     }
 }
 
