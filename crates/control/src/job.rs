@@ -274,8 +274,8 @@ pub struct RunSummary {
     /// from the master's tool point, where known.
     pub coaxiality_mm: Option<MeanMax>,
     /// Where the position and coaxiality figures come from ("the twin's
-    /// ground truth"), or why they are absent ("a real cell measures them
-    /// at inspection").
+    /// ground truth", with what the twin leaves out), or why they are
+    /// absent ("not known to the cell: measured at inspection").
     pub accuracy_source: String,
 }
 

@@ -1573,7 +1573,12 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             accuracy_source: if scores.is_empty() {
                 "not known to the cell: measured at inspection".to_string()
             } else {
-                format!("the twin's ground truth ({} holes scored)", scores.len())
+                format!(
+                    "the twin's ground truth ({} holes scored); the twin leaves out the links' \
+                     bending, dynamics, the arm's thermal drift, drilling forces, burrs and the \
+                     fixture's compliance (README, tandem demo)",
+                    scores.len()
+                )
             },
         }
     }
