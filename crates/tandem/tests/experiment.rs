@@ -11,6 +11,17 @@ use serde_json::Value;
 
 const BIN: &str = env!("CARGO_BIN_EXE_tandem");
 
+/// Runs `tandem` with `args`, which must succeed, and parses its JSON.
+fn json_of(args: &[&str]) -> Value {
+    let out = Command::new(BIN).args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 fn figure(v: &Value, positioning: &str, key: &str, stat: &str) -> f64 {
     v[positioning][key][stat]
         .as_f64()
@@ -19,16 +30,7 @@ fn figure(v: &Value, positioning: &str, key: &str, stat: &str) -> f64 {
 
 #[test]
 fn coincidence_second_positioning_beats_the_first_and_reports_the_keys() {
-    let out = Command::new(BIN)
-        .args(["experiment", "coincidence", "--seed", "7", "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = json_of(&["experiment", "coincidence", "--seed", "7", "--json"]);
     assert_eq!(v["seed"], 7);
     // 30 points, V01 and V30 in 5 cycles each.
     assert_eq!(v["points"], 38);
@@ -61,24 +63,15 @@ fn coincidence_second_positioning_beats_the_first_and_reports_the_keys() {
 
 #[test]
 fn follow_reports_the_follow_error_beside_the_paper_s() {
-    let out = Command::new(BIN)
-        .args([
-            "experiment",
-            "follow",
-            "--seed",
-            "7",
-            "--length-mm",
-            "200",
-            "--json",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = json_of(&[
+        "experiment",
+        "follow",
+        "--seed",
+        "7",
+        "--length-mm",
+        "200",
+        "--json",
+    ]);
     assert_eq!(v["seed"], 7);
     assert_eq!(v["mode"], "rsi");
     assert_eq!(v["cycle_ms"], 4);
