@@ -31,6 +31,23 @@ fn slave_base_from_master_base() -> Isometry3<f64> {
     )
 }
 
+/// A simulated controller (`config`) on its own loopback socket sending to
+/// `to` for `cycles`, `on_cycle` each cycle; returns it and how it ended.
+fn controller(
+    config: SimConfig,
+    to: std::net::SocketAddr,
+    cycles: u64,
+    stop: &AtomicBool,
+    on_cycle: &mut dyn FnMut(&mut RsiRobotSim, u64),
+) -> (RsiRobotSim, LinkEnd) {
+    let mut sim = RsiRobotSim::new(config).unwrap();
+    let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut h = LatencyHistogram::default();
+    let end =
+        sim_link::run_moving(&mut sim, &socket, to, Some(cycles), stop, &mut h, on_cycle).unwrap();
+    (sim, end)
+}
+
 #[test]
 fn the_slave_follows_the_master_over_udp() {
     let cycles = 300u64;
@@ -59,53 +76,31 @@ fn the_slave_follows_the_master_over_udp() {
     let epoch = Instant::now();
     let (master_log, slave_log, slave_end) = std::thread::scope(|scope| {
         let master = scope.spawn(|| {
-            let mut sim = RsiRobotSim::new(SimConfig {
+            let config = SimConfig {
                 start_pose: Kuka::from_isometry(&master_at(0.0)),
                 ..SimConfig::default()
-            })
-            .unwrap();
-            let socket = UdpSocket::bind(loopback).unwrap();
+            };
             let mut log = Vec::new();
-            let mut h = LatencyHistogram::default();
-            let end = sim_link::run_moving(
-                &mut sim,
-                &socket,
-                m_addr,
-                Some(cycles),
-                &stop,
-                &mut h,
-                &mut |sim, k| {
-                    // The controller's pose at its own tick, as its IPOC
-                    // says; logged at the wall time the cycle ran.
-                    let pose = master_at(k as f64 * 0.004);
-                    sim.set_programmed(Kuka::from_isometry(&pose));
-                    log.push((epoch.elapsed().as_secs_f64(), pose));
-                },
-            )
-            .unwrap();
+            let (_, end) = controller(config, m_addr, cycles, &stop, &mut |sim, k| {
+                // The controller's pose at its own tick, as its IPOC says;
+                // logged at the wall time the cycle ran.
+                let pose = master_at(k as f64 * 0.004);
+                sim.set_programmed(Kuka::from_isometry(&pose));
+                log.push((epoch.elapsed().as_secs_f64(), pose));
+            });
             assert_eq!(end, LinkEnd::Count);
             log
         });
         let slave = scope.spawn(|| {
-            let mut sim = RsiRobotSim::new(SimConfig {
+            let config = SimConfig {
                 start_pose: Kuka::from_isometry(&slave_start),
                 mode: Mode::Absolute,
                 ..SimConfig::default()
-            })
-            .unwrap();
-            let socket = UdpSocket::bind(loopback).unwrap();
+            };
             let mut log = Vec::new();
-            let mut h = LatencyHistogram::default();
-            let end = sim_link::run_moving(
-                &mut sim,
-                &socket,
-                s_addr,
-                Some(cycles),
-                &stop,
-                &mut h,
-                &mut |sim, _| log.push((epoch.elapsed().as_secs_f64(), sim.pose())),
-            )
-            .unwrap();
+            let (sim, end) = controller(config, s_addr, cycles, &stop, &mut |sim, _| {
+                log.push((epoch.elapsed().as_secs_f64(), sim.pose()))
+            });
             (log, end, sim.pose(), sim.stats())
         });
         let master_log = master.join().unwrap();
