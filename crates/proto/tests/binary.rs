@@ -873,27 +873,20 @@ fn largest_broadcast_fits() {
 }
 
 fn lead(motion: MotionType) -> Message {
-    Message::Broadcast {
-        sections: vec![Section {
-            address: 1,
-            command: Command::LeadLin(MoveCommand {
-                move_id: 4,
-                target: Kuka {
-                    x: 1.0,
-                    y: 2.0,
-                    z: 3.0,
-                    a: 4.0,
-                    b: 5.0,
-                    c: 6.0,
-                },
-                config: None,
-                e1_mm: 0.0,
-                motion,
-                speed: 0.5,
-                start_at_us: 0,
-            }),
-        }],
+    // [`a_move`]'s target, as a lead LIN without a configuration.
+    let Message::Broadcast { mut sections } = a_move(0.5) else {
+        unreachable!("a_move is a broadcast")
+    };
+    if let Command::Move(m) = sections[0].command {
+        sections[0].command = Command::LeadLin(MoveCommand {
+            move_id: 4,
+            config: None,
+            e1_mm: 0.0,
+            motion,
+            ..m
+        });
     }
+    Message::Broadcast { sections }
 }
 
 #[test]
