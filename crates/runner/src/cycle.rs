@@ -1545,7 +1545,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
 
     /// The run's summary: how it ended, the cycle times of the holes worked,
     /// the link's response times, and the tools against the truth where the
-    /// world knows it (the counts are the hub's, filled in by the caller).
+    /// world knows it, with the hole `counts` at the end.
     fn summary(
         &self,
         state: CellState,
@@ -1553,6 +1553,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         cycles: &[f64],
         results: &[HoleResult],
         wall_s: f64,
+        counts: control::Counts,
     ) -> control::RunSummary {
         use control::MeanMax;
         let scores: Vec<_> = results.iter().filter_map(|r| r.score).collect();
@@ -1562,7 +1563,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         };
         control::RunSummary {
             outcome,
-            counts: control::Counts::default(),
+            counts,
             holes_worked: cycles.len() as u32,
             wall_s,
             cycle_s: MeanMax::of(cycles.iter().copied()),
@@ -1801,11 +1802,8 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         };
         self.hub.finish(final_state, held.as_deref().unwrap_or(""));
         let wall_s = loop_started.elapsed().as_secs_f64();
-        let run_summary = self.summary(final_state, &held, &cycles, &results, wall_s);
         self.hub.publish(|s| {
-            let mut run_summary = run_summary;
-            run_summary.counts = s.counts;
-            s.summary = Some(run_summary);
+            s.summary = Some(self.summary(final_state, &held, &cycles, &results, wall_s, s.counts));
             s.progress = None;
             s.current_hole = None;
             s.current_step = None;
