@@ -8,7 +8,9 @@
 //! Corrected motion: a [`Command::LeadLin`] is run as a move (its Done after
 //! its duration); a [`Command::Follow`] has no duration of its own, so while
 //! one runs the client asks the robot every [`FOLLOW_POLL`] whether it has
-//! ended ([`Robot::follow_ended`]) and then reports Done or the error.
+//! ended ([`Robot::follow_ended`]) and then reports Done or the error. A
+//! [`Command::Correct`] (a fine correction over RSI) is run the same way: it
+//! too is motion by corrections alone, ended by the cell PC's answer.
 
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -46,7 +48,16 @@ pub trait Robot: Send {
         let _ = command;
         Err(no_rsi())
     }
-    /// Ends a follow (Done follows from [`Robot::follow_ended`]).
+    /// Starts a fine correction over RSI at the command's start time
+    /// ([`Command::Correct`]); its end is reported by
+    /// [`Robot::follow_ended`], as a follow's. A robot without RSI refuses
+    /// it, as a controller whose `RSI_ON` fails.
+    fn start_correct(&mut self, command: &FollowCommand) -> Result<(), (u16, String)> {
+        let _ = command;
+        Err(no_rsi())
+    }
+    /// Ends a follow or a correction (Done follows from
+    /// [`Robot::follow_ended`]).
     fn end_follow(&mut self) {}
     /// Whether the follow started last has ended: `Some(Ok(()))` when it
     /// ended as asked (by the corrector's answer or [`Robot::end_follow`]),
@@ -245,12 +256,16 @@ pub async fn run(config: &ClientConfig, robot: &mut dyn Robot) -> Result<(), Com
                                         }
                                     }
                                 }
-                                Command::Follow(f) => {
+                                Command::Follow(f) | Command::Correct(f) => {
                                     send!(Message::Ack { seq: frame.seq, move_id: f.move_id });
                                     if running.is_some() || following.is_some() {
                                         send!(Message::Error { move_id: f.move_id, code: 3, text: "busy".into() });
                                     } else {
-                                        match robot.start_follow(&f) {
+                                        let started = match own.command {
+                                            Command::Correct(_) => robot.start_correct(&f),
+                                            _ => robot.start_follow(&f),
+                                        };
+                                        match started {
                                             Ok(()) => {
                                                 // 0 is "at once": the follow starts now.
                                                 let start_at_us = if f.start_at_us == 0 { now_us() } else { f.start_at_us };

@@ -899,7 +899,7 @@ async fn serve_robot(
 }
 
 /// The robot's own section with its `start_at` moved to the robot's clock
-/// (a move's, a lead LIN's and a follow's).
+/// (a move's, a lead LIN's, a follow's and a correction's).
 fn convert_start(s: &Section, address: Address, offset_us: i64) -> Section {
     let moved = |at: u64| (at as i64).saturating_add(offset_us).max(1) as u64;
     if s.address != address {
@@ -917,6 +917,10 @@ fn convert_start(s: &Section, address: Address, offset_us: i64) -> Section {
         Command::Follow(mut f) if f.start_at_us != 0 => {
             f.start_at_us = moved(f.start_at_us);
             Command::Follow(f)
+        }
+        Command::Correct(mut f) if f.start_at_us != 0 => {
+            f.start_at_us = moved(f.start_at_us);
+            Command::Correct(f)
         }
         other => other,
     };

@@ -249,6 +249,23 @@ fn write_corpus() {
         Some(&targets::KEY),
     );
     binary(
+        "correct.bin",
+        frame(
+            9,
+            0,
+            Message::Broadcast {
+                sections: vec![Section {
+                    address: 1,
+                    command: Command::Correct(proto::msg::FollowCommand {
+                        move_id: 13,
+                        start_at_us: 0,
+                    }),
+                }],
+            },
+        ),
+        Some(&targets::KEY),
+    );
+    binary(
         "end_follow.bin",
         frame(
             8,

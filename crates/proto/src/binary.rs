@@ -525,6 +525,7 @@ fn command_tag(c: &Command) -> u8 {
         Command::LeadLin(_) => 6,
         Command::Follow(_) => 7,
         Command::EndFollow => 8,
+        Command::Correct(_) => 9,
     }
 }
 
@@ -623,7 +624,7 @@ fn write_payload(message: &Message, out: &mut Vec<u8>) -> Result<(), EncodeError
                         })?;
                         write_move(out, m)?;
                     }
-                    Command::Follow(f) => {
+                    Command::Follow(f) | Command::Correct(f) => {
                         out.extend_from_slice(&f.move_id.to_be_bytes());
                         out.extend_from_slice(&f.start_at_us.to_be_bytes());
                     }
@@ -837,6 +838,10 @@ fn read_section(r: &mut Reader<'_>) -> Result<Section, DecodeError> {
             start_at_us: r.u64("follow.start_at_us")?,
         }),
         8 => Command::EndFollow,
+        9 => Command::Correct(FollowCommand {
+            move_id: r.u32("correct.move_id")?,
+            start_at_us: r.u64("correct.start_at_us")?,
+        }),
         other => {
             return Err(DecodeError::BadField {
                 field: "section.command",

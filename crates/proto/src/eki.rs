@@ -582,6 +582,7 @@ pub fn encode_to_robot(frame: &Frame, address: Address, out: &mut Vec<u8>) -> Re
                 Command::LeadLin(_) => "LeadLin",
                 Command::Follow(_) => "Follow",
                 Command::EndFollow => "EndFollow",
+                Command::Correct(_) => "Correct",
             }
         }
         Message::Heartbeat => "Heartbeat",
@@ -618,7 +619,7 @@ pub fn encode_to_robot(frame: &Frame, address: Address, out: &mut Vec<u8>) -> Re
                 write_move(&mut w, m, false)?;
             }
             Some(Section {
-                command: Command::Follow(f),
+                command: Command::Follow(f) | Command::Correct(f),
                 ..
             }) => {
                 w.int(R_ID, u64::from(f.move_id))?;
@@ -1390,6 +1391,10 @@ fn build_to_robot(a: &Attrs) -> Result<Frame, EkiError> {
             start_at_us: a.ms(R_START_AT)?,
         })),
         "EndFollow" => section(Command::EndFollow),
+        "Correct" => section(Command::Correct(FollowCommand {
+            move_id: a.u32_id(R_ID)?,
+            start_at_us: a.ms(R_START_AT)?,
+        })),
         "Stop" => section(Command::Stop),
         "Hold" => section(Command::Hold),
         "Resume" => section(Command::Resume),

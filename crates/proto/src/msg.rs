@@ -28,8 +28,9 @@ pub const SERVER: Address = 0;
 /// Protocol version carried in every frame (2: a move carries the arm
 /// configuration; 3: a status carries the operating mode; 4: the commands of
 /// corrected motion, [`Command::LeadLin`], [`Command::Follow`] and
-/// [`Command::EndFollow`]).
-pub const VERSION: u8 = 4;
+/// [`Command::EndFollow`]; 5: a fine correction over RSI,
+/// [`Command::Correct`], and [`RsiFailure::Ended`]).
+pub const VERSION: u8 = 5;
 
 /// How the robot moves to the target.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -105,6 +106,18 @@ pub enum Command {
     /// End a [`Command::Follow`]: corrections off where the robot stands
     /// (`Done` of the follow's id); nothing when the robot is not following.
     EndFollow,
+    /// A fine correction at a hole over RSI (the normal correction, the
+    /// tracker's correction): from `start_at_us` the robot moves by RSI
+    /// corrections alone (`RSI_MOVE`: the context `TandemRsi`, whose
+    /// limits of 5 mm and 2 deg in all bound it, under `RSI_ON(#ABSOLUTE)`,
+    /// each answer the whole offset in the TOOL frame, the flange, from
+    /// where it stood), until the cell PC's answer carries `Stop` 1 with the
+    /// digital output 1 of `DiO` set (the PC's end). Acknowledged, then
+    /// [`Message::Done`] with `move_id`; corrected motion that the
+    /// controller ended by itself (its late limit, a limit object) is
+    /// [`Message::Error`] with [`RsiFailure::Ended`], a failed RSI call
+    /// its code. The fields are a [`FollowCommand`]'s.
+    Correct(FollowCommand),
     /// Stop at once (the current move is abandoned).
     Stop,
     /// Hold: decelerate on the path and wait.
@@ -172,19 +185,26 @@ pub enum RsiFailure {
     Delete,
     /// `RSI_CREATE` of the context `TandemFollow` (the driven robot's).
     CreateTandemFollow,
+    /// Corrected motion ([`Command::Follow`], [`Command::Correct`]) ended
+    /// by the controller, not by the cell PC's answer or
+    /// [`Command::EndFollow`]: the Ethernet object's late limit, or a
+    /// limit of the context. The robot stands where the corrections had
+    /// brought it.
+    Ended,
 }
 
 impl RsiFailure {
     /// Every failure, in code order.
-    pub const ALL: [RsiFailure; 5] = [
+    pub const ALL: [RsiFailure; 6] = [
         RsiFailure::CreateTandemRsi,
         RsiFailure::On,
         RsiFailure::Off,
         RsiFailure::Delete,
         RsiFailure::CreateTandemFollow,
+        RsiFailure::Ended,
     ];
 
-    /// The error code (11..=15).
+    /// The error code (11..=16).
     pub fn code(self) -> u16 {
         match self {
             RsiFailure::CreateTandemRsi => 11,
@@ -192,6 +212,7 @@ impl RsiFailure {
             RsiFailure::Off => 13,
             RsiFailure::Delete => 14,
             RsiFailure::CreateTandemFollow => 15,
+            RsiFailure::Ended => 16,
         }
     }
 
@@ -208,6 +229,7 @@ impl RsiFailure {
             RsiFailure::Off => "RSI_OFF failed",
             RsiFailure::Delete => "RSI_DELETE failed",
             RsiFailure::CreateTandemFollow => "RSI_CREATE TandemFollow failed",
+            RsiFailure::Ended => "RSI ended by the controller (late limit or a limit object)",
         }
     }
 }

@@ -97,10 +97,17 @@ fn command() -> impl Strategy<Value = Command> {
             start_at_us,
         })
     });
+    let correct = (any::<u32>(), any::<u64>()).prop_map(|(move_id, start_at_us)| {
+        Command::Correct(FollowCommand {
+            move_id,
+            start_at_us,
+        })
+    });
     prop_oneof![
         4 => mv,
         2 => lead,
         2 => follow,
+        2 => correct,
         1 => Just(Command::Stop),
         1 => Just(Command::Hold),
         1 => Just(Command::Resume),
@@ -916,6 +923,20 @@ fn corrected_motion_commands_are_laid_out_as_specified() {
         }],
     }));
     assert_eq!(&end[HEADER_LEN..HEADER_LEN + 5], &[0, 1, 0, 3, 8]);
+    // A fine correction is a follow's payload under tag 9.
+    let correct = enc(&frame(Message::Broadcast {
+        sections: vec![Section {
+            address: 4,
+            command: Command::Correct(FollowCommand {
+                move_id: 7,
+                start_at_us: 0,
+            }),
+        }],
+    }));
+    assert_eq!(
+        &correct[HEADER_LEN..HEADER_LEN + 17],
+        &[0, 1, 0, 4, 9, 0, 0, 0, 7, 0, 0, 0, 0, 0, 0, 0, 0]
+    );
     // A lead LIN is a move's payload under tag 6.
     let lin = enc(&frame(lead(MotionType::Lin)));
     assert_eq!(lin[HEADER_LEN + 4], 6);

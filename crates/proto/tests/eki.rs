@@ -111,6 +111,12 @@ fn command() -> impl Strategy<Value = Command> {
                 start_at_us
             }))
             .boxed(),
+        (krl_int(), any::<u64>())
+            .prop_map(|(move_id, start_at_us)| Command::Correct(FollowCommand {
+                move_id,
+                start_at_us
+            }))
+            .boxed(),
         Just(Command::Stop),
         Just(Command::Hold),
         Just(Command::Resume),
@@ -1090,6 +1096,29 @@ fn corrected_motion_commands_are_written_as_documented() {
         "<Tandem><Cmd Type=\"EndFollow\" Seq=\"6\" Time=\"2\" Addr=\"2\"/></Tandem>"
     );
     assert_eq!(decoded(decode_to_robot(&out)).0, expected_to_robot(&end, 2));
+    let correct = server_frame(
+        7,
+        3_000,
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 2,
+                command: Command::Correct(FollowCommand {
+                    move_id: 10,
+                    start_at_us: 0,
+                }),
+            }],
+        },
+    );
+    out.clear();
+    encode_to_robot(&correct, 2, &mut out).unwrap();
+    assert_eq!(
+        std::str::from_utf8(&out).unwrap(),
+        "<Tandem><Cmd Type=\"Correct\" Seq=\"7\" Time=\"3\" Addr=\"2\" Id=\"10\" StartAt=\"0\"/></Tandem>"
+    );
+    assert_eq!(
+        decoded(decode_to_robot(&out)).0,
+        expected_to_robot(&correct, 2)
+    );
 }
 
 #[test]

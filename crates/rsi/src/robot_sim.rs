@@ -22,6 +22,7 @@
 //! reports the count in `Delay D`.
 
 use geom::frame::Kuka;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
 use crate::answer::Answer;
 use crate::error::RsiError;
@@ -60,6 +61,11 @@ pub struct SimConfig {
     /// Decimal places of the values sent (the Ethernet object's
     /// `Precision`); the state itself is kept exact.
     pub precision: u8,
+    /// The context's `PosCorr` limits on the whole Cartesian correction
+    /// (mm per axis X, Y, Z; deg of rotation, `MaxRotAngle`): a correction
+    /// beyond them is held at them, as the controller's object does. `None`
+    /// for none.
+    pub pos_corr_limits: Option<(f64, f64)>,
 }
 
 impl Default for SimConfig {
@@ -81,8 +87,21 @@ impl Default for SimConfig {
             external: None,
             first_ipoc: 1_000,
             precision: 4,
+            pos_corr_limits: None,
         }
     }
+}
+
+/// `correction` held within `mm` on each axis and `deg` of rotation (the
+/// rotation kept about its axis), as a `PosCorr` object limits it.
+fn held_within(correction: &Isometry3<f64>, mm: f64, deg: f64) -> Isometry3<f64> {
+    let v = correction.translation.vector.map(|x| x.clamp(-mm, mm));
+    let limit = deg.to_radians();
+    let rotation = match correction.rotation.axis_angle() {
+        Some((axis, angle)) if angle > limit => UnitQuaternion::from_axis_angle(&axis, limit),
+        _ => correction.rotation,
+    };
+    Isometry3::from_parts(Translation3::from(v), rotation)
 }
 
 /// A setting the simulated controller cannot take.
@@ -170,7 +189,7 @@ pub struct RsiRobotSim {
     stats: SimStats,
     line: [Pending; MAX_DELAY_CYCLES + 1],
     programmed: Kuka,
-    tool_correction: nalgebra::Isometry3<f64>,
+    tool_correction: Isometry3<f64>,
     axes_correction: [f64; 6],
     measured: Option<(Kuka, [f64; 6])>,
     doc: Box<RobotDoc>,
@@ -199,7 +218,7 @@ impl RsiRobotSim {
             stop_asked: false,
             stats: SimStats::default(),
             line: [Pending::default(); MAX_DELAY_CYCLES + 1],
-            tool_correction: nalgebra::Isometry3::identity(),
+            tool_correction: Isometry3::identity(),
             axes_correction: [0.0; 6],
             measured: None,
             doc: Box::default(),
@@ -266,6 +285,9 @@ impl RsiRobotSim {
                 Mode::Relative => self.tool_correction * delta,
                 Mode::Absolute => delta,
             };
+            if let Some((mm, deg)) = self.config.pos_corr_limits {
+                self.tool_correction = held_within(&self.tool_correction, mm, deg);
+            }
         }
         if let Some(a) = due.ak {
             for (c, d) in self.axes_correction.iter_mut().zip(a) {
@@ -362,5 +384,26 @@ impl RsiRobotSim {
 
     fn slot(&self, cycle: u64) -> usize {
         (cycle % self.line.len() as u64) as usize
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn a_correction_past_the_context_limits_is_held_at_them() {
+        let big = Isometry3::from_parts(
+            Translation3::new(7.0, -9.0, 1.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 3f64.to_radians()),
+        );
+        let held = held_within(&big, 5.0, 2.0);
+        assert_eq!(held.translation.vector, Vector3::new(5.0, -5.0, 1.0));
+        assert!((held.rotation.angle().to_degrees() - 2.0).abs() < 1e-9);
+        let axis = held.rotation.axis().unwrap();
+        assert!((axis.into_inner() - Vector3::z()).norm() < 1e-9);
+        let small = Isometry3::translation(0.3, 0.0, -0.2);
+        assert_eq!(held_within(&small, 5.0, 2.0), small);
     }
 }

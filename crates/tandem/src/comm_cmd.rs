@@ -129,6 +129,32 @@ impl TwinRobot {
             .map_err(|e| (1, format!("the followed pose: {e}")))
     }
 
+    /// Starts a follow or a correction (motion by the answers alone) in
+    /// `context`.
+    fn start_by_corrections(
+        &mut self,
+        context: crate::robot_rsi::Context,
+        f: &FollowCommand,
+    ) -> Result<(), (u16, String)> {
+        let setup = self.rsi_setup()?;
+        let follow = crate::robot_rsi::Follow::start(
+            &setup,
+            context,
+            self.pose_in_base(),
+            self.robot.joints_deg(),
+            self.robot.e1_mm(),
+            f.start_at_us,
+        )
+        .map_err(|e| {
+            (
+                RsiFailure::On.code(),
+                format!("{}: {e}", RsiFailure::On.text()),
+            )
+        })?;
+        self.follow = Some(follow);
+        Ok(())
+    }
+
     /// A finished follow's end: the robot is where the corrections brought
     /// it.
     fn settle_follow(&mut self, follow: crate::robot_rsi::Follow) -> Result<(), (u16, String)> {
@@ -139,10 +165,19 @@ impl TwinRobot {
             )
         })?;
         eprintln!(
-            "robot-sim: follow ended ({})",
+            "robot-sim: corrected motion ended ({})",
             crate::robot_rsi::describe(&end.end)
         );
-        self.follow_to(&end.pose)
+        self.follow_to(&end.pose)?;
+        match end.end {
+            // The controller ended it, not the cell PC: the KRL finds the
+            // PC's end flag unset after RSI_MOVECORR.
+            rsi::sim_link::LinkEnd::Stopped(stop @ rsi::SimStop::LateLimit { .. }) => Err((
+                RsiFailure::Ended.code(),
+                format!("{}: {stop}", RsiFailure::Ended.text()),
+            )),
+            _ => Ok(()),
+        }
     }
 }
 
@@ -222,23 +257,13 @@ impl Robot for TwinRobot {
     }
 
     fn start_follow(&mut self, f: &FollowCommand) -> Result<(), (u16, String)> {
-        let setup = self.rsi_setup()?;
-        let follow = crate::robot_rsi::Follow::start(
-            &setup,
-            self.pose_in_base(),
-            self.robot.joints_deg(),
-            self.robot.e1_mm(),
-            f.start_at_us,
-        )
-        .map_err(|e| {
-            (
-                RsiFailure::On.code(),
-                format!("{}: {e}", RsiFailure::On.text()),
-            )
-        })?;
-        self.follow = Some(follow);
-        Ok(())
+        self.start_by_corrections(crate::robot_rsi::Context::Follow, f)
     }
+
+    fn start_correct(&mut self, f: &FollowCommand) -> Result<(), (u16, String)> {
+        self.start_by_corrections(crate::robot_rsi::Context::Correct, f)
+    }
+
 
     fn end_follow(&mut self) {
         if let Some(follow) = &self.follow {

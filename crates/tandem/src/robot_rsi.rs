@@ -5,7 +5,9 @@
 //! endpoint while the LIN runs, the corrections answered applied to the
 //! programmed path; a follow ([`Follow`]) moves by the answers alone
 //! (`TandemFollow`, `#ABSOLUTE`) until an answer asks to stop, the
-//! command ends it or the late limit is reached. Each run is a thread with
+//! command ends it or the late limit is reached; a fine correction
+//! ([`Context::Correct`]) is the same in `TandemRsi`, whose limits are the
+//! correction's. Each run is a thread with
 //! its own UDP socket around [`rsi::sim_link`]; the RSI endpoint's address
 //! is the robot-sim's `--rsi`, as `TandemRsi.xml`'s `IP_NUMBER` and `PORT`
 //! are the controller's.
@@ -19,7 +21,7 @@ use std::time::Duration;
 use geom::frame::Kuka;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rsi::sim_link::{self, LinkEnd};
-use rsi::{Cycle, LatencyHistogram, Mode, RsiRobotSim, SimConfig, SimStop};
+use rsi::{Cycle, LatencyHistogram, Limits, Mode, RsiRobotSim, SimConfig, SimStop};
 
 /// The controller's RSI settings (the robot-sim's `--rsi`, `--cycle-ms`,
 /// `--delay-cycles` and `--late-limit`).
@@ -35,6 +37,30 @@ pub struct RsiSetup {
     pub late_limit: u64,
 }
 
+/// The RSI context a run of corrections alone is in, as the KRL creates
+/// it: its `PosCorr` limits hold the whole correction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Context {
+    /// `TandemFollow` (`RSI_FOLLOW`, a [`proto::msg::Command::Follow`]):
+    /// limits as wide as a coordinated move ([`Limits::FOLLOW`]'s totals).
+    Follow,
+    /// `TandemRsi` (`RSI_MOVE`, a [`proto::msg::Command::Correct`]): the
+    /// fine correction's limits ([`Limits::TANDEM`]'s totals, 5 mm and
+    /// 2 deg).
+    Correct,
+}
+
+impl Context {
+    /// The context's `PosCorr` limits (mm per axis, deg of rotation).
+    pub fn pos_corr_limits(self) -> (f64, f64) {
+        let l = match self {
+            Context::Follow => Limits::FOLLOW,
+            Context::Correct => Limits::TANDEM,
+        };
+        (l.total_mm, l.total_deg)
+    }
+}
+
 impl RsiSetup {
     /// The simulated controller at `RSI_ON` in `mode`, standing at `pose`
     /// (the flange in the base) with `axes`, `e1_mm` as its `EIPos` E1.
@@ -45,7 +71,20 @@ impl RsiSetup {
         axes: [f64; 6],
         e1_mm: f64,
     ) -> Result<RsiRobotSim, String> {
+        self.sim_in(mode, pose, axes, e1_mm, None)
+    }
+
+    /// [`RsiSetup::sim`] with the context's `PosCorr` limits.
+    fn sim_in(
+        &self,
+        mode: Mode,
+        pose: Kuka,
+        axes: [f64; 6],
+        e1_mm: f64,
+        pos_corr_limits: Option<(f64, f64)>,
+    ) -> Result<RsiRobotSim, String> {
         RsiRobotSim::new(SimConfig {
+            pos_corr_limits,
             cycle: self.cycle,
             delay_cycles: self.delay_cycles,
             late_limit: self.late_limit,
@@ -268,26 +307,34 @@ impl Lead {
     }
 }
 
-/// A follow: the robot moved by the answers' absolute corrections.
+/// A follow or a fine correction: the robot moved by the answers'
+/// absolute corrections alone.
 #[derive(Debug)]
 pub struct Follow {
     run: Run,
 }
 
 impl Follow {
-    /// Starts following from `start_at_us` (robot clock), standing at
-    /// `pose` (the flange in the base) with `axes`.
+    /// Starts moving by corrections in `context` from `start_at_us` (robot
+    /// clock), standing at `pose` (the flange in the base) with `axes`.
     ///
     /// # Errors
     /// The socket or the thread cannot be made (as `RSI_ON` failing).
     pub fn start(
         setup: &RsiSetup,
+        context: Context,
         pose: Kuka,
         axes: [f64; 6],
         e1_mm: f64,
         start_at_us: u64,
     ) -> Result<Follow, String> {
-        let sim = setup.sim(Mode::Absolute, pose, axes, e1_mm)?;
+        let sim = setup.sim_in(
+            Mode::Absolute,
+            pose,
+            axes,
+            e1_mm,
+            Some(context.pos_corr_limits()),
+        )?;
         let run = Run::spawn(setup, sim, start_at_us, None, |_, _| {})?;
         Ok(Follow { run })
     }

@@ -1,0 +1,1 @@
+<Tandem><Cmd Type="Correct" Seq="15" Time="81400" Addr="1" Id="13" StartAt="0"/></Tandem>
