@@ -16,17 +16,25 @@
 //!   from the documents' arrival times;
 //! - [`follow`]: the follow corrector, its settings and its counts;
 //! - [`live`]: the corrector on two of `rsi`'s endpoints, one per
-//!   controller, each on its thread (`tandem follow`).
+//!   controller, each on its thread (`tandem follow`);
+//! - [`correct`]: a fine correction at a hole, one robot moved by RSI
+//!   corrections alone to a target close by (the protocol's `Correct`);
+//! - [`port`]: one robot's endpoint kept for a run, serving one fine
+//!   correction at a time (the runner's).
 //!
-//! [`clock`] and [`follow`] are sans-IO: times are the caller's (seconds on
+//! [`clock`], [`follow`] and [`correct`] are sans-IO: times are the caller's (seconds on
 //! the PC's monotonic clock), documents come decoded ([`rsi::RobotDoc`]),
 //! corrections go out as [`rsi::Correction`]. The twin runs the same
 //! corrector cycle by cycle in `sim::follow`.
 
 pub mod clock;
+pub mod correct;
 pub mod follow;
 pub mod live;
+pub mod port;
 
 pub use clock::ClockMap;
+pub use correct::{CorrectionConfig, CorrectionOutcome, FineCorrection, NotReached};
 pub use follow::{Follow, FollowConfig, FollowError, FollowStats};
 pub use live::{LiveFollow, LiveReport};
+pub use port::{LiveCorrection, RsiPort};

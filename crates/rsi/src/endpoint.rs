@@ -290,6 +290,11 @@ impl Endpoint {
         Ok(Endpoint { socket, config })
     }
 
+    /// Its settings.
+    pub fn config(&self) -> &EndpointConfig {
+        &self.config
+    }
+
     /// The bound address.
     pub fn local_addr(&self) -> io::Result<SocketAddr> {
         self.socket.local_addr()
