@@ -182,8 +182,25 @@ pub struct RobotSettings {
     /// Its identified kinematic model file (`tandem calib robot --out`), if
     /// any; [`CellConfig::load_files`] reads it into the geometry.
     pub identified_model: Option<PathBuf>,
+    /// Its RSI object (`rsi = { listen, cycle_ms }`): where the cell PC
+    /// receives its RSI documents, as its `TandemRsi.xml` names the PC.
+    /// With it, the robot's fine corrections at a hole (the normal
+    /// correction, the tracker's) are made over RSI (the protocol's
+    /// `Correct`), an EKI move when that fails; without it, EKI moves.
+    pub rsi: Option<RobotRsi>,
     /// Its table's path in the file, `robot[0]` or `robot[1]`, for messages.
     pub table: String,
+}
+
+/// A robot's RSI object, as the cell PC serves it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RobotRsi {
+    /// Where the cell PC listens for the robot's documents (`IP_NUMBER`
+    /// and `PORT` of the robot's `TandemRsi.xml`; port 0: any free port,
+    /// for simulated robots told the port).
+    pub listen: SocketAddr,
+    /// The controller's RSI cycle: 4 ms, or 12 ms for older controllers.
+    pub cycle_ms: u64,
 }
 
 /// The simulated devices' settings (`[devices.sim]`, all optional).
@@ -452,6 +469,20 @@ struct RawRobot {
     controller: Option<IpAddr>,
     #[serde(default)]
     identified_model: Option<PathBuf>,
+    #[serde(default)]
+    rsi: Option<RawRsi>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRsi {
+    listen: SocketAddr,
+    #[serde(default = "default_rsi_cycle_ms")]
+    cycle_ms: u64,
+}
+
+fn default_rsi_cycle_ms() -> u64 {
+    4
 }
 
 #[derive(Deserialize, Clone, Copy, PartialEq, Eq)]
@@ -813,12 +844,38 @@ fn check_robots(
             .as_ref()
             .map(|p| resolve(src, dir, &key("identified_model"), p))
             .transpose()?;
+        let rsi = match r.rsi {
+            None => None,
+            Some(RawRsi { cycle_ms, .. }) if cycle_ms != 4 && cycle_ms != 12 => {
+                return Err(src.invalid(
+                    &key("rsi.cycle_ms"),
+                    format!("{cycle_ms} ms: an RSI cycle is 4 ms, or 12 ms on older controllers"),
+                ));
+            }
+            Some(RawRsi { listen, cycle_ms }) => {
+                if listen.port() != 0
+                    && let Some(other) = robots
+                        .iter()
+                        .find(|o| o.rsi.is_some_and(|x| x.listen == listen))
+                {
+                    return Err(src.invalid(
+                        &key("rsi.listen"),
+                        format!(
+                            "{listen} is already robot {}'s RSI address: each robot's documents need their own port",
+                            other.address
+                        ),
+                    ));
+                }
+                Some(RobotRsi { listen, cycle_ms })
+            }
+        };
         robots.push(RobotSettings {
             address: r.address,
             encoding,
             key_file,
             controller: r.controller,
             identified_model,
+            rsi,
             table,
         });
     }

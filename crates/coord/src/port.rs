@@ -43,11 +43,21 @@ pub struct RsiPort {
     endpoint: Arc<Endpoint>,
 }
 
-/// A fine correction being served.
+/// What a correction's thread returns.
+type Served = (FineCorrection, Result<Report, EndpointError>);
+
+/// A fine correction being served. Dropped unfinished, it asks its thread
+/// to stop and leaves it to end.
 #[derive(Debug)]
 pub struct LiveCorrection {
     stop: Arc<AtomicBool>,
-    thread: JoinHandle<(FineCorrection, Result<Report, EndpointError>)>,
+    thread: Option<JoinHandle<Served>>,
+}
+
+impl Drop for LiveCorrection {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
 }
 
 impl RsiPort {
@@ -111,7 +121,10 @@ impl RsiPort {
                 (correction, report)
             })
             .map_err(|e| EndpointError::Thread(e.to_string()))?;
-        Ok(LiveCorrection { stop, thread })
+        Ok(LiveCorrection {
+            stop,
+            thread: Some(thread),
+        })
     }
 }
 
@@ -119,7 +132,7 @@ impl LiveCorrection {
     /// Whether its thread has ended (the answer that ends it sent, or the
     /// robot never came or went silent).
     pub fn is_finished(&self) -> bool {
-        self.thread.is_finished()
+        self.thread.as_ref().is_none_or(JoinHandle::is_finished)
     }
 
     /// Stops it (if it has not stopped), waits for it and returns how the
@@ -128,10 +141,13 @@ impl LiveCorrection {
     ///
     /// # Errors
     /// The endpoint's error, or [`EndpointError::Thread`] after a panic.
-    pub fn finish(self) -> Result<(CorrectionOutcome, Report), EndpointError> {
+    pub fn finish(mut self) -> Result<(CorrectionOutcome, Report), EndpointError> {
         self.stop.store(true, Ordering::Relaxed);
-        let (correction, report) = self
+        let thread = self
             .thread
+            .take()
+            .ok_or_else(|| EndpointError::Thread("already finished".to_string()))?;
+        let (correction, report) = thread
             .join()
             .map_err(|_| EndpointError::Thread("it panicked".to_string()))?;
         Ok((correction.outcome_now(), report?))

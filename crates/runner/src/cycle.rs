@@ -26,6 +26,10 @@ use crate::tracker::Tracker;
 use crate::world::Score;
 use crate::{Pace, RunnerError, World};
 
+mod fine;
+
+pub use fine::{FineCounts, FineReport};
+
 /// How often the audit trail is journaled while the cell waits for an operator.
 const AUDIT_EVERY: Duration = Duration::from_millis(250);
 
@@ -70,6 +74,8 @@ pub struct Outcome {
     pub loop_s: f64,
     /// Robot link response times (ms), one per acknowledged command.
     pub response_ms: Vec<f64>,
+    /// How the fine corrections were made (over RSI or as EKI moves).
+    pub fine: FineReport,
 }
 
 /// One robot's part of a move, as commanded.
@@ -181,6 +187,10 @@ pub struct Runner<'a, B: Backend, W: World<B>> {
     /// Each tracker's registration of the panel (robot 1's side first), once
     /// per run, when tracker-guided.
     registered: Option<[Referencing; 2]>,
+    /// Each robot's RSI port for fine corrections, when it has one.
+    rsi: [Option<coord::RsiPort>; 2],
+    /// How this run's fine corrections were made.
+    fine: FineReport,
 }
 
 /// The referencing of a batch: the master's, and the slave's when it
@@ -258,6 +268,8 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             slave_placement: SlavePlacement::default(),
             tracker_guided: false,
             registered: None,
+            rsi: [None, None],
+            fine: FineReport::default(),
         }
     }
 
@@ -1033,7 +1045,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 Some(&q),
                 "the corrected normal",
             )?;
-            self.move_robots(&[mv]).await?;
+            self.fine_move(mv).await?;
         }
         Ok((normal_in_tool, deviation))
     }
@@ -1673,6 +1685,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         let mut holds = Vec::new();
         // A run is one panel: the trackers register it again.
         self.registered = None;
+        self.fine = FineReport::default();
         self.publish_journal(journal)?;
         self.devices
             .cycle()
@@ -1818,6 +1831,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             holds,
             loop_s: wall_s,
             response_ms: std::mem::take(&mut self.response_ms),
+            fine: std::mem::take(&mut self.fine),
         })
     }
 

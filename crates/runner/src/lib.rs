@@ -42,7 +42,9 @@ pub mod tracker;
 pub mod watch;
 pub mod world;
 
-pub use cycle::{HoleResult, Move, Outcome, Runner, batch_rail_position, planned_rows};
+pub use cycle::{
+    FineCounts, FineReport, HoleResult, Move, Outcome, Runner, batch_rail_position, planned_rows,
+};
 pub use error::RunnerError;
 pub use pace::Pace;
 pub use tracker::Tracker;

@@ -342,6 +342,7 @@ fn comm(robots: u16, rounds: usize, json: bool) -> Result<(), Failure> {
             comm::link::Encoding::Binary,
             &["--speed", "instant"],
             &[],
+            &[],
             Duration::from_millis(100),
         )
         .await?;

@@ -718,6 +718,7 @@ pub fn ping(args: PingArgs) -> Result<(), Failure> {
                 n,
                 args.encoding.into(),
                 &["--speed", "instant"],
+                &[],
                 &args.clock_offsets_ms,
                 Duration::from_millis(100),
             )

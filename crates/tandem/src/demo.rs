@@ -315,10 +315,14 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
     }
     let outcome = rt.block_on(async {
         let servers = crate::operator::start(&args.operator, reserved, &hub, &out, None).await?;
+        // The robots' RSI ports for fine corrections, where the config has
+        // them: each robot-sim is told its own.
+        let ports = crate::fine_rsi::bind(&config)?;
         let sim = crate::sim_robots::start(
             2,
             comm::link::Encoding::Binary,
             &["--speed", &speed],
+            &crate::fine_rsi::robot_sim_args(&ports)?,
             &[],
             Duration::from_millis(100),
         )
@@ -348,7 +352,8 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             Pace::from_speed(factor),
         )
         .with_slave_placement(config.slave_placement)
-        .with_tracker_guidance(config.tracker_guided);
+        .with_tracker_guidance(config.tracker_guided)
+        .with_rsi(ports);
         let bar = indicatif::ProgressBar::new(plan.steps.len() as u64);
         bar.set_style(
             indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} holes {msg}")
@@ -396,6 +401,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         holds,
         loop_s,
         response_ms,
+        fine,
     } = outcome;
     let overhead_ms = if results.is_empty() {
         0.0
@@ -444,6 +450,7 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         "role_switches": plan.role_switches,
         "referencing": references,
         "response_ms": {"mean": resp.mean, "p50": resp.p50, "p99": resp.p99, "max": resp.max, "count": resp.count},
+        "fine_corrections": crate::fine_rsi::report_json(&fine),
         "calibration": twin_calibration(&out)?,
         "resumed": recovery.as_ref().map(|r| json!({"needs_inspection": r.needs_inspection, "replanned": r.replanned})),
         "seed": seed,
@@ -573,6 +580,9 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         resp.p99,
         resp.count
     );
+    for line in crate::fine_rsi::report_lines(&fine) {
+        outln!("  {line}");
+    }
     let cal = &report["calibration"];
     outln!(
         "  base calibration: {} common points, RMS {:.4} mm; predicted error {:.4} mm at the points, {:.3} mm at the far end of the rail",

@@ -23,6 +23,7 @@ mod config_cmd;
 mod demo;
 mod device_sim_cmd;
 mod experiment_cmd;
+mod fine_rsi;
 mod follow_cmd;
 mod journal_cmd;
 mod kin_cmd;

@@ -113,8 +113,10 @@ fn lost_any(events: &mut tokio::sync::broadcast::Receiver<CellEvent>) -> bool {
 }
 
 /// Starts a cell server on loopback and `n` robot-sim processes (addresses
-/// 1 to `n`) with `extra` arguments and the clock offsets `offsets_ms` (ms,
-/// one per robot, 0 for the missing ones), and waits for them to join.
+/// 1 to `n`) with `extra` arguments, each robot's own arguments
+/// `per_robot` (robot 1's first; none for the missing ones) and the clock
+/// offsets `offsets_ms` (ms, one per robot, 0 for the missing ones), and
+/// waits for them to join.
 ///
 /// # Errors
 /// A [`Failure`] if the keys, the server or a process cannot be made, if a
@@ -124,6 +126,7 @@ pub async fn start(
     n: u16,
     encoding: Encoding,
     extra: &[&str],
+    per_robot: &[Vec<String>],
     offsets_ms: &[f64],
     heartbeat: Duration,
 ) -> Result<SimCell, Failure> {
@@ -180,6 +183,7 @@ pub async fn start(
             .arg("--seed")
             .arg(a.to_string())
             .args(extra)
+            .args(per_robot.get(usize::from(a) - 1).into_iter().flatten())
             .arg(format!(
                 "--clock-offset-ms={}",
                 offsets_ms.get(usize::from(a) - 1).copied().unwrap_or(0.0)

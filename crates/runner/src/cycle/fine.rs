@@ -1,0 +1,259 @@
+//! Fine corrections at a hole: the small moves the cell makes once a robot
+//! stands at the hole (the normal correction, the tracker's correction).
+//! A robot with an RSI port ([`Runner::with_rsi`]) makes them over RSI (the
+//! protocol's `Correct`, served by a [`coord::FineCorrection`]); one
+//! without, or whose correction is beyond the RSI context's limits, or
+//! whose correction over RSI fails (an RSI call failing, the controller
+//! ending it, the target not shown), makes the same move as an EKI LIN.
+//! Every fine correction is counted by how it was made ([`FineCounts`]),
+//! with the reasons of the fallbacks.
+//!
+//! The twin mirrors a correction made over RSI to the pose the robot's last
+//! document reported (`RSol`, the controller's corrected set-point), as it
+//! mirrors an EKI move to the pose the link carried.
+
+use std::time::Duration;
+
+use coord::{CorrectionConfig, FineCorrection, RsiPort};
+use devices::Backend;
+use geom::frame::Kuka;
+use proto::msg::{Command, FollowCommand, MotionType, RsiFailure, Section};
+
+use super::{ACK_TIMEOUT, Move, Runner, SAFETY_POLL};
+use crate::{RunnerError, World};
+
+/// How long a correction over RSI may take from its acknowledgement to its
+/// Done: its ramp (at most 0.4 s within the context's limits), 0.4 s to
+/// settle and the endpoint's stop, with room for a loaded cell PC.
+const CORRECT_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// The most fallback reasons an outcome keeps.
+const MAX_REASONS: usize = 20;
+
+/// How one robot's fine corrections were made.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FineCounts {
+    /// Made over RSI.
+    pub rsi: u64,
+    /// Made as EKI moves because the robot has no RSI port.
+    pub eki: u64,
+    /// Made as EKI moves because they were beyond the RSI context's limits
+    /// or changed the rail position.
+    pub beyond_rsi: u64,
+    /// Tried over RSI and then made as EKI moves.
+    pub fallback: u64,
+    /// The corrections over RSI: RSI cycles answered, in all.
+    pub rsi_cycles: u64,
+    /// The longest correction over RSI, from the command to its Done (ms).
+    pub rsi_max_ms: f64,
+    /// The corrections over RSI, command to Done, in all (ms).
+    pub rsi_total_ms: f64,
+}
+
+impl FineCounts {
+    /// Every fine correction counted.
+    pub fn total(&self) -> u64 {
+        self.rsi + self.eki + self.beyond_rsi + self.fallback
+    }
+}
+
+/// Both robots' fine corrections (robot 1 first) and why some fell back.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FineReport {
+    /// Per robot.
+    pub counts: [FineCounts; 2],
+    /// The first fallbacks' reasons, each naming the robot.
+    pub fallbacks: Vec<String>,
+}
+
+/// What a correction over RSI came to.
+enum Tried {
+    /// Reached: the pose the robot reported (in its base), the cycles.
+    Reached { pose: Kuka, cycles: u64 },
+    /// Not made over RSI, why.
+    Failed(String),
+}
+
+impl<B: Backend, W: World<B>> Runner<'_, B, W> {
+    /// The runner making robot `k`'s fine corrections over RSI through
+    /// `ports[k]` where it has one (see the module documentation).
+    pub fn with_rsi(mut self, ports: [Option<RsiPort>; 2]) -> Self {
+        self.rsi = ports;
+        self
+    }
+
+    /// How the fine corrections of this run were made so far.
+    pub fn fine_report(&self) -> &FineReport {
+        &self.fine
+    }
+
+    /// A fine correction: `mv` from where its robot was last commanded
+    /// (see the module documentation). Returns the modelled duration.
+    pub(super) async fn fine_move(&mut self, mv: Move) -> Result<f64, RunnerError> {
+        let k = mv.robot;
+        let Some(port) = self.rsi[k.index()].clone() else {
+            self.fine.counts[k.index()].eki += 1;
+            return self.move_robots(&[mv]).await;
+        };
+        let base = self.geometry.world_from_base(k.index(), mv.e1_mm);
+        // The target as the link would carry it.
+        let target = Kuka::from_isometry(&(base.inverse() * mv.flange_in_world));
+        let config = CorrectionConfig::new(target.to_isometry(), port.cycle());
+        let within = self.commanded[k.index()].is_some_and(|c| {
+            let offset = (base.inverse() * c.flange_in_world).inverse() * config.target_in_base;
+            c.e1_mm == mv.e1_mm
+                && offset.translation.vector.amax() <= config.limit_mm
+                && offset.rotation.angle().to_degrees() <= config.limit_deg
+        });
+        if !within {
+            self.fine.counts[k.index()].beyond_rsi += 1;
+            return self.move_robots(&[mv]).await;
+        }
+        let cycle_s = port.cycle().duration().as_secs_f64();
+        let started = std::time::Instant::now();
+        match self.correct_over_rsi(&port, &mv, config).await? {
+            Tried::Reached { pose, cycles } => {
+                let ms = started.elapsed().as_secs_f64() * 1000.0;
+                let c = &mut self.fine.counts[k.index()];
+                c.rsi += 1;
+                c.rsi_cycles += cycles;
+                c.rsi_total_ms += ms;
+                c.rsi_max_ms = c.rsi_max_ms.max(ms);
+                let exact = Move {
+                    flange_in_world: base * pose.to_isometry(),
+                    motion: MotionType::Lin,
+                    ..mv
+                };
+                self.world.moved(&exact, &mut self.devices)?;
+                self.commanded[k.index()] = Some(exact);
+                // The time the controller took: its cycles.
+                let modelled = cycles as f64 * cycle_s;
+                self.hub.publish(|s| {
+                    if let Some(r) = s.robots.get_mut(k.index()) {
+                        r.moving = false;
+                        r.e1_mm = exact.e1_mm;
+                        r.joints_deg = exact.joints_deg;
+                    }
+                });
+                self.modelled_s += modelled;
+                self.world.elapsed(modelled);
+                Ok(modelled)
+            }
+            Tried::Failed(why) => {
+                self.fine.counts[k.index()].fallback += 1;
+                if self.fine.fallbacks.len() < MAX_REASONS {
+                    self.fine.fallbacks.push(format!("{k}: {why}"));
+                }
+                self.move_robots(&[mv]).await
+            }
+        }
+    }
+
+    /// Serves `config` on `port` while robot `mv.robot` is told to
+    /// `Correct`, and waits for its Done.
+    async fn correct_over_rsi(
+        &mut self,
+        port: &RsiPort,
+        mv: &Move,
+        config: CorrectionConfig,
+    ) -> Result<Tried, RunnerError> {
+        let k = mv.robot;
+        let live = match port.start(FineCorrection::new(config)) {
+            Ok(l) => l,
+            Err(e) => return Ok(Tried::Failed(format!("the RSI endpoint: {e}"))),
+        };
+        self.next_move += 1;
+        let id = self.next_move;
+        let address = k.address();
+        self.hub.publish(|s| {
+            if let Some(r) = s.robots.get_mut(k.index()) {
+                r.moving = true;
+            }
+        });
+        let section = Section {
+            address,
+            command: Command::Correct(FollowCommand {
+                move_id: id,
+                start_at_us: 0,
+            }),
+        };
+        let r = self
+            .cell
+            .broadcast(vec![section], ACK_TIMEOUT)
+            .await
+            .map_err(|e| RunnerError::Link(e.to_string()))?;
+        if !r.missing.is_empty() {
+            return Err(RunnerError::NoAck { missing: r.missing });
+        }
+        let acks: Vec<(u16, f64)> = r
+            .acks
+            .iter()
+            .map(|(a, d)| (*a, d.as_secs_f64() * 1000.0))
+            .collect();
+        self.response_ms.extend(acks.iter().map(|(_, ms)| ms));
+        self.hub.publish(|s| s.push_responses(acks));
+        let deadline = tokio::time::Instant::now() + CORRECT_TIMEOUT;
+        let mut poll =
+            tokio::time::interval_at(tokio::time::Instant::now() + SAFETY_POLL, SAFETY_POLL);
+        let refused = loop {
+            let event = tokio::select! {
+                e = tokio::time::timeout_at(deadline, self.events.recv()) => Some(e),
+                _ = poll.tick() => None,
+            };
+            let Some(event) = event else {
+                self.check_safety()?;
+                continue;
+            };
+            use comm::server::CellEvent;
+            use tokio::sync::broadcast::error::RecvError;
+            match event {
+                Ok(Ok(CellEvent::Done {
+                    address: a,
+                    move_id,
+                    ..
+                })) if a == address && move_id == id => break None,
+                Ok(Ok(CellEvent::RobotError {
+                    address: a,
+                    move_id,
+                    code,
+                    text,
+                })) if a == address => {
+                    if move_id == id && RsiFailure::from_code(code).is_some() {
+                        break Some(format!("robot error {code}: {text}"));
+                    }
+                    return Err(RunnerError::Robot { address, text });
+                }
+                Ok(Ok(CellEvent::Lost { address, reason })) => {
+                    return Err(RunnerError::RobotLost { address, reason });
+                }
+                Ok(Ok(_)) | Ok(Err(RecvError::Lagged(_))) => {}
+                Ok(Err(RecvError::Closed)) => {
+                    return Err(RunnerError::Link("the cell server stopped".into()));
+                }
+                Err(_) => {
+                    return Err(RunnerError::MoveTimeout {
+                        timeout_s: CORRECT_TIMEOUT.as_secs(),
+                    });
+                }
+            }
+        };
+        let finished = tokio::task::spawn_blocking(move || live.finish())
+            .await
+            .map_err(|e| RunnerError::World(format!("the RSI endpoint's thread: {e}")))?;
+        let (outcome, _report) = match finished {
+            Ok(f) => f,
+            Err(e) => return Ok(Tried::Failed(format!("the RSI endpoint: {e}"))),
+        };
+        if let Some(why) = refused {
+            return Ok(Tried::Failed(why));
+        }
+        match (outcome.result, outcome.pose_in_base) {
+            (Ok(()), Some(pose)) => Ok(Tried::Reached {
+                pose,
+                cycles: outcome.cycles,
+            }),
+            (Err(why), _) => Ok(Tried::Failed(why.to_string())),
+            (Ok(()), None) => Ok(Tried::Failed("no pose reported".into())),
+        }
+    }
+}
