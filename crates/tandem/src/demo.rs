@@ -59,7 +59,9 @@ pub struct DemoArgs {
     #[command(flatten)]
     operator: crate::operator::OperatorArgs,
     /// Fault injection for tests: KIND@N with KIND spindle-jam, feeder-empty,
-    /// clamp-lost or robot-lost, before the N-th hole (0-based) of this run.
+    /// clamp-lost or robot-lost, before the N-th hole (0-based) of this run;
+    /// or rsi-down: robot 2's RSI documents go where nothing answers (its
+    /// RSI network down), from the start.
     #[arg(long, hide = true)]
     inject: Vec<String>,
     /// Print the report (what `report.json` holds) on standard output
@@ -67,6 +69,9 @@ pub struct DemoArgs {
     #[arg(long)]
     json: bool,
 }
+
+/// The fault of robot 2's RSI network down (`--inject rsi-down`).
+const RSI_DOWN: &str = "rsi-down";
 
 fn parse_injection(s: &str) -> Result<(usize, Injection), Failure> {
     let (kind, at) = s
@@ -259,9 +264,11 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
             "--wait-start needs an operator interface to start from: add --hmi or --opcua",
         ));
     }
+    let rsi_down = args.inject.iter().any(|s| s == RSI_DOWN);
     let injections: Vec<(usize, Injection)> = args
         .inject
         .iter()
+        .filter(|s| *s != RSI_DOWN)
         .map(|s| parse_injection(s))
         .collect::<Result<_, _>>()?;
     let wall = Instant::now();
@@ -318,11 +325,23 @@ pub fn demo(args: DemoArgs) -> Result<(), Failure> {
         // The robots' RSI ports for fine corrections, where the config has
         // them: each robot-sim is told its own.
         let ports = crate::fine_rsi::bind(&config)?;
+        let mut rsi_args = crate::fine_rsi::robot_sim_args(&ports)?;
+        // Robot 2's RSI network down: its documents go to a socket that
+        // reads nothing (kept open for the run).
+        let unanswered = match rsi_down {
+            true => Some(std::net::UdpSocket::bind("127.0.0.1:0").map_err(Failure::other)?),
+            false => None,
+        };
+        if let (Some(u), Some(args)) = (&unanswered, rsi_args.get_mut(1))
+            && args.len() >= 2
+        {
+            args[1] = u.local_addr().map_err(Failure::other)?.to_string();
+        }
         let sim = crate::sim_robots::start(
             2,
             comm::link::Encoding::Binary,
             &["--speed", &speed],
-            &crate::fine_rsi::robot_sim_args(&ports)?,
+            &rsi_args,
             &[],
             Duration::from_millis(100),
         )

@@ -64,6 +64,7 @@ fn counts_json(c: &FineCounts) -> Value {
         "eki_no_rsi": c.eki,
         "eki_beyond_rsi_limits": c.beyond_rsi,
         "eki_after_rsi_failed": c.fallback,
+        "eki_rsi_given_up": c.given_up,
         "rsi_cycles": c.rsi_cycles,
         "rsi_ms_mean": if c.rsi > 0 { Some(c.rsi_total_ms / c.rsi as f64) } else { None },
         "rsi_ms_max": if c.rsi > 0 { Some(c.rsi_max_ms) } else { None },
@@ -80,31 +81,42 @@ pub fn report_json(r: &FineReport) -> Value {
     })
 }
 
-/// One line per robot for the text report.
-pub fn report_lines(r: &FineReport) -> Vec<String> {
-    r.counts
+/// One line per robot for the text report, from [`report_json`]'s form;
+/// none for a robot that made no fine correction.
+pub fn report_lines_json(report: &Value) -> Vec<String> {
+    ["robot1", "robot2"]
         .iter()
         .enumerate()
-        .filter(|(_, c)| c.total() > 0)
-        .map(|(i, c)| {
-            let timing = if c.rsi > 0 {
-                format!(
-                    " (command to Done mean {:.1} ms, max {:.1} ms)",
-                    c.rsi_total_ms / c.rsi as f64,
-                    c.rsi_max_ms
-                )
-            } else {
-                String::new()
+        .filter_map(|(i, k)| {
+            let c = &report[*k];
+            let n = |k: &str| c[k].as_u64().unwrap_or(0);
+            let (rsi, beyond, fallback, given_up, eki) = (
+                n("rsi"),
+                n("eki_beyond_rsi_limits"),
+                n("eki_after_rsi_failed"),
+                n("eki_rsi_given_up"),
+                n("eki_no_rsi"),
+            );
+            let total = rsi + beyond + fallback + given_up + eki;
+            if total == 0 {
+                return None;
+            }
+            let timing = match (c["rsi_ms_mean"].as_f64(), c["rsi_ms_max"].as_f64()) {
+                (Some(mean), Some(max)) => {
+                    format!(" (command to Done mean {mean:.1} ms, max {max:.1} ms)")
+                }
+                _ => String::new(),
             };
-            format!(
-                "robot {}: {} fine corrections, {} over RSI{timing}, {} as EKI moves beyond the RSI limits, {} after RSI failed, {} without RSI",
-                i + 1,
-                c.total(),
-                c.rsi,
-                c.beyond_rsi,
-                c.fallback,
-                c.eki
-            )
+            Some(format!(
+                "robot {}: {total} fine corrections, {rsi} over RSI{timing}, {beyond} as EKI moves beyond the RSI limits, {fallback} after RSI failed, {given_up} after RSI was given up, {eki} without RSI",
+                i + 1
+            ))
         })
         .collect()
 }
+
+/// One line per robot for the text report.
+pub fn report_lines(r: &FineReport) -> Vec<String> {
+    report_lines_json(&report_json(r))
+}
+

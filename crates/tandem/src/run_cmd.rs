@@ -300,6 +300,7 @@ fn job_report(loaded: &LoadedConfig, job: &Job, outcome: &runner::Outcome) -> se
         "holes_skipped": count(journal::HoleState::Skipped),
         "holes_scrapped": count(journal::HoleState::Scrapped),
         "response_ms": {"mean": resp.mean, "p50": resp.p50, "p99": resp.p99, "max": resp.max, "count": resp.count},
+        "fine_corrections": crate::fine_rsi::report_json(&outcome.fine),
         "holds": outcome.holds,
         "held": outcome.held,
         "journal": job.db.display().to_string(),
@@ -336,6 +337,9 @@ fn print_report(report: &serde_json::Value) {
         f("p99"),
         report["response_ms"]["count"].as_u64().unwrap_or(0)
     );
+    for line in crate::fine_rsi::report_lines_json(&report["fine_corrections"]) {
+        outln!("  {line}");
+    }
     outln!("  journal: {}", report["journal"].as_str().unwrap_or(""));
 }
 
@@ -460,6 +464,19 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     let result = rt.block_on(async {
         let cell = server(&loaded).await?;
         eprintln!("tandem: robot server on {}", cell.local_addr());
+        // Each robot's RSI port for fine corrections, where the config has
+        // one: bound before the robots are told anything.
+        let ports = crate::fine_rsi::bind(&loaded.config)?;
+        for (i, p) in ports.iter().enumerate() {
+            if let Some(p) = p {
+                eprintln!(
+                    "tandem: robot {}'s RSI documents to {} ({} ms)",
+                    i + 1,
+                    p.local_addr().map_err(Failure::other)?,
+                    p.cycle().ms()
+                );
+            }
+        }
         let servers = crate::operator::start(
             &operator,
             reserved,
@@ -483,7 +500,8 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
             PlanOptions::default(),
             Pace::Devices,
         )
-        .with_slave_placement(slave_placement);
+        .with_slave_placement(slave_placement)
+        .with_rsi(ports);
         let progress = |id: &str, r: Option<&runner::HoleResult>| {
             if r.is_some() {
                 eprintln!("tandem: hole {id} done");

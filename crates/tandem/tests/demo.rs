@@ -71,6 +71,16 @@ fn demo_drills_every_hole_once_within_the_normal_limit() {
         assert!(0.3 < mean && mean <= max && max < 5.0, "{r}: {a}");
     }
     assert!(report["cycle_s_mean"].as_f64().unwrap() > 10.0);
+    // The normal corrections went over RSI (both robot-sims have an RSI
+    // object): each robot made some, none without RSI.
+    for r in ["robot1", "robot2"] {
+        let f = &report["fine_corrections"][r];
+        let n = |k: &str| f[k].as_u64().unwrap();
+        assert!(n("rsi") > 0, "{r}: {f}");
+        assert_eq!(n("eki_no_rsi"), 0, "{r}: {f}");
+        assert!(n("rsi_cycles") >= n("rsi"), "{r}: {f}");
+        assert!(f["rsi_ms_max"].as_f64().unwrap() > 0.0, "{r}: {f}");
+    }
     // The README lists every key of the report.
     let readme =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
@@ -123,6 +133,47 @@ fn demo_drills_every_hole_once_within_the_normal_limit() {
         std::fs::read(out.join("report.json")).unwrap(),
         report_before
     );
+}
+
+/// Robot 2's RSI network down: its fine corrections over RSI end at the
+/// controller's late limit (error 16), are made as EKI moves instead, and
+/// after three failures in a row RSI is given up for the run; every hole
+/// is still done, robot 1's corrections still over RSI.
+#[test]
+fn with_one_robots_rsi_down_its_fine_corrections_are_eki_moves() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(BIN)
+        .args(["demo", "--holes", "8", "--seed", "5", "--inject", "rsi-down", "--json", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["holes_done"], 8, "{report}");
+    let f = &report["fine_corrections"];
+    let n = |r: &str, k: &str| f[r][k].as_u64().unwrap();
+    assert!(n("robot1", "rsi") > 0, "{f}");
+    let total = n("robot2", "eki_after_rsi_failed") + n("robot2", "eki_rsi_given_up");
+    assert!(total > 0, "{f}");
+    assert_eq!(n("robot2", "rsi"), 0, "{f}");
+    assert_eq!(n("robot2", "eki_after_rsi_failed"), total.min(3), "{f}");
+    let reasons = f["fallbacks"].as_array().unwrap();
+    assert!(
+        reasons.iter().any(|r| {
+            let r = r.as_str().unwrap();
+            r.starts_with("robot 2: robot error 16") && r.contains("late")
+        }),
+        "{f}"
+    );
+    if total > 3 {
+        assert!(
+            reasons
+                .iter()
+                .any(|r| r.as_str().unwrap().contains("EKI moves for the rest of the run")),
+            "{f}"
+        );
+    }
 }
 
 /// More holes than the panel has: refused naming how many it has, before

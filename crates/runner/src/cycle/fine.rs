@@ -5,6 +5,9 @@
 //! without, or whose correction is beyond the RSI context's limits, or
 //! whose correction over RSI fails (an RSI call failing, the controller
 //! ending it, the target not shown), makes the same move as an EKI LIN.
+//! After [`GIVE_UP_AFTER`] failures in a row over RSI (its RSI network down,
+//! its RSI object misconfigured) a robot's fine corrections are EKI moves
+//! for the rest of the run: each failure costs the controller's late limit.
 //! Every fine correction is counted by how it was made ([`FineCounts`]),
 //! with the reasons of the fallbacks.
 //!
@@ -30,6 +33,10 @@ const CORRECT_TIMEOUT: Duration = Duration::from_secs(5);
 /// The most fallback reasons an outcome keeps.
 const MAX_REASONS: usize = 20;
 
+/// Failures over RSI in a row after which a robot's fine corrections are
+/// EKI moves for the rest of the run.
+pub const GIVE_UP_AFTER: u32 = 3;
+
 /// How one robot's fine corrections were made.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct FineCounts {
@@ -42,6 +49,11 @@ pub struct FineCounts {
     pub beyond_rsi: u64,
     /// Tried over RSI and then made as EKI moves.
     pub fallback: u64,
+    /// Made as EKI moves because RSI failed [`GIVE_UP_AFTER`] times in a
+    /// row before.
+    pub given_up: u64,
+    /// Failures over RSI in a row, up to now.
+    pub failures_in_a_row: u32,
     /// The corrections over RSI: RSI cycles answered, in all.
     pub rsi_cycles: u64,
     /// The longest correction over RSI, from the command to its Done (ms).
@@ -53,7 +65,7 @@ pub struct FineCounts {
 impl FineCounts {
     /// Every fine correction counted.
     pub fn total(&self) -> u64 {
-        self.rsi + self.eki + self.beyond_rsi + self.fallback
+        self.rsi + self.eki + self.beyond_rsi + self.fallback + self.given_up
     }
 }
 
@@ -95,6 +107,10 @@ impl<B: Backend, W: World<B>> Runner<'_, B, W> {
             self.fine.counts[k.index()].eki += 1;
             return self.move_robots(&[mv]).await;
         };
+        if self.fine.counts[k.index()].failures_in_a_row >= GIVE_UP_AFTER {
+            self.fine.counts[k.index()].given_up += 1;
+            return self.move_robots(&[mv]).await;
+        }
         let base = self.geometry.world_from_base(k.index(), mv.e1_mm);
         // The target as the link would carry it.
         let target = Kuka::from_isometry(&(base.inverse() * mv.flange_in_world));
@@ -116,6 +132,7 @@ impl<B: Backend, W: World<B>> Runner<'_, B, W> {
                 let ms = started.elapsed().as_secs_f64() * 1000.0;
                 let c = &mut self.fine.counts[k.index()];
                 c.rsi += 1;
+                c.failures_in_a_row = 0;
                 c.rsi_cycles += cycles;
                 c.rsi_total_ms += ms;
                 c.rsi_max_ms = c.rsi_max_ms.max(ms);
@@ -140,9 +157,17 @@ impl<B: Backend, W: World<B>> Runner<'_, B, W> {
                 Ok(modelled)
             }
             Tried::Failed(why) => {
-                self.fine.counts[k.index()].fallback += 1;
+                let c = &mut self.fine.counts[k.index()];
+                c.fallback += 1;
+                c.failures_in_a_row += 1;
+                let given_up = c.failures_in_a_row == GIVE_UP_AFTER;
                 if self.fine.fallbacks.len() < MAX_REASONS {
                     self.fine.fallbacks.push(format!("{k}: {why}"));
+                }
+                if given_up {
+                    self.fine.fallbacks.push(format!(
+                        "{k}: {GIVE_UP_AFTER} failures over RSI in a row: EKI moves for the rest of the run"
+                    ));
                 }
                 self.move_robots(&[mv]).await
             }
