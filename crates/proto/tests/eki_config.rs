@@ -270,7 +270,7 @@ fn mv(motion: MotionType) -> Command {
 }
 
 /// One message of every kind the server sends a robot (a Move of each
-/// motion type, the commands of corrected motion).
+/// motion type, the commands of corrected motion, the fine correction).
 fn to_robot_messages() -> Vec<Message> {
     vec![
         Message::Broadcast {
@@ -331,6 +331,15 @@ fn to_robot_messages() -> Vec<Message> {
             sections: vec![Section {
                 address: 1,
                 command: Command::EndFollow,
+            }],
+        },
+        Message::Broadcast {
+            sections: vec![Section {
+                address: 1,
+                command: Command::Correct(FollowCommand {
+                    move_id: 5,
+                    start_at_us: 3_000,
+                }),
             }],
         },
         Message::Heartbeat,
@@ -617,7 +626,7 @@ fn the_krl_program_reads_exactly_each_message_types_attributes() {
 }
 
 /// The KRL's texts of the RSI failures' error codes are the codec's
-/// (`proto::msg::RsiFailure`): SEND_ERROR's `CASE 11` .. `CASE 15`.
+/// (`proto::msg::RsiFailure`): SEND_ERROR's `CASE 11` .. `CASE 16`.
 #[test]
 fn the_krl_program_names_rsi_failures_as_the_protocol_does() {
     let src = std::fs::read_to_string(concat!(

@@ -264,7 +264,6 @@ impl Robot for TwinRobot {
         self.start_by_corrections(crate::robot_rsi::Context::Correct, f)
     }
 
-
     fn end_follow(&mut self) {
         if let Some(follow) = &self.follow {
             // The thread ends at its next cycle; follow_ended reports it.
