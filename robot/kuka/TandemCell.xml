@@ -29,11 +29,11 @@
   <RECEIVE>
     <XML>
       <!-- $FLAG[998] is set when a whole <Tandem> message has arrived. -->
-      <!-- Types (Tandem/Cmd/@Type): Move, LeadLin and Follow (corrected motion:
-           a LeadLin has a Move's attributes but Motion, a Follow Id and StartAt),
-           EndFollow, Stop, Hold, Resume, Ping, Heartbeat, TimeRequest, Welcome,
-           Refused. The elements below serve them all: the commands of corrected
-           motion need none of their own. -->
+      <!-- Types (Tandem/Cmd/@Type): Move, LeadLin, Follow and Correct (corrected
+           motion: a LeadLin has a Move's attributes but Motion, a Follow and a
+           Correct Id and StartAt), EndFollow, Stop, Hold, Resume, Ping, Heartbeat,
+           TimeRequest, Welcome, Refused. The elements below serve them all: the
+           commands of corrected motion need none of their own. -->
       <ELEMENT Tag="Tandem" Set_Flag="998"/>
       <ELEMENT Tag="Tandem/Cmd/@Type" Type="STRING"/>
       <ELEMENT Tag="Tandem/Cmd/@Seq" Type="INT"/>

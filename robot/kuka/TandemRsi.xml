@@ -28,8 +28,12 @@
     </ELEMENTS>
   </SEND>
   <!-- What the controller reads from the answer, each on the Ethernet object's output INDX.
-       RKorr is an increment under RSI_ON(#RELATIVE): HOLDON="0" makes a missing value 0, never a repeat
-       of the last increment. DiO (16 outputs as one integer) keeps its last value. -->
+       RKorr is an increment under RSI_ON(#RELATIVE) (a LeadLin): HOLDON="0" makes a missing value 0,
+       never a repeat of the last increment. Under RSI_ON(#ABSOLUTE) (a Follow, a Correct) RKorr is the
+       whole correction, and a missing value 0 would be no correction at all (the pose at RSI_ON): what
+       the controller does with a late answer there is to be checked on the controller (the simulated
+       controller keeps the last correction). DiO (16 outputs as one integer) keeps its last value; its
+       bit 0 ($OUT[801]) is the PC's end flag, set with Stop 1. -->
   <RECEIVE>
     <ELEMENTS>
       <ELEMENT TAG="RKorr.X" TYPE="DOUBLE" INDX="1" HOLDON="0"/>
