@@ -6,8 +6,11 @@
 //! syntax tree (`krl`): every EKI call uses the channel, reads a declared
 //! RECEIVE tag with the getter of its type or writes a declared SEND tag,
 //! every tag is used, each message type's attributes are read exactly (so
-//! the per-element FIFOs stay aligned), and the target takes S and T from the
-//! message. The KRL checker's own rules run in `crates/krl`.
+//! the per-element FIFOs stay aligned), the target takes S and T from the
+//! message, the RSI failures' texts are the codec's, and a Correct or a
+//! Follow that the controller ended (the PC's end flag `$OUT[801]` unset) is
+//! reported with `RsiFailure::Ended`'s code. The KRL checker's own rules run
+//! in `crates/krl`.
 #![allow(clippy::unwrap_used)]
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -644,4 +647,130 @@ fn the_krl_program_names_rsi_failures_as_the_protocol_does() {
         assert_eq!(proto::RsiFailure::from_code(f.code()), Some(f));
     }
     assert_eq!(proto::RsiFailure::from_code(7), None);
+}
+
+/// The assignments and calls of `body`, printed (`X=value`, `NAME(args)`),
+/// in the order they are written, those in IF and SWITCH branches included.
+fn statements(body: &[krl::ast::Stmt]) -> Vec<String> {
+    use krl::ast::Stmt;
+    let mut out = Vec::new();
+    for s in body {
+        match s {
+            Stmt::Assign { target, value } => out.push(format!(
+                "{}={}",
+                krl::print::expr(target),
+                krl::print::expr(value)
+            )),
+            Stmt::Call(c) => {
+                let args: Vec<String> = c.args.iter().map(krl::print::expr).collect();
+                out.push(format!("{}({})", c.name.text, args.join(",")));
+            }
+            Stmt::If { then, other, .. } => {
+                out.extend(statements(then));
+                out.extend(statements(other));
+            }
+            Stmt::Switch { cases, default, .. } => {
+                for (_, b) in cases {
+                    out.extend(statements(b));
+                }
+                if let Some(b) = default {
+                    out.extend(statements(b));
+                }
+            }
+            _ => {}
+        }
+    }
+    out
+}
+
+/// A Correct is the motion by corrections alone of a Follow in the context
+/// TandemRsi: KIND_OF's code for "Correct" dispatches to EXEC_CORRECT,
+/// which runs RSI_MOVE; both RSI_MOVE and RSI_FOLLOW run RSI_BY_CORR, which
+/// clears the PC's end flag `$OUT[801]` (DiO bit 0) before
+/// `RSI_ON(#ABSOLUTE)`, reads it after `RSI_MOVECORR()` and, when it is
+/// still FALSE, sets `RSI_FAIL` to the number whose Error code
+/// (10 + `RSI_FAIL`) is `RsiFailure::Ended`'s.
+#[test]
+fn the_krl_program_reports_the_controllers_end_of_rsi_as_ended() {
+    use krl::ast::{Expr, Stmt};
+    let module = krl_module();
+    let of = |name: &str| statements(&routine(&module, name).body);
+    let at = |body: &[String], line: &str| {
+        body.iter()
+            .position(|l| l == line)
+            .unwrap_or_else(|| panic!("no {line} in {body:#?}"))
+    };
+    // The dispatch: KIND_OF("Correct") is the main loop's CASE of EXEC_CORRECT.
+    let code = routine(&module, "KIND_OF")
+        .body
+        .iter()
+        .find_map(|s| match s {
+            Stmt::If {
+                cond: Expr::Call(c),
+                then,
+                ..
+            } if str_arg(c, 1) == Some("Correct") => match then.as_slice() {
+                [
+                    Stmt::Return {
+                        value: Some(Expr::Int(n, _)),
+                        ..
+                    },
+                ] => Some(*n),
+                _ => None,
+            },
+            _ => None,
+        })
+        .expect("KIND_OF returns a code for Correct");
+    fn find_case(body: &[Stmt], code: i64) -> Option<Vec<String>> {
+        body.iter().find_map(|s| match s {
+            Stmt::Switch { cases, .. } => cases
+                .iter()
+                .find(|(v, _)| matches!(v.as_slice(), [Expr::Int(n, _)] if *n == code))
+                .map(|(_, b)| statements(b)),
+            Stmt::If { then, other, .. } => {
+                find_case(then, code).or_else(|| find_case(other, code))
+            }
+            Stmt::Loop { body, .. } => find_case(body, code),
+            _ => None,
+        })
+    }
+    let main = &module.routines[0].body;
+    assert_eq!(
+        find_case(main, code),
+        Some(vec!["EXEC_CORRECT()".to_string()]),
+        "the main loop's CASE {code}"
+    );
+    let exec = of("EXEC_CORRECT");
+    assert!(at(&exec, "RSI_MOVE()") < at(&exec, "SEND_CORR_END(ID)"));
+    let exec = of("EXEC_FOLLOW");
+    assert!(at(&exec, "RSI_FOLLOW()") < at(&exec, "SEND_CORR_END(ID)"));
+    for name in ["RSI_MOVE", "RSI_FOLLOW"] {
+        at(&of(name), "RSI_BY_CORR()");
+    }
+    assert!(
+        at(
+            &of("RSI_MOVE"),
+            "RET=RSI_CREATE(\"TandemRsi\",RSI_CONT,TRUE)"
+        ) < at(&of("RSI_MOVE"), "RSI_BY_CORR()")
+    );
+    // The flag around the corrected motion.
+    let body = of("RSI_BY_CORR");
+    let clear = at(&body, "$OUT[801]=FALSE");
+    let on = at(&body, "RET=RSI_ON(#ABSOLUTE)");
+    let moved = at(&body, "RSI_MOVECORR()");
+    let read = at(&body, "PC_END=$OUT[801]");
+    assert!(clear < on && on < moved && moved < read, "{body:#?}");
+    let ended = body
+        .iter()
+        .skip(read)
+        .find_map(|l| l.strip_prefix("RSI_FAIL="))
+        .and_then(|n| n.parse::<u16>().ok())
+        .expect("RSI_FAIL set after the flag is read");
+    assert_eq!(
+        proto::RsiFailure::from_code(10 + ended),
+        Some(proto::RsiFailure::Ended)
+    );
+    // And the report: 10 + RSI_FAIL, or Done.
+    let report = of("SEND_CORR_END");
+    at(&report, "SEND_ERROR(ID,10 + RSI_FAIL)");
 }
