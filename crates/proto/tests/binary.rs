@@ -471,9 +471,9 @@ fn bad_magic_version_type() {
         Err(DecodeError::BadMagic)
     );
     // Version 1 (moves without a configuration), 2 (statuses without the
-    // operating mode) and 3 (no commands of corrected motion) are refused,
-    // as is any other.
-    for version in [1u8, 2, 3, 5] {
+    // operating mode), 3 (no commands of corrected motion) and 4 (no fine
+    // correction) are refused, as is any other.
+    for version in [1u8, 2, 3, 4, 6] {
         let mut b = good.clone();
         b[2] = version;
         assert_eq!(
@@ -754,7 +754,7 @@ fn field_domains_are_checked() {
     assert!(binary::encode(&frame(max), None, &mut Vec::new()).is_ok());
     // Unknown enum codes and bad UTF-8 on decode.
     let cases: [(usize, u8, &str); 5] = [
-        (HEADER_LEN + 2 + 2, 9, "section.command"),
+        (HEADER_LEN + 2 + 2, 10, "section.command"),
         (HEADER_LEN + MOVE_MOTION, 3, "move.motion"),
         (HEADER_LEN + MOVE_CONFIG, 2, "move.config"),
         (HEADER_LEN + MOVE_CONFIG + 1, 8, "move.config"),
