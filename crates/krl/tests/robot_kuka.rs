@@ -126,6 +126,7 @@ fn faults_put_into_the_shipped_program_are_found() {
             krl::Rule::ResultUnused,
         ),
         ("DECL FRAME POSE", ";", krl::Rule::Undeclared),
+        ("DECL BOOL PC_END", ";", krl::Rule::Undeclared),
         (
             "RET=RSI_CREATE(\"TandemRsi\",RSI_CONT,TRUE)",
             "RET=RSI_CREATE(\"TandemRsi\",1,TRUE)",
