@@ -28,21 +28,21 @@
     </ELEMENTS>
   </SEND>
   <!-- What the controller reads from the answer, each on the Ethernet object's output INDX.
-       RKorr is an increment under RSI_ON(#RELATIVE) (a LeadLin): HOLDON="0" makes a missing value 0,
-       never a repeat of the last increment. Under RSI_ON(#ABSOLUTE) (a Follow, a Correct) RKorr is the
-       whole correction, and a missing value 0 would be no correction at all (the pose at RSI_ON): what
-       the controller does with a late answer there is to be checked on the controller (the simulated
-       controller keeps the last correction). DiO (16 outputs as one integer) keeps its last value; its
-       bit 0 ($OUT[801]) is the PC's end flag, set with Stop 1. -->
+       HOLDON="1" on RKorr: a late or missing answer keeps the last value. Under RSI_ON(#ABSOLUTE)
+       (a Follow, a Correct) RKorr is the whole correction, so the robot holds where the last answer
+       put it (a value of 0 would send it back to its pose at RSI_ON). Under RSI_ON(#RELATIVE) (a
+       LeadLin) RKorr is an increment, and the cell PC answers a LeadLin with zero increments only:
+       the value kept is 0. HOLDON="0" on DiO: a missing answer never shows the PC's end flag (bit 0,
+       $OUT[801], set with Stop 1 in the answers that end a Follow or a Correct), and on Stop. -->
   <RECEIVE>
     <ELEMENTS>
-      <ELEMENT TAG="RKorr.X" TYPE="DOUBLE" INDX="1" HOLDON="0"/>
-      <ELEMENT TAG="RKorr.Y" TYPE="DOUBLE" INDX="2" HOLDON="0"/>
-      <ELEMENT TAG="RKorr.Z" TYPE="DOUBLE" INDX="3" HOLDON="0"/>
-      <ELEMENT TAG="RKorr.A" TYPE="DOUBLE" INDX="4" HOLDON="0"/>
-      <ELEMENT TAG="RKorr.B" TYPE="DOUBLE" INDX="5" HOLDON="0"/>
-      <ELEMENT TAG="RKorr.C" TYPE="DOUBLE" INDX="6" HOLDON="0"/>
-      <ELEMENT TAG="DiO" TYPE="LONG" INDX="7" HOLDON="1"/>
+      <ELEMENT TAG="RKorr.X" TYPE="DOUBLE" INDX="1" HOLDON="1"/>
+      <ELEMENT TAG="RKorr.Y" TYPE="DOUBLE" INDX="2" HOLDON="1"/>
+      <ELEMENT TAG="RKorr.Z" TYPE="DOUBLE" INDX="3" HOLDON="1"/>
+      <ELEMENT TAG="RKorr.A" TYPE="DOUBLE" INDX="4" HOLDON="1"/>
+      <ELEMENT TAG="RKorr.B" TYPE="DOUBLE" INDX="5" HOLDON="1"/>
+      <ELEMENT TAG="RKorr.C" TYPE="DOUBLE" INDX="6" HOLDON="1"/>
+      <ELEMENT TAG="DiO" TYPE="LONG" INDX="7" HOLDON="0"/>
       <ELEMENT TAG="Stop" TYPE="BOOL" INDX="8" HOLDON="0"/>
     </ELEMENTS>
   </RECEIVE>

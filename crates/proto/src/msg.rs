@@ -103,8 +103,9 @@ pub enum Command {
     LeadLin(MoveCommand),
     /// Start being driven over RSI: see [`FollowCommand`].
     Follow(FollowCommand),
-    /// End a [`Command::Follow`]: corrections off where the robot stands
-    /// (`Done` of the follow's id); nothing when the robot is not following.
+    /// End a [`Command::Follow`] or a [`Command::Correct`]: corrections off
+    /// where the robot stands (`Done` of its id); nothing when the robot is
+    /// not moving by corrections.
     EndFollow,
     /// A fine correction at a hole over RSI (the normal correction, the
     /// tracker's correction): from `start_at_us` the robot moves by RSI

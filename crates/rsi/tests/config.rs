@@ -210,8 +210,13 @@ fn the_ethernet_configuration_matches_the_codec() {
             _ => "DOUBLE",
         };
         assert_eq!(a["TYPE"], ty, "{tag}");
-        let hold = if tag == "DiO" { "1" } else { "0" };
-        assert_eq!(a["HOLDON"], hold, "{tag}: increments must not be repeated");
+        // RKorr held (under #ABSOLUTE the whole correction; a LeadLin's
+        // increments are all zero), the end flag and Stop never.
+        let hold = if tag.starts_with("RKorr") { "1" } else { "0" };
+        assert_eq!(
+            a["HOLDON"], hold,
+            "{tag}: a missing answer must not move the robot back or end it"
+        );
         assert!(
             indices.insert(a["INDX"].parse::<u32>().unwrap()),
             "{tag}: INDX twice"

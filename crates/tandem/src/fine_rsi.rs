@@ -119,4 +119,3 @@ pub fn report_lines_json(report: &Value) -> Vec<String> {
 pub fn report_lines(r: &FineReport) -> Vec<String> {
     report_lines_json(&report_json(r))
 }
-

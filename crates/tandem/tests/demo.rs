@@ -144,7 +144,9 @@ fn with_one_robots_rsi_down_its_fine_corrections_are_eki_moves() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
     let o = Command::new(BIN)
-        .args(["demo", "--holes", "8", "--seed", "5", "--inject", "rsi-down", "--json", "--out"])
+        .args([
+            "demo", "--holes", "8", "--seed", "5", "--inject", "rsi-down", "--json", "--out",
+        ])
         .arg(&out)
         .output()
         .unwrap();
@@ -168,9 +170,10 @@ fn with_one_robots_rsi_down_its_fine_corrections_are_eki_moves() {
     );
     if total > 3 {
         assert!(
-            reasons
-                .iter()
-                .any(|r| r.as_str().unwrap().contains("EKI moves for the rest of the run")),
+            reasons.iter().any(|r| r
+                .as_str()
+                .unwrap()
+                .contains("EKI moves for the rest of the run")),
             "{f}"
         );
     }
