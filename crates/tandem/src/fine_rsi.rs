@@ -68,6 +68,8 @@ fn counts_json(c: &FineCounts) -> Value {
         "rsi_cycles": c.rsi_cycles,
         "rsi_ms_mean": if c.rsi > 0 { Some(c.rsi_total_ms / c.rsi as f64) } else { None },
         "rsi_ms_max": if c.rsi > 0 { Some(c.rsi_max_ms) } else { None },
+        "rsi_controller_ms_mean": if c.rsi > 0 { Some(c.rsi_controller_s * 1000.0 / c.rsi as f64) } else { None },
+        "lin_modelled_ms_mean": if c.rsi > 0 && c.lin_modelled_s > 0.0 { Some(c.lin_modelled_s * 1000.0 / c.rsi as f64) } else { None },
     })
 }
 
@@ -101,12 +103,21 @@ pub fn report_lines_json(report: &Value) -> Vec<String> {
             if total == 0 {
                 return None;
             }
-            let timing = match (c["rsi_ms_mean"].as_f64(), c["rsi_ms_max"].as_f64()) {
+            let mut timing = match (c["rsi_ms_mean"].as_f64(), c["rsi_ms_max"].as_f64()) {
                 (Some(mean), Some(max)) => {
-                    format!(" (command to Done mean {mean:.1} ms, max {max:.1} ms)")
+                    format!(" (command to Done mean {mean:.1} ms, max {max:.1} ms")
                 }
                 _ => String::new(),
             };
+            if let Some(rsi) = c["rsi_controller_ms_mean"].as_f64() {
+                timing += &format!("; {rsi:.1} ms of RSI cycles");
+                if let Some(lin) = c["lin_modelled_ms_mean"].as_f64() {
+                    timing += &format!(" against {lin:.1} ms modelled for the same moves as LINs");
+                }
+            }
+            if !timing.is_empty() {
+                timing += ")";
+            }
             Some(format!(
                 "robot {}: {total} fine corrections, {rsi} over RSI{timing}, {beyond} as EKI moves beyond the RSI limits, {fallback} after RSI failed, {given_up} after RSI was given up, {eki} without RSI",
                 i + 1

@@ -56,10 +56,15 @@ pub struct FineCounts {
     pub failures_in_a_row: u32,
     /// The corrections over RSI: RSI cycles answered, in all.
     pub rsi_cycles: u64,
+    /// Those cycles' time on the controller, in all (s).
+    pub rsi_controller_s: f64,
     /// The longest correction over RSI, from the command to its Done (ms).
     pub rsi_max_ms: f64,
     /// The corrections over RSI, command to Done, in all (ms).
     pub rsi_total_ms: f64,
+    /// The same corrections as the world models them as LIN moves, in
+    /// all (s; the twin's motion model, 0 on a real cell).
+    pub lin_modelled_s: f64,
 }
 
 impl FineCounts {
@@ -134,6 +139,7 @@ impl<B: Backend, W: World<B>> Runner<'_, B, W> {
                 c.rsi += 1;
                 c.failures_in_a_row = 0;
                 c.rsi_cycles += cycles;
+                c.rsi_controller_s += cycles as f64 * cycle_s;
                 c.rsi_total_ms += ms;
                 c.rsi_max_ms = c.rsi_max_ms.max(ms);
                 let exact = Move {
@@ -141,7 +147,8 @@ impl<B: Backend, W: World<B>> Runner<'_, B, W> {
                     motion: MotionType::Lin,
                     ..mv
                 };
-                self.world.moved(&exact, &mut self.devices)?;
+                let as_lin = self.world.moved(&exact, &mut self.devices)?;
+                self.fine.counts[k.index()].lin_modelled_s += as_lin;
                 self.commanded[k.index()] = Some(exact);
                 // The time the controller took: its cycles.
                 let modelled = cycles as f64 * cycle_s;
