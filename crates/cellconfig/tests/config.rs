@@ -237,6 +237,40 @@ fn the_slave_placement_is_read() {
 }
 
 #[test]
+fn each_robots_rsi_object_is_read() {
+    let c = CellConfig::parse(&example(), Path::new("/c/cell.toml")).unwrap();
+    for r in &c.robots {
+        let rsi = r.rsi.unwrap();
+        assert_eq!((rsi.listen.to_string(), rsi.cycle_ms), ("127.0.0.1:0".into(), 4));
+    }
+    // The cycle defaults to 4 ms; a robot without the key has no RSI.
+    let text = edit(
+        &example(),
+        "rsi = { listen = \"127.0.0.1:0\", cycle_ms = 4 }",
+        "rsi = { listen = \"0.0.0.0:59152\" }",
+    );
+    let text = edit(&text, "rsi = { listen = \"127.0.0.1:0\", cycle_ms = 4 }\n", "");
+    let c = CellConfig::parse(&text, Path::new("/c/cell.toml")).unwrap();
+    let rsi = c.robots[0].rsi.unwrap();
+    assert_eq!((rsi.listen.port(), rsi.cycle_ms), (59152, 4));
+    assert_eq!(c.robots[1].rsi, None);
+    // Two robots' documents on one fixed port are refused, naming the
+    // second robot's key and the first robot.
+    let path = Path::new("/plant/cell.toml");
+    let fixed = "rsi = { listen = \"0.0.0.0:59152\", cycle_ms = 12 }";
+    let text = example().replace("rsi = { listen = \"127.0.0.1:0\", cycle_ms = 4 }", fixed);
+    let err = CellConfig::parse(&text, path).unwrap_err();
+    assert_eq!(err.key(), Some("robot[1].rsi.listen"));
+    let second = text.match_indices(fixed).nth(1).unwrap().0;
+    assert_eq!(err.line(), Some(text[..second].matches('\n').count() + 1));
+    assert!(
+        err.to_string()
+            .contains("0.0.0.0:59152 is already robot 1's RSI address"),
+        "{err}"
+    );
+}
+
+#[test]
 fn optional_keys_take_their_defaults() {
     let text = example()
         .replace("hmi = \"127.0.0.1:8080\"\n", "")
@@ -453,7 +487,7 @@ const CASES: &[Case] = &[
         says: "robot 1 appears twice",
     },
     Case {
-        old: "[[robot]]\naddress = 2\nencoding = \"binary\"\nkey_file = \"keys/robot2.key\"\ncontroller = \"127.0.0.1\"\n",
+        old: "[[robot]]\naddress = 2\nencoding = \"binary\"\nkey_file = \"keys/robot2.key\"\ncontroller = \"127.0.0.1\"\nrsi = { listen = \"127.0.0.1:0\", cycle_ms = 4 }\n",
         new: "",
         key: "robot",
         line_needle: "[[robot]]",
@@ -703,6 +737,20 @@ const CASES: &[Case] = &[
         key: "process.slave_placement",
         line_needle: "slave_placement =",
         says: "not a placement (calibration or referenced)",
+    },
+    Case {
+        old: "rsi = { listen = \"127.0.0.1:0\", cycle_ms = 4 }",
+        new: "rsi = { listen = \"127.0.0.1:0\", cycle_ms = 5 }",
+        key: "robot[0].rsi.cycle_ms",
+        line_needle: "cycle_ms = 5",
+        says: "5 ms: an RSI cycle is 4 ms, or 12 ms on older controllers",
+    },
+    Case {
+        old: "rsi = { listen = \"127.0.0.1:0\", cycle_ms = 4 }",
+        new: "rsi = { listen = \"the cell PC\", cycle_ms = 4 }",
+        key: "robot[0].rsi.listen",
+        line_needle: "the cell PC",
+        says: "",
     },
     Case {
         old: "\n[cell]\n",
