@@ -241,7 +241,10 @@ fn each_robots_rsi_object_is_read() {
     let c = CellConfig::parse(&example(), Path::new("/c/cell.toml")).unwrap();
     for r in &c.robots {
         let rsi = r.rsi.unwrap();
-        assert_eq!((rsi.listen.to_string(), rsi.cycle_ms), ("127.0.0.1:0".into(), 4));
+        assert_eq!(
+            (rsi.listen.to_string(), rsi.cycle_ms),
+            ("127.0.0.1:0".into(), 4)
+        );
     }
     // The cycle defaults to 4 ms; a robot without the key has no RSI.
     let text = edit(
@@ -249,7 +252,11 @@ fn each_robots_rsi_object_is_read() {
         "rsi = { listen = \"127.0.0.1:0\", cycle_ms = 4 }",
         "rsi = { listen = \"0.0.0.0:59152\" }",
     );
-    let text = edit(&text, "rsi = { listen = \"127.0.0.1:0\", cycle_ms = 4 }\n", "");
+    let text = edit(
+        &text,
+        "rsi = { listen = \"127.0.0.1:0\", cycle_ms = 4 }\n",
+        "",
+    );
     let c = CellConfig::parse(&text, Path::new("/c/cell.toml")).unwrap();
     let rsi = c.robots[0].rsi.unwrap();
     assert_eq!((rsi.listen.port(), rsi.cycle_ms), (59152, 4));
