@@ -59,6 +59,12 @@ pub trait Robot: Send {
     /// Ends a follow or a correction (Done follows from
     /// [`Robot::follow_ended`]).
     fn end_follow(&mut self) {}
+    /// Whether the running lead LIN's corrected motion was ended by the
+    /// controller (its RSI late limit): then the robot has stopped, and
+    /// the code and text of the error to report instead of Done.
+    fn lead_failed(&mut self) -> Option<(u16, String)> {
+        None
+    }
     /// Whether the follow started last has ended: `Some(Ok(()))` when it
     /// ended as asked (by the corrector's answer or [`Robot::end_follow`]),
     /// `Some(Err(code, text))` when it failed; `None` while it runs.
@@ -102,6 +108,8 @@ pub struct ClientConfig {
 /// A move waiting for its start time (`started_us` is None), then running.
 struct Running {
     move_id: u32,
+    /// A lead LIN: asked every [`FOLLOW_POLL`] whether its RSI failed.
+    lead: bool,
     deadline: Instant,
     start_at_us: u64,
     started_us: Option<u64>,
@@ -245,6 +253,7 @@ pub async fn run(config: &ClientConfig, robot: &mut dyn Robot) -> Result<(), Com
                                             let wait = Duration::from_micros(m.start_at_us.saturating_sub(now_us()));
                                             running = Some(Running {
                                                 move_id: m.move_id,
+                                                lead: matches!(own.command, Command::LeadLin(_)),
                                                 deadline: Instant::now() + wait.saturating_sub(SPIN_BEFORE_START),
                                                 start_at_us: m.start_at_us,
                                                 started_us: None,
@@ -336,7 +345,17 @@ pub async fn run(config: &ClientConfig, robot: &mut dyn Robot) -> Result<(), Com
                     None => {}
                 }
             }
-            _ = poll.tick(), if following.is_some() => {
+            _ = poll.tick(), if following.is_some() || running.as_ref().is_some_and(|r| r.lead) => {
+                if running.as_ref().is_some_and(|r| r.lead)
+                    && let Some((code, text)) = robot.lead_failed()
+                    && let Some(r) = running.take()
+                {
+                    send!(Message::Error { move_id: r.move_id, code, text });
+                    send!(Message::Status(robot.status()));
+                }
+                if following.is_none() {
+                    continue;
+                }
                 if let Some(ended) = robot.follow_ended()
                     && let Some(f) = following.take()
                 {

@@ -264,6 +264,36 @@ impl Robot for TwinRobot {
         self.start_by_corrections(crate::robot_rsi::Context::Correct, f)
     }
 
+    fn lead_failed(&mut self) -> Option<(u16, String)> {
+        if !self
+            .lead
+            .as_ref()
+            .is_some_and(crate::robot_rsi::Lead::is_finished)
+        {
+            return None;
+        }
+        let end = self.lead.take()?.join().ok()?;
+        match end.end {
+            // The controller stops the LIN where it is when RSI's late
+            // limit ends corrected motion.
+            rsi::sim_link::LinkEnd::Stopped(stop @ rsi::SimStop::LateLimit { .. }) => {
+                let _ = self.follow_to(&end.pose);
+                eprintln!("robot-sim: lead LIN stopped ({stop})");
+                Some((
+                    RsiFailure::Ended.code(),
+                    format!("{}: {stop}", RsiFailure::Ended.text()),
+                ))
+            }
+            other => {
+                eprintln!(
+                    "robot-sim: lead LIN's RSI ended ({})",
+                    crate::robot_rsi::describe(&other)
+                );
+                None
+            }
+        }
+    }
+
     fn end_follow(&mut self) {
         if let Some(follow) = &self.follow {
             // The thread ends at its next cycle; follow_ended reports it.
