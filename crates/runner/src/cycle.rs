@@ -28,7 +28,7 @@ use crate::{Pace, RunnerError, World};
 
 mod fine;
 
-pub use fine::{FineCounts, FineReport};
+pub use fine::{FineCounts, FineReport, GIVE_UP_AFTER};
 
 /// How often the audit trail is journaled while the cell waits for an operator.
 const AUDIT_EVERY: Duration = Duration::from_millis(250);

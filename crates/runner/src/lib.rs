@@ -43,7 +43,8 @@ pub mod watch;
 pub mod world;
 
 pub use cycle::{
-    FineCounts, FineReport, HoleResult, Move, Outcome, Runner, batch_rail_position, planned_rows,
+    FineCounts, FineReport, GIVE_UP_AFTER, HoleResult, Move, Outcome, Runner, batch_rail_position,
+    planned_rows,
 };
 pub use error::RunnerError;
 pub use pace::Pace;
