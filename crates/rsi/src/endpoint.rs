@@ -270,18 +270,24 @@ const RECEIVE_BYTES: usize = 65_536;
 /// each at worst).
 const SEND_BYTES: usize = 8_192;
 
+/// Refuses settings an endpoint cannot serve with.
+fn check(config: &EndpointConfig) -> Result<(), EndpointError> {
+    if let Some(name) = config.limits.invalid() {
+        return Err(EndpointError::Limit { name });
+    }
+    if config.late_after.is_zero() {
+        return Err(EndpointError::Config("the late limit must be above zero"));
+    }
+    if config.count == Some(0) {
+        return Err(EndpointError::Config("the count must be at least 1"));
+    }
+    Ok(())
+}
+
 impl Endpoint {
     /// Binds `addr` (port 0 for any free port).
     pub fn bind(addr: SocketAddr, config: EndpointConfig) -> Result<Endpoint, EndpointError> {
-        if let Some(name) = config.limits.invalid() {
-            return Err(EndpointError::Limit { name });
-        }
-        if config.late_after.is_zero() {
-            return Err(EndpointError::Config("the late limit must be above zero"));
-        }
-        if config.count == Some(0) {
-            return Err(EndpointError::Config("the count must be at least 1"));
-        }
+        check(&config)?;
         let socket =
             UdpSocket::bind(addr).map_err(|source| EndpointError::Bind { addr, source })?;
         socket
@@ -317,13 +323,33 @@ impl Endpoint {
         Ok(Running { stop, thread })
     }
 
-    /// Serves on the calling thread until an end condition or `stop`.
+    /// Serves on the calling thread until an end condition or `stop`, with
+    /// the settings it was bound with.
     pub fn serve<C: Corrector + ?Sized>(
         &self,
         corrector: &mut C,
         stop: &AtomicBool,
     ) -> Result<Report, EndpointError> {
-        let cfg = &self.config;
+        self.serve_with(&self.config, corrector, stop)
+    }
+
+    /// Serves on the calling thread as [`Endpoint::serve`], with `config`
+    /// instead of the settings it was bound with: one bound socket per robot
+    /// serves runs of different kinds (a fine correction, a follow) one
+    /// after the other. `config` is checked as [`Endpoint::bind`] checks
+    /// its own; its real-time settings are the caller's to apply.
+    ///
+    /// # Errors
+    /// [`EndpointError::Limit`] or [`EndpointError::Config`] for unusable
+    /// settings, else as [`Endpoint::serve`].
+    pub fn serve_with<C: Corrector + ?Sized>(
+        &self,
+        config: &EndpointConfig,
+        corrector: &mut C,
+        stop: &AtomicBool,
+    ) -> Result<Report, EndpointError> {
+        check(config)?;
+        let cfg = config;
         let mut rx = vec![0u8; RECEIVE_BYTES];
         let mut tx = vec![0u8; SEND_BYTES];
         let mut doc = Box::<RobotDoc>::default();

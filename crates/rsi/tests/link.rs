@@ -169,6 +169,71 @@ fn bad_limits_are_refused() {
     assert!(e.to_string().contains("total_mm"), "{e}");
 }
 
+/// One bound socket serves a run with the settings it was bound with, then
+/// one with other settings (another count, wider limits): no correction is
+/// cut to the bound limits in the second run, and unusable settings are
+/// refused before anything is served.
+#[test]
+fn one_socket_serves_runs_with_other_settings() {
+    let bound = EndpointConfig {
+        count: Some(20),
+        wait_for_robot: Some(Duration::from_secs(10)),
+        ..EndpointConfig::default()
+    };
+    let endpoint = Arc::new(Endpoint::bind(loopback(), bound).unwrap());
+    let target = endpoint.local_addr().unwrap();
+    let wider = EndpointConfig {
+        count: Some(30),
+        limits: Limits::FOLLOW,
+        ..endpoint.config().clone()
+    };
+    let bad = EndpointConfig {
+        count: Some(0),
+        ..wider.clone()
+    };
+    let e = endpoint
+        .serve_with(&bad, &mut ZeroCorrection, &AtomicBool::new(false))
+        .unwrap_err();
+    assert!(e.to_string().contains("count"), "{e}");
+    let step = Limits::TANDEM.per_cycle_mm * 2.0;
+    assert!(
+        step <= Limits::FOLLOW.per_cycle_mm,
+        "the test needs a step the follow limits allow"
+    );
+    let mut counts = Vec::new();
+    for config in [None, Some(wider)] {
+        let ep = Arc::clone(&endpoint);
+        let server = std::thread::spawn(move || {
+            let mut corrector = |_doc: &RobotDoc, out: &mut Correction| out.rkorr.x = step;
+            let stop = AtomicBool::new(false);
+            match config {
+                None => ep.serve(&mut corrector, &stop),
+                Some(c) => ep.serve_with(&c, &mut corrector, &stop),
+            }
+        });
+        let mut sim = RsiRobotSim::new(at_origin()).unwrap();
+        let socket = UdpSocket::bind(loopback()).unwrap();
+        let _ = sim_link::run(
+            &mut sim,
+            &socket,
+            target,
+            Some(if counts.is_empty() { 20 } else { 30 }),
+            &AtomicBool::new(false),
+            &mut LatencyHistogram::default(),
+        )
+        .unwrap();
+        let report = server.join().unwrap().unwrap();
+        assert_eq!(report.ended, Ended::Count);
+        counts.push((report.stats.answered, report.stats.clamped));
+    }
+    assert_eq!(
+        counts[0],
+        (20, 20),
+        "the bound (Tandem) limits cut every step"
+    );
+    assert_eq!(counts[1], (30, 0), "the follow limits cut none");
+}
+
 fn answer_for(sim: &RsiRobotSim, rkorr: Kuka) -> Vec<u8> {
     let a = Answer {
         sen_type: Label::new("Tandem").unwrap(),
