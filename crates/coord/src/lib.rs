@@ -20,7 +20,9 @@
 //! - [`correct`]: a fine correction at a hole, one robot moved by RSI
 //!   corrections alone to a target close by (the protocol's `Correct`);
 //! - [`port`]: one robot's endpoint kept for a run, serving one fine
-//!   correction at a time (the runner's).
+//!   correction or follow at a time (the runner's);
+//! - [`trace`]: the robots' reported poses during a live follow and the
+//!   follow error measured from them.
 //!
 //! [`clock`], [`follow`] and [`correct`] are sans-IO: times are the caller's (seconds on
 //! the PC's monotonic clock), documents come decoded ([`rsi::RobotDoc`]),
@@ -32,9 +34,11 @@ pub mod correct;
 pub mod follow;
 pub mod live;
 pub mod port;
+pub mod trace;
 
 pub use clock::ClockMap;
 pub use correct::{CorrectionConfig, CorrectionOutcome, FineCorrection, NotReached};
 pub use follow::{Follow, FollowConfig, FollowError, FollowStats};
 pub use live::{LiveFollow, LiveReport};
 pub use port::{LiveCorrection, RsiPort};
+pub use trace::{FollowErrorMeasure, MeanMax, Trace, TraceSample, follow_error};

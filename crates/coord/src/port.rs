@@ -83,6 +83,12 @@ impl RsiPort {
         self.endpoint.local_addr()
     }
 
+    /// The endpoint (for another kind of run on the same socket, as
+    /// [`crate::LiveFollow::spawn_on`]).
+    pub(crate) fn endpoint(&self) -> Arc<Endpoint> {
+        Arc::clone(&self.endpoint)
+    }
+
     /// The controller's cycle it expects.
     pub fn cycle(&self) -> Cycle {
         self.endpoint.config().cycle
