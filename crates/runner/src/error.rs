@@ -40,6 +40,31 @@ pub enum RunnerError {
         /// The time allowed (s).
         timeout_s: u64,
     },
+    /// A robot did not report a move done in time.
+    #[error("robot {address}: move {move_id} not done within {timeout_s} s")]
+    RobotTimeout {
+        /// The robot's address code.
+        address: Address,
+        /// The move.
+        move_id: u32,
+        /// The time allowed (s).
+        timeout_s: f64,
+    },
+    /// A coordinated move's master target is not a LIN.
+    #[error("robot {address}: a coordinated move leads with a LIN")]
+    NotLin {
+        /// The master's address code.
+        address: Address,
+    },
+    /// An RSI endpoint could not run.
+    #[error("{operation}: {source}")]
+    Rsi {
+        /// What the cell was doing.
+        operation: String,
+        /// The endpoint's error.
+        #[source]
+        source: rsi::EndpointError,
+    },
     /// The robot link itself failed (server gone, event stream closed).
     #[error("robot link: {0}")]
     Link(String),

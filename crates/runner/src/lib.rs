@@ -34,7 +34,11 @@
 //! With tracker guidance ([`Runner::with_tracker_guidance`], the paper's
 //! second, tracker-corrected positioning) both tools are brought onto each
 //! hole by a laser tracker on each side before clamping ([`tracker`]).
+//!
+//! A coordinated move of both robots (the master's LIN, the slave driven
+//! over RSI from the master's actual pose) is [`coordinated`]'s.
 
+pub mod coordinated;
 mod cycle;
 mod error;
 pub mod pace;
@@ -42,6 +46,7 @@ pub mod tracker;
 pub mod watch;
 pub mod world;
 
+pub use coordinated::{CoordinatedReport, coordinated_lin};
 pub use cycle::{
     FineCounts, FineReport, HoleResult, Move, Outcome, Runner, batch_rail_position, planned_rows,
 };
