@@ -63,6 +63,12 @@ pub enum ExperimentCommand {
         /// when its command arrives.
         #[arg(long = "open-loop")]
         open_loop: bool,
+        /// Run it through the real cell instead: a loopback cell server,
+        /// two robot-sim processes in real time over RSI, the move by
+        /// `runner::coordinated_lin`, the follow error as the simulated
+        /// controllers report it (a simple geometry, not the twin's).
+        #[arg(long, conflicts_with_all = ["open_loop", "config", "jitter_ms", "loss", "cycle_ms", "seed"])]
+        live: bool,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -157,8 +163,12 @@ pub fn run(cmd: ExperimentCommand) -> Result<(), Failure> {
             speed_mm_s,
             length_mm,
             open_loop,
+            live,
             json,
         } => {
+            if live {
+                return crate::follow_live::run(length_mm, speed_mm_s, json);
+            }
             let spec = follow_spec(
                 cycle_ms, jitter_ms, loss, speed_mm_s, length_mm, open_loop, seed,
             )?;

@@ -25,6 +25,7 @@ mod device_sim_cmd;
 mod experiment_cmd;
 mod fine_rsi;
 mod follow_cmd;
+mod follow_live;
 mod journal_cmd;
 mod kin_cmd;
 mod operator;

@@ -294,20 +294,23 @@ fn key_file(dir: &std::path::Path, name: &str, byte: u8) -> (std::path::PathBuf,
 }
 
 /// The cell server starts a coordinated move on two robot-sim processes
-/// (robot 1 over the binary link, robot 2 over EKI): robot 1 a 300 mm
-/// `LeadLin`, robot 2 a `Follow` that `coord::LiveFollow` drives from robot
-/// 1's RSI documents, ended by `EndFollow`. The slave must end where the
-/// corrector puts it for the master's last pose (its tool on the master's
-/// axis, the gap beyond), within 0.05 mm, having moved the LIN's 300 mm.
+/// (robot 1 over the binary link, robot 2 over EKI) through
+/// `runner::coordinated_lin`: robot 1 a 300 mm `LeadLin`, robot 2 a
+/// `Follow` that `coord::LiveFollow` drives from robot 1's RSI documents on
+/// the robots' `RsiPort`s, ended by `EndFollow`. The slave must end where
+/// the corrector puts it for the master's last pose (its tool on the
+/// master's axis, the gap beyond), within 0.05 mm, having moved the LIN's
+/// 300 mm, and the follow error measured from the robots' reports must be
+/// small.
 #[test]
 fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
     use std::collections::HashMap;
 
+    use cell::hole::RobotId;
     use comm::server::{Cell, CellEvent, ServerConfig};
-    use coord::live::endpoint_configs;
-    use coord::{Follow, FollowConfig, LiveFollow};
+    use coord::{Follow, FollowConfig, RsiPort};
     use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-    use proto::msg::{Command as Cmd, FollowCommand, MotionType, MoveCommand, Section};
+    use proto::msg::{Command as Cmd, MotionType, MoveCommand, Section};
 
     const TOOL_MM: f64 = 300.0;
     const GAP_MM: f64 = 40.0;
@@ -325,28 +328,27 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
     };
     let slave_start = proto::msg::Kuka::from_isometry(&slave_for(&master_start));
 
-    let (mc, sc) = endpoint_configs(rsi::Cycle::Ms4);
-    let with_wait = |mut c: rsi::EndpointConfig| {
-        c.wait_for_robot = Some(Duration::from_secs(60));
-        c.silent_after = Duration::from_secs(5);
-        c
-    };
     let any = "127.0.0.1:0".parse().unwrap();
-    let master_ep = rsi::Endpoint::bind(any, with_wait(mc)).unwrap();
-    let slave_ep = rsi::Endpoint::bind(any, with_wait(sc)).unwrap();
+    let port = || RsiPort::bind(any, rsi::Cycle::Ms4, rsi::Realtime::default()).unwrap();
+    let (master_port, slave_port) = (port(), port());
     let (master_rsi, slave_rsi) = (
-        master_ep.local_addr().unwrap().to_string(),
-        slave_ep.local_addr().unwrap().to_string(),
+        master_port.local_addr().unwrap().to_string(),
+        slave_port.local_addr().unwrap().to_string(),
     );
-    let follow = Follow::new(FollowConfig::new(base2_from_base1, TOOL_MM, GAP_MM, None)).unwrap();
-    let live = LiveFollow::spawn(master_ep, slave_ep, follow).unwrap();
+    // The robot-sim has no servo: its RIst is its set-point, reached the
+    // cycle a correction is applied (no lead).
+    let follow = Follow::new(FollowConfig {
+        slave_lead_s: 0.0,
+        ..FollowConfig::new(base2_from_base1, TOOL_MM, GAP_MM, None)
+    })
+    .unwrap();
 
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .unwrap();
-    let (master_final, slave_final, slave_done_us, during) = rt.block_on(async {
+    let (report, statuses, during) = rt.block_on(async {
         let dir = tempfile::tempdir().unwrap();
         let (key1, psk1) = key_file(dir.path(), "robot1.key", 0x11);
         let config = ServerConfig {
@@ -419,111 +421,71 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
             .await
             .unwrap();
         assert!(r.missing.is_empty(), "{r:?}");
-        // Events until the moves `ids` are done, the last status of each
-        // robot kept and robot 2's poses appended to `trail`; a robot's
-        // error or loss fails the test.
-        let mut statuses: HashMap<u16, proto::msg::Status> = HashMap::new();
-        let mut done: HashMap<u32, u64> = HashMap::new();
-        let mut wait_for = async |ids: &[u32],
-                                  done: &mut HashMap<u32, u64>,
-                                  statuses: &mut HashMap<u16, proto::msg::Status>,
-                                  trail: &mut Vec<proto::msg::Kuka>| {
-            tokio::time::timeout(Duration::from_secs(30), async {
-                while !ids.iter().all(|id| done.contains_key(id)) {
-                    match ev.recv().await {
-                        Ok(CellEvent::Done {
-                            move_id,
-                            duration_us,
-                            ..
-                        }) => {
-                            done.insert(move_id, duration_us);
-                        }
-                        Ok(CellEvent::RobotError {
-                            address,
-                            move_id,
-                            code,
-                            text,
-                        }) => {
-                            panic!("robot {address}, move {move_id}: error {code} {text}")
-                        }
-                        Ok(CellEvent::Status { address, status }) => {
-                            if address == 2 {
-                                trail.push(status.pose);
-                            }
-                            statuses.insert(address, status);
-                        }
-                        Ok(CellEvent::Lost { address, reason }) => {
-                            panic!("robot {address} lost: {reason}")
-                        }
-                        _ => {}
+        let mut done = Vec::new();
+        tokio::time::timeout(Duration::from_secs(30), async {
+            while done.len() < 2 {
+                match ev.recv().await.unwrap() {
+                    CellEvent::Done { move_id, .. } => done.push(move_id),
+                    CellEvent::RobotError { address, text, .. } => {
+                        panic!("robot {address}: {text}")
                     }
-                }
-            })
-            .await
-            .unwrap_or_else(|_| panic!("moves {ids:?} not done: {done:?}"));
-        };
-        wait_for(&[1, 2], &mut done, &mut statuses, &mut Vec::new()).await;
-        // The coordinated move: the follow starts first, the LIN 0.3 s later.
-        let now = comm::clock::now_us();
-        let r = cell
-            .broadcast(
-                vec![
-                    Section {
-                        address: 2,
-                        command: Cmd::Follow(FollowCommand {
-                            move_id: 20,
-                            start_at_us: now + 300_000,
-                        }),
-                    },
-                    Section {
-                        address: 1,
-                        command: Cmd::LeadLin(MoveCommand {
-                            speed: 0.5,
-                            start_at_us: now + 600_000,
-                            ..mv(10, master_end, MotionType::Lin)
-                        }),
-                    },
-                ],
-                Duration::from_secs(2),
-            )
-            .await
-            .unwrap();
-        assert!(r.missing.is_empty(), "{r:?}");
-        // The slave's statuses while the master moves.
-        let mut during = Vec::new();
-        wait_for(&[10], &mut done, &mut statuses, &mut during).await;
-        // The master stands; the slave settles on its last pose.
-        tokio::time::sleep(Duration::from_millis(300)).await;
-        let r = cell
-            .broadcast(
-                vec![Section {
-                    address: 2,
-                    command: Cmd::EndFollow,
-                }],
-                Duration::from_secs(2),
-            )
-            .await
-            .unwrap();
-        assert!(r.missing.is_empty(), "{r:?}");
-        wait_for(&[20], &mut done, &mut statuses, &mut Vec::new()).await;
-        // The statuses after both ends (each robot sends one after its Done).
-        statuses.clear();
-        tokio::time::timeout(Duration::from_secs(10), async {
-            while statuses.len() < 2 {
-                if let Ok(CellEvent::Status { address, status }) = ev.recv().await {
-                    statuses.insert(address, status);
+                    CellEvent::Lost { address, reason } => panic!("robot {address} lost: {reason}"),
+                    _ => {}
                 }
             }
         })
         .await
+        .expect("both robots at the start");
+        // The coordinated move; meanwhile robot 2's statuses during the
+        // LIN, and each robot's last status: the one each sends after its
+        // Done (the follow's, 11, is the later).
+        let mut watch = cell.events();
+        let collect = tokio::spawn(async move {
+            let mut during = Vec::new();
+            let mut statuses: HashMap<u16, proto::msg::Status> = HashMap::new();
+            let (mut lin_done, mut follow_done) = (false, false);
+            while let Ok(e) = watch.recv().await {
+                match e {
+                    CellEvent::Done { move_id: 10, .. } => lin_done = true,
+                    CellEvent::Done { move_id: 11, .. } => follow_done = true,
+                    CellEvent::Status { address, status } => {
+                        if address == 2 && !lin_done {
+                            during.push(status.pose);
+                        }
+                        statuses.insert(address, status);
+                        if follow_done && address == 2 {
+                            break;
+                        }
+                    }
+                    _ => {}
+                }
+            }
+            (statuses, during)
+        });
+        let report = runner::coordinated_lin(
+            &cell,
+            RobotId::One,
+            MoveCommand {
+                speed: 0.5,
+                ..mv(10, master_end, MotionType::Lin)
+            },
+            (&master_port, &slave_port),
+            follow,
+            Duration::from_secs(30),
+        )
+        .await
         .unwrap();
-        eprintln!("LIN {} us, follow {} us", done[&10], done[&20]);
-        (statuses[&1].pose, statuses[&2].pose, done[&20], during)
+        let (statuses, during) = tokio::time::timeout(Duration::from_secs(10), collect)
+            .await
+            .expect("both robots' statuses after their Done")
+            .unwrap();
+        (report, statuses, during)
     });
-    live.stop();
-    let report = live.join().unwrap();
-    let f = report.follow;
+    let (master_final, slave_final) = (statuses[&1].pose, statuses[&2].pose);
+    let f = report.corrector;
+    eprintln!("LIN {} us, follow {} us", report.lin_us, report.follow_us);
     eprintln!("follow: {f:?}");
+    eprintln!("follow error: {:?}", report.follow_error);
     eprintln!("master endpoint: {:?}", report.master.stats.answered);
     eprintln!("slave endpoint: {:?}", report.slave.stats.answered);
 
@@ -560,10 +522,26 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
         (slave_moved - 300.0).abs() < 0.1,
         "slave moved {slave_moved} mm"
     );
+    // The follow (from its start, 0.3 s before the LIN's, to EndFollow
+    // after the LIN's Done) outlasts the LIN.
     assert!(
-        slave_done_us > 600_000,
-        "the follow took {slave_done_us} us"
+        report.follow_us > report.lin_us,
+        "the follow took {} us, the LIN {} us",
+        report.follow_us,
+        report.lin_us
     );
+    // The last RIst of both is where their statuses say they ended.
+    let last = report.slave_last.unwrap().to_isometry();
+    assert!((last.translation.vector - got.translation.vector).norm() < 0.01);
+    // The follow error from the robots' reports: every slave document
+    // measured but those before the master's first, and small. A late
+    // answer leaves the slave a cycle behind: 4 ms at the LIN's peak of
+    // about 200 mm/s is 0.8 mm; the bound allows several in a row on a
+    // loaded machine.
+    let e = report.follow_error;
+    assert!(e.samples > 200, "{e:?}");
+    assert!(e.mm.unwrap().max < 5.0, "{e:?}");
+    assert!(e.deg.unwrap().max < 0.01, "{e:?}");
     // Its statuses while the master moved report it on its way.
     let on_the_way = during.iter().any(|p| {
         let d = (p.to_isometry().translation.vector - slave_start.to_isometry().translation.vector)
@@ -574,4 +552,96 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
         on_the_way,
         "the slave's statuses during the LIN: {during:?}"
     );
+}
+
+/// `tandem experiment follow --live`: the cooperative-motion test through
+/// the cell (two robot-sim processes in real time, `coordinated_lin`),
+/// 200 mm at 100 mm/s, within two minutes.
+#[test]
+fn the_live_follow_experiment_reports_the_follow_error() {
+    let mut child = Command::new(BIN)
+        .args([
+            "experiment",
+            "follow",
+            "--live",
+            "--length-mm",
+            "200",
+            "--json",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("experiment follow --live took longer than 120 s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut out = String::new();
+    child
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut out)
+        .unwrap();
+    let mut err = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert!(status.success(), "{err}\n{out}");
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["mode"], "live");
+    for k in ["follow_error_mm", "follow_error_deg"] {
+        for m in ["mean", "max"] {
+            assert!(v[k][m].as_f64().is_some(), "{k}.{m} in {v}");
+        }
+    }
+    for k in ["master", "slave"] {
+        assert!(count(&v[k], "answered") > 0, "{k} in {v}");
+    }
+    let c = &v["corrector"];
+    assert!(count(c, "corrections") > 200, "{v}");
+    assert_eq!(count(c, "unreachable"), 0, "{v}");
+    assert_eq!(v["paper_max_mm"].as_f64(), Some(8.25));
+    // A late answer leaves the slave a cycle behind where the corrector
+    // wants it: 4 ms at the LIN's peak of 150 mm/s (its mean 100 mm/s) is
+    // 0.6 mm. 5 mm allows several in a row on a loaded machine and is
+    // still below the paper's 8.25 mm.
+    let max = v["follow_error_mm"]["max"].as_f64().unwrap();
+    assert!(max < 5.0, "{v}");
+    assert!(v["follow_error_deg"]["max"].as_f64().unwrap() < 0.05, "{v}");
+    let slave = v["slave_moved_mm"].as_f64().unwrap();
+    assert!(
+        (slave - 200.0).abs() < 1.0,
+        "the slave moved {slave} mm: {v}"
+    );
+}
+
+#[test]
+fn the_live_follow_experiment_refuses_the_twin_s_options_and_bad_figures() {
+    for (extra, says) in [
+        (&["--open-loop"][..], "--open-loop"),
+        (&["--jitter-ms", "1"][..], "--jitter-ms"),
+        (&["--speed-mm-s", "0"][..], "--speed-mm-s 0"),
+        (&["--length-mm", "5000"][..], "--length-mm 5000"),
+    ] {
+        let o = Command::new(BIN)
+            .args(["experiment", "follow", "--live"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{extra:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(says), "{extra:?}: {err}");
+    }
 }
