@@ -440,19 +440,43 @@ fn bad(field: &str, problem: impl Into<String>) -> SimError {
     }
 }
 
-/// Runs the test on `twin` in `geometry` (which must hold the calibration
-/// the cell made): both robots to the production hole of robot 1's side
-/// nearest the panel's middle (planned as for drilling, backed off by the
-/// stand-off), half the length back along the panel, then the move.
+/// The test's move in the twin's cell ([`follow_move`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FollowMove {
+    /// The hole it passes (its id).
+    pub hole: String,
+    /// Both robots' rail positions (mm), robot 1's first.
+    pub e1_mm: [f64; 2],
+    /// Both robots' joints at the hole as planned (deg): the arm
+    /// configurations to keep.
+    pub joints_deg: [[f64; 6]; 2],
+    /// The master's flange in its base at the move's start.
+    pub start: Isometry3<f64>,
+    /// The move's direction in the master's base (a unit vector, the
+    /// world's Y: along the panel).
+    pub direction: Vector3<f64>,
+    /// The slave's base from the master's at the rail positions.
+    pub base2_from_base1: Isometry3<f64>,
+    /// The tools' length (mm).
+    pub tool_length_mm: f64,
+    /// The slave's tool point beyond the master's (mm): the hole's stack and
+    /// both stand-offs.
+    pub gap_mm: f64,
+}
+
+/// The test's move in `geometry` (which must hold the calibration the cell
+/// made): both robots at the production hole of robot 1's side nearest the
+/// panel's middle (planned as for drilling, backed off by the stand-off),
+/// the master's start half the length back along the panel.
 ///
 /// # Errors
 /// [`SimError::InvalidSpec`] for unusable settings or a geometry without a
-/// calibration; [`SimError::Unreachable`] when the move leaves a robot's reach.
-pub fn run(
-    twin: &mut Twin,
+/// calibration.
+pub fn follow_move(
+    twin: &Twin,
     geometry: &CellGeometry,
     spec: &FollowSpec,
-) -> Result<FollowReport, SimError> {
+) -> Result<FollowMove, SimError> {
     check(spec)?;
     let program = twin.program(usize::MAX);
     let production: Vec<_> = program
@@ -496,6 +520,40 @@ pub fn run(
         Translation3::from(at_hole.translation.vector - direction * (spec.length_mm / 2.0)),
         at_hole.rotation,
     );
+    Ok(FollowMove {
+        hole: hole.id.clone(),
+        e1_mm: e1,
+        joints_deg: step.joints_deg,
+        start,
+        direction,
+        base2_from_base1,
+        tool_length_mm: geometry.end_effector.tool_length_mm,
+        gap_mm: hole.stack_mm + 2.0 * spec.standoff_mm,
+    })
+}
+
+/// Runs the test on `twin` in `geometry` (which must hold the calibration
+/// the cell made): both robots to the start of [`follow_move`], then the
+/// move.
+///
+/// # Errors
+/// [`SimError::InvalidSpec`] for unusable settings or a geometry without a
+/// calibration; [`SimError::Unreachable`] when the move leaves a robot's reach.
+pub fn run(
+    twin: &mut Twin,
+    geometry: &CellGeometry,
+    spec: &FollowSpec,
+) -> Result<FollowReport, SimError> {
+    let FollowMove {
+        hole,
+        e1_mm: e1,
+        joints_deg,
+        start,
+        direction,
+        base2_from_base1,
+        tool_length_mm,
+        gap_mm,
+    } = follow_move(twin, geometry, spec)?;
     let profile = Profile::new(spec.length_mm, spec.speed_mm_s, spec.accel_mm_s2)
         .map_err(|e| bad("follow move", e.to_string()))?;
     let path = Path {
@@ -504,8 +562,6 @@ pub fn run(
         profile,
         jerk_time_s: spec.jerk_time_s,
     };
-    let tool_length_mm = geometry.end_effector.tool_length_mm;
-    let gap_mm = hole.stack_mm + 2.0 * spec.standoff_mm;
     let mut follow_config =
         FollowConfig::new(base2_from_base1, tool_length_mm, gap_mm, Some(start));
     let cycle_s = spec.cycle.duration().as_secs_f64();
@@ -535,8 +591,8 @@ pub fn run(
         reason: format!("{what} of the follow move"),
     };
     let model = twin.robots[0].nominal.clone();
-    let q_master = nominal_ik(&model, &start, &step.joints_deg[0])
-        .ok_or_else(|| unreachable("robot 1's start"))?;
+    let q_master =
+        nominal_ik(&model, &start, &joints_deg[0]).ok_or_else(|| unreachable("robot 1's start"))?;
     let slave_for = |follow: &Follow, q_master: &[f64; 6], near: &[f64; 6]| {
         let doc = RobotDoc {
             r_ist: Some(Kuka::from_isometry(&model.forward(q_master))),
@@ -546,7 +602,7 @@ pub fn run(
         let master = follow.master_flange(&doc)?;
         follow.slave_command(&follow.slave_target_in_slave_base(&master), Some(near))
     };
-    let slave_start = slave_for(&follow, &q_master, &step.joints_deg[1])
+    let slave_start = slave_for(&follow, &q_master, &joints_deg[1])
         .ok_or_else(|| unreachable("robot 2's start"))?;
     let mut follow = {
         let mut c = follow.config().clone();
@@ -559,8 +615,8 @@ pub fn run(
     );
     let q_pre_master =
         nominal_ik(&model, &pre, &q_master).ok_or_else(|| unreachable("robot 1's approach"))?;
-    let q_pre_slave = slave_for(&follow, &q_pre_master, &step.joints_deg[1])
-        .and_then(|p| nominal_ik(&twin.robots[1].nominal, &p, &step.joints_deg[1]))
+    let q_pre_slave = slave_for(&follow, &q_pre_master, &joints_deg[1])
+        .and_then(|p| nominal_ik(&twin.robots[1].nominal, &p, &joints_deg[1]))
         .ok_or_else(|| unreachable("robot 2's approach"))?;
     let pre_starts = [q_pre_master, q_pre_slave];
     let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0xF0_11_0E);
@@ -568,7 +624,7 @@ pub fn run(
     let mut controllers = Vec::new();
     for k in 0..2 {
         let model = twin.robots[k].nominal.clone();
-        let q = nominal_ik(&model, &starts[k], &step.joints_deg[k]).ok_or_else(|| {
+        let q = nominal_ik(&model, &starts[k], &joints_deg[k]).ok_or_else(|| {
             unreachable(if k == 0 {
                 "robot 1's start"
             } else {
@@ -815,7 +871,7 @@ pub fn run(
         speed_mm_s: spec.speed_mm_s,
         jitter_ms: spec.jitter_ms,
         loss: spec.loss,
-        hole: hole.id.clone(),
+        hole,
         follow_error_mm: MeanMax::of(errors_mm.iter().copied()),
         follow_error_deg: MeanMax::of(errors_deg.iter().copied()),
         dynamic_error_mm: MeanMax::of(dynamic_mm.iter().copied()),
