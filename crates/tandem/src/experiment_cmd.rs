@@ -66,8 +66,8 @@ pub enum ExperimentCommand {
         /// Run it through the real cell instead: a loopback cell server,
         /// two robot-sim processes in real time over RSI, the move by
         /// `runner::coordinated_lin`, the follow error as the simulated
-        /// controllers report it (a simple geometry, not the twin's).
-        #[arg(long, conflicts_with_all = ["open_loop", "config", "jitter_ms", "loss", "cycle_ms", "seed"])]
+        /// controllers report it (the twin cell's geometry and calibration).
+        #[arg(long, conflicts_with_all = ["open_loop", "jitter_ms", "loss", "cycle_ms"])]
         live: bool,
         /// Print JSON.
         #[arg(long)]
@@ -167,7 +167,13 @@ pub fn run(cmd: ExperimentCommand) -> Result<(), Failure> {
             json,
         } => {
             if live {
-                return crate::follow_live::run(length_mm, speed_mm_s, json);
+                return crate::follow_live::run(
+                    seed,
+                    config.as_deref(),
+                    length_mm,
+                    speed_mm_s,
+                    json,
+                );
             }
             let spec = follow_spec(
                 cycle_ms, jitter_ms, loss, speed_mm_s, length_mm, open_loop, seed,

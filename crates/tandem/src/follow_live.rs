@@ -5,12 +5,16 @@
 //! `runner::coordinated_lin` along the panel; the follow error is what the
 //! simulated controllers report (`RIst`), measured by `coord::trace`.
 //!
-//! The geometry is a simple one, not the twin cell's: the slave's base faces
-//! the master's across the panel (turned half about Z, [`BASE_DISTANCE_MM`]
-//! along the master's X), a [`TOOL_MM`] tool on each flange and a
-//! [`GAP_MM`] gap between the tool points; the master's LIN runs along
-//! its base's Y at [`LINE_X_MM`], [`LINE_Z_MM`], centred on its X axis.
-//! The robot-sim is the twin's nominal KR 500 without its errors.
+//! The geometry is the twin cell's, as `tandem experiment follow` runs it
+//! in process: the cell description (the shipped twin cell by default) and
+//! the calibration the cell makes on its twin (a tracker session), the move
+//! `sim::follow::follow_move`'s (past the production hole nearest the
+//! panel's middle, along the panel, both robots at their planned rail
+//! positions and arm configurations). Each robot-sim is a nominal KR 500
+//! R2830 (the twin cell's robot; a cell description with another model is
+//! not what the robot-sim moves) in its own base (no rail, no errors): the
+//! poses are commanded in the bases, the slave's base from the master's as
+//! calibrated.
 
 use std::time::Duration;
 
@@ -18,44 +22,48 @@ use cell::hole::RobotId;
 use comm::server::{Cell, CellEvent};
 use coord::live::endpoint_configs;
 use coord::{Follow, FollowConfig, MeanMax, RsiPort};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use proto::msg::{Command, Kuka, MotionType, MoveCommand, Section};
+use nalgebra::{Isometry3, Translation3};
+use proto::msg::{ArmConfig, Command, Kuka, MotionType, MoveCommand, Section};
 use rsi::{Cycle, Realtime};
 use serde_json::json;
 
 use crate::Failure;
-
-/// The slave's base from the master's, along the master's X (mm).
-pub const BASE_DISTANCE_MM: f64 = 4040.0;
-/// Each tool's length along its flange's X (mm).
-pub const TOOL_MM: f64 = 300.0;
-/// The slave's tool point beyond the master's (mm): a skin stack and two
-/// stand-offs.
-pub const GAP_MM: f64 = 40.0;
-/// The master's line: X in its base (mm).
-pub const LINE_X_MM: f64 = 1700.0;
-/// The master's line: Z in its base (mm).
-pub const LINE_Z_MM: f64 = 1800.0;
 
 /// The RSI cycle of both simulated controllers.
 const CYCLE: Cycle = Cycle::Ms4;
 /// How long either robot has for a move (beyond the move's own time).
 const MOVE_SLACK: Duration = Duration::from_secs(30);
 
-/// Runs the experiment: `length_mm` at a mean of `speed_mm_s`.
-pub fn run(length_mm: f64, speed_mm_s: f64, json: bool) -> Result<(), Failure> {
+/// Runs the experiment on the twin of `config` (default: the shipped twin
+/// cell) under `seed`: `length_mm` at a mean of `speed_mm_s`.
+pub fn run(
+    seed: u64,
+    config: Option<&std::path::Path>,
+    length_mm: f64,
+    speed_mm_s: f64,
+    json: bool,
+) -> Result<(), Failure> {
     let lin = sim::robot::LinLimits::default();
-    if !(length_mm.is_finite() && length_mm > 0.0 && length_mm <= 2000.0) {
-        return Err(Failure::input(format!(
-            "--length-mm {length_mm}: more than 0 and up to 2000 mm (the simple geometry's reach)"
-        )));
-    }
     if !(speed_mm_s.is_finite() && speed_mm_s > 0.0 && speed_mm_s <= lin.speed_mm_s) {
         return Err(Failure::input(format!(
             "--speed-mm-s {speed_mm_s}: more than 0 and up to the LIN speed, {} mm/s",
             lin.speed_mm_s
         )));
     }
+    let spec = sim::follow::FollowSpec {
+        length_mm,
+        speed_mm_s,
+        cycle: CYCLE,
+        seed,
+        ..sim::follow::FollowSpec::default()
+    };
+    if !(length_mm.is_finite() && length_mm > 0.0) {
+        return Err(Failure::input(format!(
+            "--length-mm {length_mm}: a length above 0"
+        )));
+    }
+    let (twin, geometry, cell_name) = crate::experiment_cmd::calibrated_twin(seed, config)?;
+    let fm = sim::follow::follow_move(&twin, &geometry, &spec).map_err(Failure::input)?;
     // The robot-sim's LIN takes its time at full speed divided by the
     // command's speed share: the share that gives the asked mean speed.
     let full_s = kin::motion::linear_duration(
@@ -70,33 +78,23 @@ pub fn run(length_mm: f64, speed_mm_s: f64, json: bool) -> Result<(), Failure> {
     let share = (full_s * speed_mm_s / length_mm).clamp(0.01, 1.0);
     let lin_s = full_s / share;
 
-    let base2_from_base1 = Isometry3::from_parts(
-        Translation3::new(BASE_DISTANCE_MM, 0.0, 0.0),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI),
-    )
-    .inverse();
-    let master_start = Kuka {
-        x: LINE_X_MM,
-        y: -length_mm / 2.0,
-        z: LINE_Z_MM,
-        a: 0.0,
-        b: 0.0,
-        c: 0.0,
-    };
-    let master_end = Kuka {
-        y: length_mm / 2.0,
-        ..master_start
-    };
-    let mut fc = FollowConfig::new(base2_from_base1, TOOL_MM, GAP_MM, None);
+    let master_start = Kuka::from_isometry(&fm.start);
+    let master_end = Kuka::from_isometry(&Isometry3::from_parts(
+        Translation3::from(fm.start.translation.vector + fm.direction * length_mm),
+        fm.start.rotation,
+    ));
+    let mut fc = FollowConfig::new(fm.base2_from_base1, fm.tool_length_mm, fm.gap_mm, None);
     fc.master = RobotId::One;
     fc.slave_cycle = CYCLE;
     // The robot-sim has neither fine interpolation nor a servo: its RIst is
-    // its set-point, reached the cycle the correction is applied.
+    // its set-point, reached the cycle the correction is applied; and no
+    // kinematic errors (the controllers' models are exact: no identified
+    // models).
     fc.slave_lead_s = 0.0;
     fc.clock_window = (1000 / CYCLE.ms()) as u32;
     let follow = Follow::new(fc).map_err(Failure::input)?;
-    let slave_start =
-        Kuka::from_isometry(&follow.slave_target_in_slave_base(&master_start.to_isometry()));
+    let slave_start = Kuka::from_isometry(&follow.slave_target_in_slave_base(&fm.start));
+    let configs = [0, 1].map(|k| geometry.model.arm_config(&fm.joints_deg[k]));
 
     let any = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
     let bind = |robot: u8| {
@@ -125,7 +123,7 @@ pub fn run(length_mm: f64, speed_mm_s: f64, json: bool) -> Result<(), Failure> {
         .await?;
         sim.supervise(async {
             let cell = sim.cell();
-            to_start(cell, master_start, slave_start).await?;
+            to_start(cell, [master_start, slave_start], configs).await?;
             runner::coordinated_lin(
                 cell,
                 RobotId::One,
@@ -160,7 +158,10 @@ pub fn run(length_mm: f64, speed_mm_s: f64, json: bool) -> Result<(), Failure> {
     if json {
         let out = json!({
             "mode": "live",
-            "geometry": "simple",
+            "geometry": "twin",
+            "cell": cell_name,
+            "seed": seed,
+            "hole": fm.hole,
             "cycle_ms": CYCLE.ms(),
             "length_mm": length_mm,
             "speed_mm_s": speed_mm_s,
@@ -188,7 +189,8 @@ pub fn run(length_mm: f64, speed_mm_s: f64, json: bool) -> Result<(), Failure> {
         )
     };
     outln!(
-        "Cooperative-motion test through the cell: two robot-sim processes in real time, robot 1 a {length_mm:.0} mm LIN at a mean of {speed_mm_s:.0} mm/s with RSI on, robot 2 driven over RSI every {} ms from its documents (a simple geometry: bases {BASE_DISTANCE_MM:.0} mm apart facing, {TOOL_MM:.0} mm tools, {GAP_MM:.0} mm gap)",
+        "Cooperative-motion test through the cell on the twin of {cell_name:?}'s geometry, seed {seed}: two robot-sim processes in real time, robot 1 a {length_mm:.0} mm LIN along the panel past hole {} at a mean of {speed_mm_s:.0} mm/s with RSI on, robot 2 driven over RSI every {} ms from its documents through the calibration",
+        fm.hole,
         CYCLE.ms()
     );
     outln!("  {:<44} {:>15}", "", "mean / max");
@@ -238,13 +240,14 @@ pub fn run(length_mm: f64, speed_mm_s: f64, json: bool) -> Result<(), Failure> {
     Ok(())
 }
 
-/// Both robots to the start by PTP, in one broadcast, and their Done.
-async fn to_start(cell: &Cell, master: Kuka, slave: Kuka) -> Result<(), Failure> {
+/// Both robots to their start by PTP in their arm configurations (robot
+/// 1's first), in one broadcast, and their Done.
+async fn to_start(cell: &Cell, targets: [Kuka; 2], configs: [ArmConfig; 2]) -> Result<(), Failure> {
     let mut events = cell.events();
-    let mv = |id, target| MoveCommand {
-        move_id: id,
-        target,
-        config: None,
+    let mv = |k: usize| MoveCommand {
+        move_id: k as u32 + 1,
+        target: targets[k],
+        config: Some(configs[k]),
         e1_mm: 0.0,
         motion: MotionType::Ptp,
         speed: 1.0,
@@ -255,11 +258,11 @@ async fn to_start(cell: &Cell, master: Kuka, slave: Kuka) -> Result<(), Failure>
             vec![
                 Section {
                     address: 1,
-                    command: Command::Move(mv(1, master)),
+                    command: Command::Move(mv(0)),
                 },
                 Section {
                     address: 2,
-                    command: Command::Move(mv(2, slave)),
+                    command: Command::Move(mv(1)),
                 },
             ],
             Duration::from_secs(5),

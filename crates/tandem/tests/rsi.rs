@@ -555,8 +555,9 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
 }
 
 /// `tandem experiment follow --live`: the cooperative-motion test through
-/// the cell (two robot-sim processes in real time, `coordinated_lin`),
-/// 200 mm at 100 mm/s, within two minutes.
+/// the cell (two robot-sim processes in real time, `coordinated_lin`) in
+/// the shipped twin cell's geometry, 200 mm at 100 mm/s, within two
+/// minutes.
 #[test]
 fn the_live_follow_experiment_reports_the_follow_error() {
     let mut child = Command::new(BIN)
@@ -601,6 +602,8 @@ fn the_live_follow_experiment_reports_the_follow_error() {
     assert!(status.success(), "{err}\n{out}");
     let v: Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["mode"], "live");
+    assert_eq!(v["geometry"], "twin");
+    assert_eq!(v["cell"], "twin cell");
     for k in ["follow_error_mm", "follow_error_deg"] {
         for m in ["mean", "max"] {
             assert!(v[k][m].as_f64().is_some(), "{k}.{m} in {v}");
@@ -633,7 +636,7 @@ fn the_live_follow_experiment_refuses_the_twin_s_options_and_bad_figures() {
         (&["--open-loop"][..], "--open-loop"),
         (&["--jitter-ms", "1"][..], "--jitter-ms"),
         (&["--speed-mm-s", "0"][..], "--speed-mm-s 0"),
-        (&["--length-mm", "5000"][..], "--length-mm 5000"),
+        (&["--length-mm", "5000"][..], "at most 3000 mm"),
     ] {
         let o = Command::new(BIN)
             .args(["experiment", "follow", "--live"])
