@@ -19,7 +19,7 @@
 //! at once, not reached, and the cell makes the move another way.
 //!
 //! Sans-IO: documents come decoded ([`rsi::RobotDoc`]), corrections go out
-//! as [`rsi::Correction`]; [`crate::live::RsiPort`] runs it on an endpoint.
+//! as [`rsi::Correction`]; [`crate::port::RsiPort`] runs it on an endpoint.
 
 use geom::frame::Kuka;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};

@@ -1,9 +1,10 @@
 //! KUKA RSI with real processes over loopback: `tandem ping --rsi` answering
 //! `tandem robot-sim --rsi` for a bounded count, a robot-sim against an
-//! endpoint that never answers stopping itself at its late limit, and a
-//! coordinated move started through the cell server: two robot-sim
-//! processes told `LeadLin` and `Follow`, `coord::LiveFollow` driving the
-//! one from the other's RSI documents.
+//! endpoint that never answers stopping itself at its late limit, a
+//! coordinated move through the cell server by `runner::coordinated_lin`
+//! (two robot-sim processes told `LeadLin` and `Follow`, `coord::LiveFollow`
+//! driving the one from the other's RSI documents on their `RsiPort`s), and
+//! `tandem experiment follow --live`, the cooperative-motion test so run.
 
 #![allow(clippy::unwrap_used)] // a failed unwrap in a test is a failed test
 
