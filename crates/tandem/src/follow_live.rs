@@ -31,6 +31,8 @@ use crate::Failure;
 
 /// The RSI cycle of both simulated controllers.
 const CYCLE: Cycle = Cycle::Ms4;
+/// The least speed share a robot-sim takes (it raises a smaller one).
+const MIN_SHARE: f64 = 0.01;
 /// How long either robot has for a move (beyond the move's own time).
 const MOVE_SLACK: Duration = Duration::from_secs(30);
 
@@ -44,10 +46,9 @@ pub fn run(
     json: bool,
 ) -> Result<(), Failure> {
     let lin = sim::robot::LinLimits::default();
-    if !(speed_mm_s.is_finite() && speed_mm_s > 0.0 && speed_mm_s <= lin.speed_mm_s) {
+    if !(speed_mm_s.is_finite() && speed_mm_s > 0.0) {
         return Err(Failure::input(format!(
-            "--speed-mm-s {speed_mm_s}: more than 0 and up to the LIN speed, {} mm/s",
-            lin.speed_mm_s
+            "--speed-mm-s {speed_mm_s}: a speed above 0"
         )));
     }
     let spec = sim::follow::FollowSpec {
@@ -62,8 +63,6 @@ pub fn run(
             "--length-mm {length_mm}: a length above 0"
         )));
     }
-    let (twin, geometry, cell_name) = crate::experiment_cmd::calibrated_twin(seed, config)?;
-    let fm = sim::follow::follow_move(&twin, &geometry, &spec).map_err(Failure::input)?;
     // The robot-sim's LIN takes its time at full speed divided by the
     // command's speed share: the share that gives the asked mean speed.
     let full_s = kin::motion::linear_duration(
@@ -75,9 +74,18 @@ pub fn run(
         lin.rot_accel_deg_s2,
     )
     .map_err(Failure::input)?;
-    let share = (full_s * speed_mm_s / length_mm).clamp(0.01, 1.0);
+    let share = full_s * speed_mm_s / length_mm;
+    if !(MIN_SHARE..=1.0).contains(&share) {
+        return Err(Failure::input(format!(
+            "--speed-mm-s {speed_mm_s}: a LIN of {length_mm} mm has a mean speed of {:.1} to {:.1} mm/s (its speed share {MIN_SHARE} to 1)",
+            MIN_SHARE * length_mm / full_s,
+            length_mm / full_s
+        )));
+    }
     let lin_s = full_s / share;
 
+    let (twin, geometry, cell_name) = crate::experiment_cmd::calibrated_twin(seed, config)?;
+    let fm = sim::follow::follow_move(&twin, &geometry, &spec).map_err(Failure::input)?;
     let master_start = Kuka::from_isometry(&fm.start);
     let master_end = Kuka::from_isometry(&Isometry3::from_parts(
         Translation3::from(fm.start.translation.vector + fm.direction * length_mm),

@@ -637,6 +637,7 @@ fn the_live_follow_experiment_refuses_the_twin_s_options_and_bad_figures() {
         (&["--open-loop"][..], "--open-loop"),
         (&["--jitter-ms", "1"][..], "--jitter-ms"),
         (&["--speed-mm-s", "0"][..], "--speed-mm-s 0"),
+        (&["--speed-mm-s", "600"][..], "mean speed of"),
         (&["--length-mm", "5000"][..], "at most 3000 mm"),
     ] {
         let o = Command::new(BIN)
