@@ -157,3 +157,63 @@ fn the_slave_follows_the_master_over_udp() {
     );
     assert!(master_log.len() as u64 == cycles);
 }
+
+/// On two robots' `RsiPort`s the follow runs twice, one after the other on
+/// the same sockets, and each run's follow error is measured from the
+/// robots' reports: small, the slave starting where it should.
+#[test]
+fn the_follow_runs_on_the_robots_ports_again_and_again() {
+    let cycles = 250u64;
+    let loopback = "127.0.0.1:0".parse().unwrap();
+    let port = || coord::RsiPort::bind(loopback, Cycle::Ms4, rsi::Realtime::default()).unwrap();
+    let (master_port, slave_port) = (port(), port());
+    let (m_addr, s_addr) = (
+        master_port.local_addr().unwrap(),
+        slave_port.local_addr().unwrap(),
+    );
+    for run in 0..2 {
+        let mut config = FollowConfig::new(slave_base_from_master_base(), 400.0, 30.0, None);
+        config.slave_lead_s = 0.0;
+        config.one_way_s = 5e-5;
+        let follow = Follow::new(config).unwrap();
+        let slave_start = follow.slave_target_in_slave_base(&master_at(0.0));
+        let live = LiveFollow::spawn_on(&master_port, &slave_port, follow).unwrap();
+        let stop = AtomicBool::new(false);
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                let config = SimConfig {
+                    start_pose: Kuka::from_isometry(&master_at(0.0)),
+                    ..SimConfig::default()
+                };
+                controller(config, m_addr, cycles, &stop, &mut |sim, k| {
+                    sim.set_programmed(Kuka::from_isometry(&master_at(k as f64 * 0.004)));
+                });
+            });
+            scope.spawn(|| {
+                let config = SimConfig {
+                    start_pose: Kuka::from_isometry(&slave_start),
+                    mode: Mode::Absolute,
+                    ..SimConfig::default()
+                };
+                controller(config, s_addr, cycles, &stop, &mut |_, _| {});
+            });
+        });
+        live.stop();
+        let report = live.join().unwrap();
+        assert!(
+            report.slave.stats.answered > cycles / 2,
+            "run {run}: {report:?}"
+        );
+        assert_eq!(
+            report.master_trace.samples().len() as u64,
+            cycles,
+            "run {run}"
+        );
+        let e = report.follow_error;
+        assert!(e.samples > cycles / 2, "run {run}: {e:?}");
+        // A late answer leaves the slave a cycle behind: 4 ms at the move's
+        // 150 mm/s is 0.6 mm; loose for a loaded machine.
+        let mm = e.mm.unwrap();
+        assert!(mm.max < 3.0 && mm.mean < 0.5, "run {run}: {e:?}");
+    }
+}
