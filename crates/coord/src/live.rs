@@ -108,17 +108,16 @@ impl LiveFollow {
         slave: &RsiPort,
         follow: Follow,
     ) -> Result<LiveFollow, EndpointError> {
-        let on_port =
-            |port: &RsiPort, pick: fn((EndpointConfig, EndpointConfig)) -> EndpointConfig| {
-                let endpoint = port.endpoint();
-                let config = EndpointConfig {
-                    realtime: endpoint.config().realtime,
-                    ..pick(endpoint_configs(port.cycle()))
-                };
-                (endpoint, config)
+        let on = |port: &RsiPort, config: EndpointConfig| {
+            let endpoint = port.endpoint();
+            let config = EndpointConfig {
+                realtime: endpoint.config().realtime,
+                ..config
             };
-        let (me, mc) = on_port(master, |c| c.0);
-        let (se, sc) = on_port(slave, |c| c.1);
+            (endpoint, config)
+        };
+        let (me, mc) = on(master, endpoint_configs(master.cycle()).0);
+        let (se, sc) = on(slave, endpoint_configs(slave.cycle()).1);
         LiveFollow::start(me, mc, se, sc, follow)
     }
 

@@ -10,7 +10,8 @@
 //! The measurement, for each of the slave's documents: the slave's `RIst`
 //! against [`Follow::slave_target_in_slave_base`] of the master's `RIst` at
 //! the same instant. Both controllers' clocks (`IPOC`) are mapped onto the
-//! PC's from the recorded arrivals, the corrector's way ([`ClockMap`]: the
+//! PC's from the recorded arrivals, the corrector's way
+//! ([`crate::ClockMap`]: the
 //! least `arrival - IPOC`, less the least one-way delay), with the minimum
 //! taken over `clock_window` documents centred on each document (the whole
 //! run is known afterwards, so the window need not trail). The master's
@@ -33,7 +34,7 @@ use geom::frame::Kuka;
 use nalgebra::{Isometry3, Point3, Translation3};
 use rsi::Cycle;
 
-use crate::clock::{ClockMap, ms_to_s};
+use crate::clock::ms_to_s;
 use crate::follow::Follow;
 
 /// How long a trace holds by default (s).
@@ -167,10 +168,8 @@ fn ticks_on_pc(samples: &[TraceSample], window: u32, one_way_s: f64) -> Vec<f64>
             q.pop_front();
         }
         let least = q.front().map_or(f64::NAN, |&f| offset(f));
-        // As ClockMap::local_s does with its (trailing) minimum.
-        let mut map = ClockMap::new(1, one_way_s);
-        map.observe(0, least);
-        ticks.push(map.local_s(sample.ipoc).unwrap_or(f64::NAN));
+        // As ClockMap::local_s maps with its (trailing) minimum.
+        ticks.push(ms_to_s(sample.ipoc) + least - one_way_s);
     }
     ticks
 }
