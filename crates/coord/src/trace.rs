@@ -11,10 +11,10 @@
 //! against [`Follow::slave_target_in_slave_base`] of the master's `RIst` at
 //! the same instant. Both controllers' clocks (`IPOC`) are mapped onto the
 //! PC's from the recorded arrivals, the corrector's way
-//! ([`crate::ClockMap`]: the
-//! least `arrival - IPOC`, less the least one-way delay), with the minimum
-//! taken over `clock_window` documents centred on each document (the whole
-//! run is known afterwards, so the window need not trail). The master's
+//! ([`crate::ClockMap`]: the least `arrival - IPOC`, less the least
+//! one-way delay), with the minimum taken over `clock_window` documents
+//! centred on each document (the whole run is known afterwards, so the
+//! window need not trail); the corrector's own maps are not used. The master's
 //! pose at the slave's tick is interpolated between its two samples around
 //! it (position linearly, orientation on the great arc); a slave document
 //! whose tick is outside the master's samples is counted, not measured.
