@@ -224,30 +224,8 @@ impl Progress {
     }
 }
 
-/// A figure's mean and largest value.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct MeanMax {
-    /// Mean.
-    pub mean: f64,
-    /// Largest.
-    pub max: f64,
-}
-
-impl MeanMax {
-    /// Of `values` (the finite ones), `None` when there are none.
-    pub fn of(values: impl IntoIterator<Item = f64>) -> Option<MeanMax> {
-        let (mut n, mut sum, mut max) = (0usize, 0.0, f64::NEG_INFINITY);
-        for v in values.into_iter().filter(|v| v.is_finite()) {
-            n += 1;
-            sum += v;
-            max = max.max(v);
-        }
-        (n > 0).then(|| MeanMax {
-            mean: sum / n as f64,
-            max,
-        })
-    }
-}
+/// A figure's mean and largest value (geom's, the cell's one type for it).
+pub use geom::summary::MeanMax;
 
 /// What a run did, published when it ends and shown until the next job.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

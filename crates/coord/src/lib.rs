@@ -41,4 +41,4 @@ pub use correct::{CorrectionConfig, CorrectionOutcome, FineCorrection, NotReache
 pub use follow::{Follow, FollowConfig, FollowError, FollowStats};
 pub use live::{LiveFollow, LiveReport};
 pub use port::{LiveCorrection, RsiPort};
-pub use trace::{FollowErrorMeasure, MeanMax, Trace, TraceSample, follow_error};
+pub use trace::{FollowErrorMeasure, Trace, TraceSample, follow_error};

@@ -31,6 +31,7 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use geom::frame::Kuka;
+use geom::summary::MeanMax;
 use nalgebra::{Isometry3, Point3, Translation3};
 use rsi::Cycle;
 
@@ -101,30 +102,6 @@ impl Trace {
     /// Documents dropped for want of room.
     pub fn dropped(&self) -> u64 {
         self.dropped
-    }
-}
-
-/// A mean and a maximum.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MeanMax {
-    /// The mean.
-    pub mean: f64,
-    /// The largest.
-    pub max: f64,
-}
-
-impl MeanMax {
-    fn of(values: impl Iterator<Item = f64>) -> Option<MeanMax> {
-        let (mut n, mut sum, mut max) = (0u64, 0.0, f64::NEG_INFINITY);
-        for v in values {
-            n += 1;
-            sum += v;
-            max = max.max(v);
-        }
-        (n > 0).then(|| MeanMax {
-            mean: sum / n as f64,
-            max,
-        })
     }
 }
 

@@ -1,5 +1,6 @@
 //! Pure geometry for Tandem: frames and poses, KUKA `X Y Z A B C`, least-squares
-//! fits, rigid registration and its uncertainty.
+//! fits, rigid registration and its uncertainty, and a figure's mean and
+//! largest value ([`summary::MeanMax`]).
 //!
 //! This crate owns the mathematics the calibration workflows and the cell rely
 //! on. It does no I/O, no logging and no async; every function takes points and
@@ -30,6 +31,7 @@ pub mod fit;
 pub mod frame;
 pub mod register;
 pub mod stats;
+pub mod summary;
 pub mod uncertainty;
 
 pub use error::GeomError;

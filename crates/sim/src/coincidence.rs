@@ -139,37 +139,8 @@ pub struct PointResult {
     pub second: Positioning,
 }
 
-/// Mean and largest of a figure.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct MeanMax {
-    /// Mean (mm).
-    pub mean: f64,
-    /// Largest (mm).
-    pub max: f64,
-}
-
-impl MeanMax {
-    /// Of the values; NaN for none.
-    pub(crate) fn of(v: impl Iterator<Item = f64>) -> MeanMax {
-        let (mut n, mut sum, mut max) = (0usize, 0.0, f64::NEG_INFINITY);
-        for x in v {
-            n += 1;
-            sum += x;
-            max = max.max(x);
-        }
-        if n == 0 {
-            MeanMax {
-                mean: f64::NAN,
-                max: f64::NAN,
-            }
-        } else {
-            MeanMax {
-                mean: sum / n as f64,
-                max,
-            }
-        }
-    }
-}
+/// A figure's mean and largest value (NaN for none), geom's.
+pub use geom::summary::MeanMax;
 
 /// The figures of one positioning over every cycle of every point.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -190,7 +161,8 @@ pub struct Summary {
 
 impl Summary {
     fn of(results: &[PointResult], pick: fn(&PointResult) -> &Positioning) -> Summary {
-        let f = |g: fn(&Positioning) -> f64| MeanMax::of(results.iter().map(|r| g(pick(r))));
+        let f =
+            |g: fn(&Positioning) -> f64| MeanMax::of_or_none(results.iter().map(|r| g(pick(r))));
         Summary {
             sum_of_axes_mm: f(|p| p.sum_of_axes_mm),
             distance_mm: f(|p| p.distance_mm),

@@ -872,17 +872,17 @@ pub fn run(
         jitter_ms: spec.jitter_ms,
         loss: spec.loss,
         hole,
-        follow_error_mm: MeanMax::of(errors_mm.iter().copied()),
-        follow_error_deg: MeanMax::of(errors_deg.iter().copied()),
-        dynamic_error_mm: MeanMax::of(dynamic_mm.iter().copied()),
+        follow_error_mm: MeanMax::of_or_none(errors_mm.iter().copied()),
+        follow_error_deg: MeanMax::of_or_none(errors_deg.iter().copied()),
+        dynamic_error_mm: MeanMax::of_or_none(dynamic_mm.iter().copied()),
         dynamic_worst_s: dynamic_mm
             .iter()
             .zip(&sample_s)
             .max_by(|a, b| a.0.total_cmp(b.0))
             .map_or(f64::NAN, |(_, t)| *t),
-        static_error_mm: MeanMax::of(static_mm.iter().copied()),
+        static_error_mm: MeanMax::of_or_none(static_mm.iter().copied()),
         identified,
-        coaxiality_mm: MeanMax::of(coax.iter().copied()),
+        coaxiality_mm: MeanMax::of_or_none(coax.iter().copied()),
         rest_coaxiality_mm,
         samples: errors_mm.len(),
         move_s: path.duration(),
