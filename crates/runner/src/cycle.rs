@@ -631,42 +631,8 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
             .map(|(a, d)| (*a, d.as_secs_f64() * 1000.0))
             .collect();
         self.response_ms.extend(acks.iter().map(|(_, ms)| ms));
-        let deadline = tokio::time::Instant::now() + Duration::from_secs(MOVE_TIMEOUT_S);
-        let mut waiting = ids;
-        // A move that takes a while is watched by the safety inputs too:
-        // the hardwired circuit stops the robot, the cell holds.
-        let mut poll =
-            tokio::time::interval_at(tokio::time::Instant::now() + SAFETY_POLL, SAFETY_POLL);
-        while !waiting.is_empty() {
-            let event = tokio::select! {
-                e = tokio::time::timeout_at(deadline, self.events.recv()) => Some(e),
-                _ = poll.tick() => None,
-            };
-            let Some(event) = event else {
-                self.check_safety()?;
-                continue;
-            };
-            match event {
-                Ok(Ok(CellEvent::Done {
-                    address, move_id, ..
-                })) => waiting.retain(|w| *w != (address, move_id)),
-                Ok(Ok(CellEvent::RobotError { address, text, .. })) => {
-                    return Err(RunnerError::Robot { address, text });
-                }
-                Ok(Ok(CellEvent::Lost { address, reason })) => {
-                    return Err(RunnerError::RobotLost { address, reason });
-                }
-                Ok(Ok(_)) | Ok(Err(tokio::sync::broadcast::error::RecvError::Lagged(_))) => {}
-                Ok(Err(tokio::sync::broadcast::error::RecvError::Closed)) => {
-                    return Err(RunnerError::Link("the cell server stopped".into()));
-                }
-                Err(_) => {
-                    return Err(RunnerError::MoveTimeout {
-                        timeout_s: MOVE_TIMEOUT_S,
-                    });
-                }
-            }
-        }
+        self.wait_done(ids, Duration::from_secs(MOVE_TIMEOUT_S), |_| false)
+            .await?;
         let mut modelled = 0.0f64;
         for m in &exact {
             modelled = modelled.max(self.world.moved(m, &mut self.devices)?);
@@ -688,6 +654,63 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         self.modelled_s += modelled;
         self.world.elapsed(modelled);
         Ok(modelled)
+    }
+
+    /// Waits for the Done of every `(address, move_id)` of `waiting`, the
+    /// safety inputs read every [`SAFETY_POLL`] (a move that takes a while
+    /// is watched too: the hardwired circuit stops the robot, the cell
+    /// holds), for at most `timeout`. A robot's error for one of them whose
+    /// code `expected` accepts ends the wait with that code and text; any
+    /// other error, a lost robot or the timeout is the error.
+    async fn wait_done(
+        &mut self,
+        mut waiting: Vec<(u16, u32)>,
+        timeout: Duration,
+        expected: fn(u16) -> bool,
+    ) -> Result<Option<(u16, String)>, RunnerError> {
+        use tokio::sync::broadcast::error::RecvError;
+        let deadline = tokio::time::Instant::now() + timeout;
+        let mut poll =
+            tokio::time::interval_at(tokio::time::Instant::now() + SAFETY_POLL, SAFETY_POLL);
+        while !waiting.is_empty() {
+            let event = tokio::select! {
+                e = tokio::time::timeout_at(deadline, self.events.recv()) => Some(e),
+                _ = poll.tick() => None,
+            };
+            let Some(event) = event else {
+                self.check_safety()?;
+                continue;
+            };
+            match event {
+                Ok(Ok(CellEvent::Done {
+                    address, move_id, ..
+                })) => waiting.retain(|w| *w != (address, move_id)),
+                Ok(Ok(CellEvent::RobotError {
+                    address,
+                    move_id,
+                    code,
+                    text,
+                })) => {
+                    if waiting.contains(&(address, move_id)) && expected(code) {
+                        return Ok(Some((code, text)));
+                    }
+                    return Err(RunnerError::Robot { address, text });
+                }
+                Ok(Ok(CellEvent::Lost { address, reason })) => {
+                    return Err(RunnerError::RobotLost { address, reason });
+                }
+                Ok(Ok(_)) | Ok(Err(RecvError::Lagged(_))) => {}
+                Ok(Err(RecvError::Closed)) => {
+                    return Err(RunnerError::Link("the cell server stopped".into()));
+                }
+                Err(_) => {
+                    return Err(RunnerError::MoveTimeout {
+                        timeout_s: timeout.as_secs(),
+                    });
+                }
+            }
+        }
+        Ok(None)
     }
 
     /// A process step's modelled time: waited out at the pace, counted.

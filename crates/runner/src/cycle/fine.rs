@@ -22,7 +22,7 @@ use devices::Backend;
 use geom::frame::Kuka;
 use proto::msg::{Command, FollowCommand, MotionType, RsiFailure, Section};
 
-use super::{ACK_TIMEOUT, Move, Runner, SAFETY_POLL};
+use super::{ACK_TIMEOUT, Move, Runner};
 use crate::{RunnerError, World};
 
 /// How long a correction over RSI may take from its acknowledgement to its
@@ -224,51 +224,12 @@ impl<B: Backend, W: World<B>> Runner<'_, B, W> {
             .collect();
         self.response_ms.extend(acks.iter().map(|(_, ms)| ms));
         self.hub.publish(|s| s.push_responses(acks));
-        let deadline = tokio::time::Instant::now() + CORRECT_TIMEOUT;
-        let mut poll =
-            tokio::time::interval_at(tokio::time::Instant::now() + SAFETY_POLL, SAFETY_POLL);
-        let refused = loop {
-            let event = tokio::select! {
-                e = tokio::time::timeout_at(deadline, self.events.recv()) => Some(e),
-                _ = poll.tick() => None,
-            };
-            let Some(event) = event else {
-                self.check_safety()?;
-                continue;
-            };
-            use comm::server::CellEvent;
-            use tokio::sync::broadcast::error::RecvError;
-            match event {
-                Ok(Ok(CellEvent::Done {
-                    address: a,
-                    move_id,
-                    ..
-                })) if a == address && move_id == id => break None,
-                Ok(Ok(CellEvent::RobotError {
-                    address: a,
-                    move_id,
-                    code,
-                    text,
-                })) if a == address => {
-                    if move_id == id && RsiFailure::from_code(code).is_some() {
-                        break Some(format!("robot error {code}: {text}"));
-                    }
-                    return Err(RunnerError::Robot { address, text });
-                }
-                Ok(Ok(CellEvent::Lost { address, reason })) => {
-                    return Err(RunnerError::RobotLost { address, reason });
-                }
-                Ok(Ok(_)) | Ok(Err(RecvError::Lagged(_))) => {}
-                Ok(Err(RecvError::Closed)) => {
-                    return Err(RunnerError::Link("the cell server stopped".into()));
-                }
-                Err(_) => {
-                    return Err(RunnerError::MoveTimeout {
-                        timeout_s: CORRECT_TIMEOUT.as_secs(),
-                    });
-                }
-            }
-        };
+        let refused = self
+            .wait_done(vec![(address, id)], CORRECT_TIMEOUT, |code| {
+                RsiFailure::from_code(code).is_some()
+            })
+            .await?
+            .map(|(code, text)| format!("robot error {code}: {text}"));
         let finished = tokio::task::spawn_blocking(move || live.finish())
             .await
             .map_err(|e| RunnerError::World(format!("the RSI endpoint's thread: {e}")))?;
