@@ -617,20 +617,7 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
                 s.phase.clone_from(text);
             }
         });
-        let r = self
-            .cell
-            .broadcast(sections, ACK_TIMEOUT)
-            .await
-            .map_err(|e| RunnerError::Link(e.to_string()))?;
-        if !r.missing.is_empty() {
-            return Err(RunnerError::NoAck { missing: r.missing });
-        }
-        let acks: Vec<(u16, f64)> = r
-            .acks
-            .iter()
-            .map(|(a, d)| (*a, d.as_secs_f64() * 1000.0))
-            .collect();
-        self.response_ms.extend(acks.iter().map(|(_, ms)| ms));
+        let acks = self.send(sections).await?;
         self.wait_done(ids, Duration::from_secs(MOVE_TIMEOUT_S), |_| false)
             .await?;
         let mut modelled = 0.0f64;
@@ -654,6 +641,27 @@ impl<'a, B: Backend, W: World<B>> Runner<'a, B, W> {
         self.modelled_s += modelled;
         self.world.elapsed(modelled);
         Ok(modelled)
+    }
+
+    /// Broadcasts `sections` and waits for every addressed robot's
+    /// acknowledgement; returns each robot's response time (ms), counted
+    /// for the run.
+    async fn send(&mut self, sections: Vec<Section>) -> Result<Vec<(u16, f64)>, RunnerError> {
+        let r = self
+            .cell
+            .broadcast(sections, ACK_TIMEOUT)
+            .await
+            .map_err(|e| RunnerError::Link(e.to_string()))?;
+        if !r.missing.is_empty() {
+            return Err(RunnerError::NoAck { missing: r.missing });
+        }
+        let acks: Vec<(u16, f64)> = r
+            .acks
+            .iter()
+            .map(|(a, d)| (*a, d.as_secs_f64() * 1000.0))
+            .collect();
+        self.response_ms.extend(acks.iter().map(|(_, ms)| ms));
+        Ok(acks)
     }
 
     /// Waits for the Done of every `(address, move_id)` of `waiting`, the

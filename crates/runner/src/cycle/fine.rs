@@ -22,7 +22,7 @@ use devices::Backend;
 use geom::frame::Kuka;
 use proto::msg::{Command, FollowCommand, MotionType, RsiFailure, Section};
 
-use super::{ACK_TIMEOUT, Move, Runner};
+use super::{Move, Runner};
 use crate::{RunnerError, World};
 
 /// How long a correction over RSI may take from its acknowledgement to its
@@ -209,20 +209,7 @@ impl<B: Backend, W: World<B>> Runner<'_, B, W> {
                 start_at_us: 0,
             }),
         };
-        let r = self
-            .cell
-            .broadcast(vec![section], ACK_TIMEOUT)
-            .await
-            .map_err(|e| RunnerError::Link(e.to_string()))?;
-        if !r.missing.is_empty() {
-            return Err(RunnerError::NoAck { missing: r.missing });
-        }
-        let acks: Vec<(u16, f64)> = r
-            .acks
-            .iter()
-            .map(|(a, d)| (*a, d.as_secs_f64() * 1000.0))
-            .collect();
-        self.response_ms.extend(acks.iter().map(|(_, ms)| ms));
+        let acks = self.send(vec![section]).await?;
         self.hub.publish(|s| s.push_responses(acks));
         let refused = self
             .wait_done(vec![(address, id)], CORRECT_TIMEOUT, |code| {
