@@ -356,6 +356,17 @@ mod tests {
     }
 
     impl Controller {
+        /// At [`origin`], applying answers `delay` cycles late, or none.
+        fn at_origin(delay: usize, follows: bool) -> Controller {
+            Controller {
+                origin: origin(),
+                pending: Vec::new(),
+                applied: Kuka::default(),
+                delay,
+                follows,
+            }
+        }
+
         fn doc(&self, ipoc: u64) -> RobotDoc {
             let pose = Kuka::from_isometry(&(self.origin * self.applied.to_isometry()));
             RobotDoc {
@@ -411,13 +422,7 @@ mod tests {
     fn a_correction_ramps_to_the_target_and_ends_with_the_flag() {
         let target = origin() * offset(0.8, -0.3, 0.2, Vector3::new(0.0, 1.0, 0.2), 0.4);
         let mut c = FineCorrection::new(CorrectionConfig::new(target, Cycle::Ms4));
-        let mut ctl = Controller {
-            origin: origin(),
-            pending: Vec::new(),
-            applied: Kuka::default(),
-            delay: 2,
-            follows: true,
-        };
+        let mut ctl = Controller::at_origin(2, true);
         let answers = run(&mut c, &mut ctl, 1000);
         let o = c.outcome().unwrap();
         assert_eq!(o.result, Ok(()));
@@ -446,13 +451,7 @@ mod tests {
     fn a_correction_beyond_the_context_limits_moves_nothing() {
         let target = origin() * offset(6.0, 0.0, 0.0, Vector3::z(), 0.1);
         let mut c = FineCorrection::new(CorrectionConfig::new(target, Cycle::Ms4));
-        let mut ctl = Controller {
-            origin: origin(),
-            pending: Vec::new(),
-            applied: Kuka::default(),
-            delay: 2,
-            follows: true,
-        };
+        let mut ctl = Controller::at_origin(2, true);
         let answers = run(&mut c, &mut ctl, 100);
         assert_eq!(answers.len(), 1);
         assert!(answers[0].stop && answers[0].rkorr == Kuka::default());
@@ -473,13 +472,7 @@ mod tests {
     fn a_robot_that_does_not_move_ends_not_settled() {
         let target = origin() * offset(0.5, 0.0, 0.0, Vector3::z(), 0.0);
         let mut c = FineCorrection::new(CorrectionConfig::new(target, Cycle::Ms12));
-        let mut ctl = Controller {
-            origin: origin(),
-            pending: Vec::new(),
-            applied: Kuka::default(),
-            delay: 2,
-            follows: false,
-        };
+        let mut ctl = Controller::at_origin(2, false);
         let answers = run(&mut c, &mut ctl, 10_000);
         let o = c.outcome().unwrap();
         // 25 ms is 3 cycles of 12 ms; 400 ms to settle is 33 more.
@@ -513,13 +506,7 @@ mod tests {
             let target = origin() * offset(dx, dy, dz, axis, deg);
             let cycle = if slow { Cycle::Ms12 } else { Cycle::Ms4 };
             let mut c = FineCorrection::new(CorrectionConfig::new(target, cycle));
-            let mut ctl = Controller {
-                origin: origin(),
-                pending: Vec::new(),
-                applied: Kuka::default(),
-                delay,
-                follows: true,
-            };
+            let mut ctl = Controller::at_origin(delay, true);
             let answers = run(&mut c, &mut ctl, 100_000);
             let o = c.outcome().unwrap();
             prop_assert_eq!(o.result, Ok(()));
