@@ -52,8 +52,6 @@ pub struct FineCounts {
     /// Made as EKI moves because RSI failed [`GIVE_UP_AFTER`] times in a
     /// row before.
     pub given_up: u64,
-    /// Failures over RSI in a row, up to now.
-    pub failures_in_a_row: u32,
     /// The corrections over RSI: RSI cycles answered, in all.
     pub rsi_cycles: u64,
     /// Those cycles' time on the controller, in all (s).
@@ -81,6 +79,8 @@ pub struct FineReport {
     pub counts: [FineCounts; 2],
     /// The first fallbacks' reasons, each naming the robot.
     pub fallbacks: Vec<String>,
+    /// Each robot's failures over RSI in a row, up to now.
+    failures_in_a_row: [u32; 2],
 }
 
 /// What a correction over RSI came to.
@@ -112,7 +112,7 @@ impl<B: Backend, W: World<B>> Runner<'_, B, W> {
             self.fine.counts[k.index()].eki += 1;
             return self.move_robots(&[mv]).await;
         };
-        if self.fine.counts[k.index()].failures_in_a_row >= GIVE_UP_AFTER {
+        if self.fine.failures_in_a_row[k.index()] >= GIVE_UP_AFTER {
             self.fine.counts[k.index()].given_up += 1;
             return self.move_robots(&[mv]).await;
         }
@@ -137,7 +137,7 @@ impl<B: Backend, W: World<B>> Runner<'_, B, W> {
                 let ms = started.elapsed().as_secs_f64() * 1000.0;
                 let c = &mut self.fine.counts[k.index()];
                 c.rsi += 1;
-                c.failures_in_a_row = 0;
+                self.fine.failures_in_a_row[k.index()] = 0;
                 c.rsi_cycles += cycles;
                 c.rsi_controller_s += cycles as f64 * cycle_s;
                 c.rsi_total_ms += ms;
@@ -164,10 +164,10 @@ impl<B: Backend, W: World<B>> Runner<'_, B, W> {
                 Ok(modelled)
             }
             Tried::Failed(why) => {
-                let c = &mut self.fine.counts[k.index()];
-                c.fallback += 1;
-                c.failures_in_a_row += 1;
-                let given_up = c.failures_in_a_row == GIVE_UP_AFTER;
+                self.fine.counts[k.index()].fallback += 1;
+                let failures = &mut self.fine.failures_in_a_row[k.index()];
+                *failures += 1;
+                let given_up = *failures == GIVE_UP_AFTER;
                 if self.fine.fallbacks.len() < MAX_REASONS {
                     self.fine.fallbacks.push(format!("{k}: {why}"));
                 }
