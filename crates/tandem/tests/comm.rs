@@ -12,12 +12,13 @@ use std::time::{Duration, Instant};
 use comm::link::Encoding;
 use comm::server::{Cell, CellEvent, ServerConfig};
 use kin::RobotModel;
-use proto::auth::Psk;
 use proto::msg::{ArmConfig, Command as Cmd, Kuka, MotionType, MoveCommand, Section};
 use serde_json::Value;
 
 const BIN: &str = env!("CARGO_BIN_EXE_tandem");
 
+#[path = "support/link.rs"]
+mod link;
 #[cfg(target_os = "linux")]
 #[path = "support/robots.rs"]
 mod robots;
@@ -93,35 +94,19 @@ fn clock_offsets_are_estimated_and_starts_stay_together() {
     assert!(f(&v["skew_ms"], "p50") < 5.0, "{v}");
 }
 
-fn key_file(dir: &std::path::Path, name: &str, byte: u8) -> (std::path::PathBuf, Psk) {
-    let text: String = std::iter::repeat_n(format!("{byte:02x}"), 32).collect();
-    let path = dir.join(name);
-    std::fs::write(&path, &text).unwrap();
-    (path, Psk::parse_key_file(&text).unwrap())
-}
-
 #[test]
 fn a_robot_process_killed_mid_move_is_lost_within_the_watchdog_bound() {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = link::runtime();
     rt.block_on(async {
         let dir = tempfile::tempdir().unwrap();
-        let (path, psk) = key_file(dir.path(), "robot1.key", 0x11);
+        let (path, psk) = link::key_file(dir.path(), "robot1.key", 0x11);
         let heartbeat = Duration::from_millis(100);
         let config = ServerConfig {
             keys: HashMap::from([(1, psk)]),
             heartbeat,
             ..ServerConfig::default()
         };
-        let cell = Cell::start(
-            tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap(),
-            None,
-            config,
-        )
-        .unwrap();
+        let cell = link::cell(config).await;
         let mut child = tokio::process::Command::new(BIN)
             .args([
                 "robot-sim",
@@ -193,25 +178,16 @@ fn a_robot_process_killed_mid_move_is_lost_within_the_watchdog_bound() {
 
 #[test]
 fn a_robot_with_the_wrong_key_is_refused_and_says_so() {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = link::runtime();
     rt.block_on(async {
         let dir = tempfile::tempdir().unwrap();
-        let (_, psk) = key_file(dir.path(), "server.key", 0x22);
-        let (wrong, _) = key_file(dir.path(), "robot.key", 0x33);
+        let (_, psk) = link::key_file(dir.path(), "server.key", 0x22);
+        let (wrong, _) = link::key_file(dir.path(), "robot.key", 0x33);
         let config = ServerConfig {
             keys: HashMap::from([(1, psk)]),
             ..ServerConfig::default()
         };
-        let cell = Cell::start(
-            tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap(),
-            None,
-            config,
-        )
-        .unwrap();
+        let cell = link::cell(config).await;
         let mut ev = cell.events();
         let out = tokio::process::Command::new(BIN)
             .args([
@@ -262,7 +238,7 @@ fn ping_draws_its_plot() {
 
 /// One robot-sim (instant moves) joined to a fresh cell on loopback.
 async fn one_robot(encoding: Encoding, dir: &std::path::Path) -> (Cell, tokio::process::Child) {
-    let (path, psk) = key_file(dir, "robot1.key", 0x44);
+    let (path, psk) = link::key_file(dir, "robot1.key", 0x44);
     let mut config = ServerConfig {
         keys: HashMap::from([(1, psk)]),
         ..ServerConfig::default()
@@ -347,11 +323,7 @@ fn close(a: &[f64; 6], b: &[f64; 6]) -> bool {
 
 #[test]
 fn robot_sim_honours_and_refuses_arm_configurations() {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = link::runtime();
     let model = RobotModel::kr500_r2830().unwrap();
     // A working position and, for the same flange pose, the flipped wrist.
     let q = [10.0, -70.0, 100.0, 20.0, 45.0, -30.0];

@@ -17,6 +17,8 @@ use serde_json::Value;
 
 #[path = "support/lines.rs"]
 mod lines;
+#[path = "support/link.rs"]
+mod link;
 
 const BIN: &str = env!("CARGO_BIN_EXE_tandem");
 
@@ -287,13 +289,6 @@ fn kuka(x: f64, y: f64, z: f64) -> proto::msg::Kuka {
     }
 }
 
-fn key_file(dir: &std::path::Path, name: &str, byte: u8) -> (std::path::PathBuf, proto::auth::Psk) {
-    let text: String = std::iter::repeat_n(format!("{byte:02x}"), 32).collect();
-    let path = dir.join(name);
-    std::fs::write(&path, &text).unwrap();
-    (path, proto::auth::Psk::parse_key_file(&text).unwrap())
-}
-
 /// The cell server starts a coordinated move on two robot-sim processes
 /// (robot 1 over the binary link, robot 2 over EKI) through
 /// `runner::coordinated_lin`: robot 1 a 300 mm `LeadLin`, robot 2 a
@@ -344,14 +339,10 @@ fn the_cell_starts_a_coordinated_move_and_the_slave_follows() {
     })
     .unwrap();
 
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = link::runtime();
     let (report, statuses, during) = rt.block_on(async {
         let dir = tempfile::tempdir().unwrap();
-        let (key1, psk1) = key_file(dir.path(), "robot1.key", 0x11);
+        let (key1, psk1) = link::key_file(dir.path(), "robot1.key", 0x11);
         let config = ServerConfig {
             keys: HashMap::from([(1, psk1)]),
             eki_allow: HashMap::from([("127.0.0.1".parse().unwrap(), 2)]),

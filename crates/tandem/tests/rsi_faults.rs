@@ -10,12 +10,15 @@ use std::collections::HashMap;
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
-use comm::server::{Cell, CellEvent, ServerConfig};
+use comm::server::{CellEvent, ServerConfig};
 use proto::msg::{
     Command as Cmd, FollowCommand, Kuka, MotionType, MoveCommand, RsiFailure, Section,
 };
 
 const BIN: &str = env!("CARGO_BIN_EXE_tandem");
+
+#[path = "support/link.rs"]
+mod link;
 
 fn kuka(x: f64, y: f64, z: f64) -> Kuka {
     Kuka {
@@ -68,26 +71,15 @@ fn a_robot_whose_rsi_is_not_answered_stops_at_its_late_limit_with_error_16() {
     // Where the robot's documents go: a socket that reads nothing.
     let silent = UdpSocket::bind("127.0.0.1:0").unwrap();
     let rsi_to = silent.local_addr().unwrap().to_string();
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = link::runtime();
     rt.block_on(async {
         let dir = tempfile::tempdir().unwrap();
-        let text: String = std::iter::repeat_n("5a".to_string(), 32).collect();
-        let key = dir.path().join("robot1.key");
-        std::fs::write(&key, &text).unwrap();
+        let (key, psk) = link::key_file(dir.path(), "robot1.key", 0x5a);
         let config = ServerConfig {
-            keys: HashMap::from([(1, proto::auth::Psk::parse_key_file(&text).unwrap())]),
+            keys: HashMap::from([(1, psk)]),
             ..ServerConfig::default()
         };
-        let cell = Cell::start(
-            tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap(),
-            None,
-            config,
-        )
-        .unwrap();
+        let cell = link::cell(config).await;
         let mut ev = cell.events();
         let _robot = tokio::process::Command::new(BIN)
             .arg("robot-sim")
